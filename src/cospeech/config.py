@@ -1,0 +1,235 @@
+"""Typed, frozen configuration with presets and dotted overrides.
+
+``Config`` groups one frozen dataclass per part of the system.  Two presets
+ship: ``tiny`` (CPU: tests, demo) and ``paper`` (the sizes of the paper,
+§IV-C).  A config file (YAML or JSON) names a preset and overrides fields::
+
+    preset: tiny
+    denoiser: {width: 256}
+    train: {epochs: 10}
+
+and the CLI takes ``--set denoiser.width=256``.  Unknown keys, wrong types
+and malformed overrides are :class:`~cospeech.errors.UserError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .errors import UserError
+
+
+@dataclass(frozen=True, kw_only=True)
+class AudioEncoderConfig:
+    """Conv encoder over raw 16 kHz audio -> ``out_dim`` features per 15 Hz frame."""
+    channels: int = 32
+    out_dim: int = 32
+
+
+@dataclass(frozen=True, kw_only=True)
+class DenoiserConfig:
+    """Transformer denoiser over the 34 frames of a window."""
+    width: int = 128
+    depth: int = 4
+    heads: int = 4
+    ff_mult: int = 4
+    dropout: float = 0.1
+
+
+@dataclass(frozen=True, kw_only=True)
+class DiffusionConfig:
+    """Linear beta schedule, noise prediction, classifier-free guidance."""
+    steps: int = 500
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+    null_context_prob: float = 0.1  # whole context -> learned null, in training
+    g_a: float = 1.15  # audio guidance
+    g_s: float = 6.0  # style guidance
+
+
+@dataclass(frozen=True, kw_only=True)
+class StyleEncoderConfig:
+    """Style encoder E_phi: (34, 126) window -> ``embed_dim`` style vector."""
+    kind: str = "attention"  # attention | gru | tcn
+    hidden: int = 128
+    mid: int = 64
+    heads: int = 4
+    embed_dim: int = 256
+    variational: bool = False
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdapterConfig:
+    """2-layer MLP s (256) -> 128, additive input bias + per-block AdaLN heads."""
+    hidden: int = 128
+    null_style_prob: float = 0.1
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """One training loop shared by every recipe."""
+    epochs: int = 10
+    batch_size: int = 128
+    lr: float = 5e-4
+    betas: tuple[float, float] = (0.5, 0.999)
+    grad_clip: float = 10.0
+    ema: float = 0.0  # 0 disables EMA
+    seed: int = 0
+    num_workers: int = 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config:
+    preset: str = "tiny"
+    audio: AudioEncoderConfig = field(default_factory=AudioEncoderConfig)
+    denoiser: DenoiserConfig = field(default_factory=DenoiserConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    style: StyleEncoderConfig = field(default_factory=StyleEncoderConfig)
+    adapter: AdapterConfig = field(default_factory=AdapterConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+PRESETS: dict[str, Config] = {
+    "tiny": Config(preset="tiny"),
+    "paper": Config(
+        preset="paper",
+        audio=AudioEncoderConfig(channels=64, out_dim=32),
+        denoiser=DenoiserConfig(width=512, depth=8, heads=8),
+        style=StyleEncoderConfig(hidden=512, mid=128, heads=4, embed_dim=256),
+        adapter=AdapterConfig(hidden=128),
+        train=TrainConfig(epochs=500, batch_size=128),
+    ),
+}
+
+
+def preset(name: str) -> Config:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise UserError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})") from None
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    """Convert ``value`` (from YAML/JSON or an override string) to type ``tp``."""
+    origin = typing.get_origin(tp)
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise UserError(f"{key}: expected true/false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool):
+            raise UserError(f"{key}: expected an integer, got {value!r}")
+        try:
+            f = float(value)
+        except (TypeError, ValueError):
+            raise UserError(f"{key}: expected an integer, got {value!r}") from None
+        if f != int(f):
+            raise UserError(f"{key}: expected an integer, got {value!r}")
+        return int(f)
+    if tp is float:
+        if isinstance(value, bool):
+            raise UserError(f"{key}: expected a number, got {value!r}")
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise UserError(f"{key}: expected a number, got {value!r}") from None
+    if tp is str:
+        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+            raise UserError(f"{key}: expected a string, got {value!r}")
+        return str(value)
+    if origin is tuple:
+        if isinstance(value, str):
+            value = [v for v in value.strip("()[] ").split(",") if v.strip()]
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise UserError(f"{key}: expected {len(args)} values, got {value!r}")
+        return tuple(_coerce(v, a, key) for v, a in zip(value, args))
+    raise TypeError(f"unsupported config type {tp} for {key}")
+
+
+def _merge(obj: Any, updates: dict, prefix: str = "") -> Any:
+    if not isinstance(updates, dict):
+        raise UserError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got {updates!r}")
+    hints = typing.get_type_hints(type(obj))
+    known = {f.name for f in fields(obj)}
+    changes = {}
+    for k, v in updates.items():
+        if k not in known:
+            raise UserError(f"unknown config key {prefix}{k!r} (known: {', '.join(sorted(known))})")
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur):
+            changes[k] = _merge(cur, v, f"{prefix}{k}.")
+        else:
+            changes[k] = _coerce(v, hints[k], f"{prefix}{k}")
+    return replace(obj, **changes)
+
+
+def parse_override(text: str) -> dict:
+    """``"denoiser.width=256"`` -> ``{"denoiser": {"width": "256"}}``."""
+    if "=" not in text:
+        raise UserError(f"override {text!r} must look like section.key=value")
+    key, value = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise UserError(f"override {text!r} has an empty key")
+    d: dict = {parts[-1]: value.strip()}
+    for p in reversed(parts[:-1]):
+        d = {p: d}
+    return d
+
+
+def _deep_update(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _deep_update(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def build_config(*, preset_name: str | None = None, file: str | Path | None = None,
+                 overrides: typing.Sequence[str] = ()) -> Config:
+    """Preset, then file, then ``--set`` overrides, in that order."""
+    data: dict = {}
+    if file is not None:
+        data = load_config_file(file)
+    name = preset_name or data.pop("preset", None) or "tiny"
+    data.pop("preset", None)
+    for o in overrides:
+        data = _deep_update(data, parse_override(o))
+    cfg = _merge(preset(name), data)
+    return cfg
+
+
+def config_from_dict(d: dict) -> Config:
+    """Rebuild a :class:`Config` from :meth:`Config.to_dict` (checkpoints)."""
+    d = dict(d)
+    name = d.pop("preset", "tiny")
+    return replace(_merge(preset(name), d), preset=name)
+
+
+def load_config_file(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise UserError(f"no such config file: {path}") from None
+    try:
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+            data = yaml.safe_load(text) or {}
+        else:
+            data = json.loads(text)
+    except Exception as e:
+        raise UserError(f"{path}: cannot parse config ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: config must be a mapping")
+    return data

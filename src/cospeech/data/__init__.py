@@ -1,0 +1,1 @@
+"""Corpus format, windows, synthetic world and source adapters (paper §IV-A)."""

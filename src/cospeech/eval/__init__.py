@@ -1,0 +1,1 @@
+"""Evaluation (paper §V): metrics, protocol, report."""

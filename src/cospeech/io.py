@@ -1,0 +1,211 @@
+"""File formats shared by every tool, and atomic writes.
+
+Motion file (``.npz``)
+    ``dirvec``: float32 (T, 126) unit direction vectors in the TED frame
+    (not mean-subtracted); ``fps``: scalar frame rate (15 inside the
+    toolkit).  Optional extra arrays are kept (e.g. ``audio``, ``sr``).
+
+Robot trajectory (``.json``)
+    ``{"joints": [8 names], "fps": 15, "times": [T floats, s],
+    "angles": [[8 floats], ...]}`` in radians, joint order
+    :data:`NAO_ARM_JOINTS`.
+
+Every writer goes through :func:`atomic_write`: data land in a temporary
+file in the target directory and are renamed into place, so a crash never
+leaves a partial output file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import FPS
+from .errors import UserError
+from .skeleton import DIM
+
+NAO_ARM_JOINTS: tuple[str, ...] = (
+    "LShoulderPitch", "LShoulderRoll", "LElbowYaw", "LElbowRoll",
+    "RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll",
+)
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "wb"):
+    """Open a temp file next to ``path``; rename it onto ``path`` on success."""
+    path = Path(path)
+    if not path.parent.exists():
+        raise UserError(f"output directory does not exist: {path.parent}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_path(path: str | os.PathLike):
+    """Context manager yielding a temp *path* (for writers that want a filename).
+
+    The temp name keeps ``path``'s suffix so format-sniffing writers (ffmpeg,
+    PIL) behave; it is renamed onto ``path`` when the block succeeds.
+    """
+    path = Path(path)
+
+    @contextlib.contextmanager
+    def _cm():
+        if not path.parent.exists():
+            raise UserError(f"output directory does not exist: {path.parent}")
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix or ".tmp",
+                                   dir=path.parent)
+        os.close(fd)
+        try:
+            yield Path(tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
+    return _cm()
+
+
+# ----------------------------------------------------------------------------
+# Motion files
+# ----------------------------------------------------------------------------
+
+@dataclass
+class Motion:
+    """A motion clip: ``dirvec`` (T, 126) unit vectors at ``fps`` Hz."""
+
+    dirvec: np.ndarray
+    fps: float = FPS
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.dirvec = validate_dirvec(self.dirvec)
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise UserError(f"fps must be a positive number, got {self.fps}")
+
+    @property
+    def seconds(self) -> float:
+        return len(self.dirvec) / self.fps
+
+
+def validate_dirvec(dirvec, *, what: str = "dirvec", tol: float = 1e-3) -> np.ndarray:
+    """Check a (T, 126) array of finite unit vectors; return it as float32."""
+    a = np.asarray(dirvec)
+    if a.ndim != 2 or a.shape[1] != DIM:
+        raise UserError(f"{what} must be (T, {DIM}), got shape {a.shape}")
+    if len(a) == 0:
+        raise UserError(f"{what} has no frames")
+    if not np.issubdtype(a.dtype, np.floating):
+        raise UserError(f"{what} must be floating point, got {a.dtype}")
+    if not np.all(np.isfinite(a)):
+        raise UserError(f"{what} contains NaN or infinite values")
+    norms = np.linalg.norm(a.reshape(len(a), -1, 3).astype(np.float64), axis=-1)
+    bad = np.abs(norms - 1.0) > tol
+    if bad.any():
+        t, b = np.argwhere(bad)[0]
+        raise UserError(f"{what} is not unit vectors (frame {t}, bone {b}: norm {norms[t, b]:.3f}); "
+                        "is it mean-subtracted?")
+    return a.astype(np.float32, copy=False)
+
+
+def save_motion(path, dirvec, fps: float = FPS, **extra) -> Path:
+    """Write a motion ``.npz`` atomically; returns the path."""
+    m = Motion(dirvec, float(fps))
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise UserError(f"motion files end in .npz, got {path.name}")
+    with atomic_write(path) as f:
+        np.savez(f, dirvec=m.dirvec, fps=np.float32(m.fps), **extra)
+    return path
+
+
+def load_motion(path) -> Motion:
+    """Read and validate a motion ``.npz``."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"no such motion file: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as e:  # zipfile / pickle / format errors
+        raise UserError(f"{path}: not a readable .npz motion file ({type(e).__name__}: {e})") from None
+    if "dirvec" not in data:
+        raise UserError(f"{path}: no 'dirvec' array (has: {', '.join(data) or 'nothing'})")
+    fps = float(data.pop("fps", FPS))
+    dirvec = validate_dirvec(data.pop("dirvec"), what=f"{path.name}: dirvec")
+    return Motion(dirvec, fps, extra=data)
+
+
+# ----------------------------------------------------------------------------
+# Robot trajectories
+# ----------------------------------------------------------------------------
+
+@dataclass
+class Trajectory:
+    """NAO arm trajectory: ``angles`` (T, 8) radians at ``times`` (T,) seconds."""
+
+    angles: np.ndarray
+    times: np.ndarray
+    fps: float = FPS
+    joints: tuple[str, ...] = NAO_ARM_JOINTS
+
+    def __post_init__(self):
+        self.angles = np.asarray(self.angles, dtype=np.float64)
+        self.times = np.asarray(self.times, dtype=np.float64)
+        self.joints = tuple(self.joints)
+        if self.angles.ndim != 2 or self.angles.shape[1] != len(self.joints):
+            raise UserError(f"angles must be (T, {len(self.joints)}), got {self.angles.shape}")
+        if self.times.shape != (len(self.angles),):
+            raise UserError("times and angles disagree in length")
+        if not (np.all(np.isfinite(self.angles)) and np.all(np.isfinite(self.times))):
+            raise UserError("trajectory contains NaN or infinite values")
+        if len(self.times) > 1 and np.any(np.diff(self.times) <= 0):
+            raise UserError("trajectory times must increase strictly")
+
+    def to_json(self) -> dict:
+        return {"joints": list(self.joints), "fps": self.fps,
+                "times": [round(float(t), 6) for t in self.times],
+                "angles": [[round(float(a), 6) for a in row] for row in self.angles]}
+
+
+def save_trajectory(path, traj: Trajectory) -> Path:
+    path = Path(path)
+    with atomic_write(path, "w") as f:
+        json.dump(traj.to_json(), f)
+    return path
+
+
+def load_trajectory(path) -> Trajectory:
+    path = Path(path)
+    try:
+        d = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UserError(f"no such trajectory file: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: not JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise UserError(f"{path}: expected a JSON object")
+    missing = {"joints", "fps", "times", "angles"} - set(d)
+    if missing:
+        raise UserError(f"{path}: missing keys {sorted(missing)}")
+    try:
+        return Trajectory(angles=d["angles"], times=d["times"], fps=float(d["fps"]), joints=d["joints"])
+    except (TypeError, ValueError) as e:
+        if isinstance(e, UserError):
+            raise UserError(f"{path}: {e}") from None
+        raise UserError(f"{path}: malformed trajectory ({e})") from None
