@@ -1,0 +1,18 @@
+import numpy as np
+import pytest
+
+from cospeech import skeleton
+
+
+def smooth_dirvec(T=120, seed=0, scale=0.3):
+    """A smooth random unit-dirvec motion near the TED mean pose, (T, 126) float32."""
+    rng = np.random.default_rng(seed)
+    from scipy.ndimage import gaussian_filter1d
+    noise = gaussian_filter1d(rng.normal(0, 1, (T + 40, 126)), 4.0, axis=0)[20:20 + T]
+    noise = noise / noise.std() * scale
+    return skeleton.normalize_vectors(skeleton.MEAN_DIR_VEC[None] + noise).astype(np.float32)
+
+
+@pytest.fixture
+def motion():
+    return smooth_dirvec()

@@ -1,0 +1,59 @@
+import json
+
+import pytest
+
+from cospeech.config import build_config, config_from_dict, parse_override, preset, PRESETS
+from cospeech.errors import UserError
+
+
+def test_presets():
+    assert preset("paper").denoiser.width == 512 and preset("paper").denoiser.depth == 8
+    assert preset("paper").denoiser.heads == 8
+    assert preset("tiny").denoiser.width < 512
+    assert preset("tiny").diffusion.steps == 500 and preset("tiny").diffusion.g_a == 1.15
+    with pytest.raises(UserError, match="unknown preset"):
+        preset("huge")
+
+
+def test_frozen():
+    cfg = preset("tiny")
+    with pytest.raises(Exception):
+        cfg.denoiser.width = 3
+
+
+def test_overrides():
+    cfg = build_config(overrides=["denoiser.width=256", "train.betas=0.9,0.99", "style.variational=true",
+                                  "diffusion.g_s=4.5"])
+    assert cfg.denoiser.width == 256 and cfg.train.betas == (0.9, 0.99)
+    assert cfg.style.variational is True and cfg.diffusion.g_s == 4.5
+    assert parse_override("a.b=c") == {"a": {"b": "c"}}
+
+
+@pytest.mark.parametrize("bad,msg", [
+    ("denoiser.widht=3", "unknown config key"),
+    ("nosuch.x=1", "unknown config key"),
+    ("denoiser.width=abc", "integer"),
+    ("denoiser.width=2.5", "integer"),
+    ("denoiser=3", "mapping"),
+    ("width", "section.key=value"),
+    ("style.variational=maybe", "true/false"),
+    ("train.betas=1", "2 values"),
+])
+def test_override_errors(bad, msg):
+    with pytest.raises(UserError, match=msg):
+        build_config(overrides=[bad])
+
+
+def test_file_and_round_trip(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("preset: paper\ntrain: {epochs: 3}\n")
+    cfg = build_config(file=f, overrides=["train.epochs=4"])
+    assert cfg.preset == "paper" and cfg.train.epochs == 4 and cfg.denoiser.width == 512
+    again = config_from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"denoiser": {"depth": 2, "colour": "red"}}))
+    with pytest.raises(UserError, match="colour"):
+        build_config(file=bad)
+    with pytest.raises(UserError, match="no such config"):
+        build_config(file=tmp_path / "missing.yaml")
