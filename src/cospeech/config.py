@@ -61,6 +61,7 @@ class StyleEncoderConfig:
     heads: int = 4
     embed_dim: int = 256
     variational: bool = False
+    dropout: float = 0.1
 
 
 @dataclass(frozen=True, kw_only=True)
