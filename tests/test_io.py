@@ -75,3 +75,11 @@ def test_bad_trajectories(tmp_path, content, msg):
     p.write_text(content)
     with pytest.raises(UserError, match=msg):
         io.load_trajectory(p)
+
+
+def test_outputs_get_normal_permissions(tmp_path):
+    import os
+    p = io.save_motion(tmp_path / "m.npz", smooth_dirvec(5))
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (p.stat().st_mode & 0o777) == (0o666 & ~mask)

@@ -37,6 +37,12 @@ NAO_ARM_JOINTS: tuple[str, ...] = (
 )
 
 
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "wb"):
     """Open a temp file next to ``path``; rename it onto ``path`` on success."""
@@ -49,6 +55,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb"):
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, _umask_mode())  # mkstemp makes 0600; outputs get normal permissions
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -73,6 +80,7 @@ def atomic_path(path: str | os.PathLike):
         os.close(fd)
         try:
             yield Path(tmp)
+            os.chmod(tmp, _umask_mode())
             os.replace(tmp, path)
         except BaseException:
             with contextlib.suppress(FileNotFoundError):

@@ -158,7 +158,8 @@ def synthesize_clip(spec: ClipSpec) -> dict:
     T = int(len(audio) / SAMPLE_RATE * FPS)
     audio = audio[:int(round(T / FPS * SAMPLE_RATE))]
     energy = frame_energy(audio, SAMPLE_RATE, FPS, n_frames=T)
-    style = clip_variation(spec.style, rng)
+    # everyday recordings (offices, streets) vary more from take to take
+    style = clip_variation(spec.style, rng, strength=1.6 if spec.domain == "quest" else 1.0)
     perf = perform(style, energy, shape_library(spec.seed), rng)
     dirvec = degrade(perf.dirvec(), spec.domain, rng)
     return {"speaker": spec.style.speaker, "domain": spec.domain, "split": spec.split,

@@ -38,12 +38,12 @@ def degrade(dirvec: np.ndarray, domain: str, rng: np.random.Generator) -> np.nda
     x = np.asarray(dirvec, dtype=np.float64).copy()
     T = len(x)
     if domain == "mocap":
-        x += rng.normal(0, 1, x.shape) * _per_bone_sigma(0.005, 0.008)
+        x += rng.normal(0, 1, x.shape) * _per_bone_sigma(0.006, 0.0105)
     elif domain == "quest":
         # tracking latency: one-pole smoothing (~70 ms), then tracking noise
         a = 0.35
         x = lfilter([1 - a], [1, -a], x, axis=0, zi=x[:1] * a)[0]
-        x += rng.normal(0, 1, x.shape) * _per_bone_sigma(0.007, 0.017, 0.004)
+        x += rng.normal(0, 1, x.shape) * _per_bone_sigma(0.009, 0.021, 0.005)
         frozen = rng.random(T) < 0.01  # dropped tracking frames hold the last value
         for t in np.nonzero(frozen)[0]:
             if t > 0:

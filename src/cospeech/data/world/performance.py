@@ -137,7 +137,7 @@ def perform(style: SpeakerStyle, energy: np.ndarray, shapes: np.ndarray,
     for pk in peaks:
         if not speaking[pk]:
             continue
-        p_stroke = style.stroke_rate * min(1.0, 0.35 + env[pk])
+        p_stroke = style.stroke_rate * min(1.0, 1.3 * env[pk])
         free = [a for a in arms if busy[a] < pk - prep]
         if not free or rng.random() > p_stroke:
             continue
@@ -151,7 +151,8 @@ def perform(style: SpeakerStyle, energy: np.ndarray, shapes: np.ndarray,
         shape = shapes[rng.choice(style.repertoire, p=style.repertoire_p)]
         offset = shape + rng.normal(0, 0.07, 12)
         offset[1:3] *= style.width
-        offset[:7] *= style.amplitude
+        # louder (prosodically prominent) syllables get bigger gestures
+        offset[:7] *= style.amplitude * (0.5 + 0.6 * min(env[pk], 1.5))
         offset[7:] *= style.curl_gain
         apex = pk + rng.normal(0, 0.6)
         hold = rng.exponential(style.hold_time * FPS) if rng.random() < style.hold_prob else 0.0

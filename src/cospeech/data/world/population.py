@@ -147,8 +147,14 @@ def sample_style(rng: np.random.Generator, speaker: str, *, domain: str = "mocap
 
 
 def subdued(style: SpeakerStyle, rng: np.random.Generator) -> SpeakerStyle:
-    """Everyday, unscripted behaviour: fewer, smaller, slower gestures."""
+    """Everyday, unscripted behaviour: fewer, smaller, slower gestures.
+
+    Relaxed everyday posture also pulls the gesture-space centre part of the
+    way toward the population's typical one, so people differ less.
+    """
+    typical = np.array([28, 14, 25, 78, 0, 0, 0]) * np.pi / 180
     return replace(style,
+                   centre=typical + 0.6 * (style.centre - typical),
                    stroke_rate=style.stroke_rate * float(rng.uniform(0.6, 0.85)),
                    amplitude=style.amplitude * float(rng.uniform(0.6, 0.85)),
                    stroke_time=style.stroke_time * float(rng.uniform(1.0, 1.2)),
