@@ -73,7 +73,6 @@ WORLD_PRESETS = {
 class ClipSpec:
     """Everything needed to synthesise one clip (picklable for worker processes)."""
     seed: int
-    speaker_index: int
     clip_index: int
     style: SpeakerStyle
     split: str
@@ -111,11 +110,11 @@ def population(preset: WorldPreset, seed: int) -> list[tuple[SpeakerStyle, str, 
 
 def clip_specs(preset: WorldPreset, seed: int) -> list[ClipSpec]:
     specs = []
-    for si, (style, _role, plan) in enumerate(population(preset, seed)):
+    for style, _role, plan in population(preset, seed):
         ci = 0
         for split, n, seconds in plan:
             for _ in range(n):
-                specs.append(ClipSpec(seed=seed, speaker_index=si, clip_index=ci, style=style,
+                specs.append(ClipSpec(seed=seed, clip_index=ci, style=style,
                                       split=split, domain=style.domain, seconds=seconds))
                 ci += 1
     return specs
@@ -126,7 +125,7 @@ def speech(spec: ClipSpec, rng: np.random.Generator):
     from ... import tts
     from ..sentences import SentenceGenerator
 
-    gen = SentenceGenerator(_seed(spec.seed, spec.speaker_index, spec.clip_index))
+    gen = SentenceGenerator(_seed(spec.seed, spec.style.speaker, spec.clip_index))
     v = spec.style.voice
     pieces, words, texts = [], [], []
     n = 0
@@ -139,10 +138,13 @@ def speech(spec: ClipSpec, rng: np.random.Generator):
         assert sr == SAMPLE_RATE
         for w, a, b in wds:
             words.append((w, (n / SAMPLE_RATE) + a, (n / SAMPLE_RATE) + b))
-        pieces.append(audio.astype(np.float32))
+        # sentences differ in loudness (emphasis), and some pauses are long (thinking)
+        gain = float(np.clip(rng.lognormal(0.0, 0.3), 0.4, 1.8))
+        pieces.append(np.clip(audio * gain, -1, 1).astype(np.float32))
         texts.append(text)
         n += len(audio)
-        gap = int(rng.exponential(spec.style.pause_time) * SAMPLE_RATE) + int(0.08 * SAMPLE_RATE)
+        pause = rng.uniform(1.0, 2.5) if rng.random() < 0.25 else rng.exponential(spec.style.pause_time)
+        gap = int((pause + 0.08) * SAMPLE_RATE)
         pieces.append(np.zeros(gap, np.float32))
         n += gap
     audio = np.concatenate(pieces)
@@ -153,7 +155,7 @@ def synthesize_clip(spec: ClipSpec) -> dict:
     """One clip: speech audio, the person's performance, the domain's artefacts."""
     from ...audio import frame_energy
 
-    rng = np.random.default_rng([spec.seed, spec.speaker_index, spec.clip_index, 99])
+    rng = np.random.default_rng([spec.seed, _seed(spec.style.speaker), spec.clip_index, 99])
     audio, words, text = speech(spec, rng)
     T = int(len(audio) / SAMPLE_RATE * FPS)
     audio = audio[:int(round(T / FPS * SAMPLE_RATE))]
@@ -183,14 +185,22 @@ def style_summary(style: SpeakerStyle) -> dict:
     return d
 
 
-def make_world(out: str | Path, *, preset: str = "tiny", seed: int = 0, workers: int | None = None,
-               progress: bool = True) -> dict:
-    """Synthesise a world and write it as a corpus at ``out``; returns a summary."""
+def make_world(out: str | Path, *, preset: str | WorldPreset = "tiny", seed: int = 0,
+               workers: int | None = None, progress: bool = True) -> dict:
+    """Synthesise a world and write it as a corpus at ``out``; returns a summary.
+
+    ``preset`` is a name from :data:`WORLD_PRESETS` or a :class:`WorldPreset`.
+    The result is identical for any number of ``workers``.
+    """
     from ..corpus import CorpusWriter
 
-    if preset not in WORLD_PRESETS:
+    if isinstance(preset, WorldPreset):
+        p = preset
+    elif preset in WORLD_PRESETS:
+        p = WORLD_PRESETS[preset]
+    else:
         raise UserError(f"unknown world preset {preset!r} (choose from {', '.join(WORLD_PRESETS)})")
-    p = WORLD_PRESETS[preset]
+    preset = p.name
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise UserError(f"{out} exists and is not empty; choose a new directory")

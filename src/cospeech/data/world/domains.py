@@ -38,7 +38,7 @@ def degrade(dirvec: np.ndarray, domain: str, rng: np.random.Generator) -> np.nda
     x = np.asarray(dirvec, dtype=np.float64).copy()
     T = len(x)
     if domain == "mocap":
-        x += rng.normal(0, 1, x.shape) * _per_bone_sigma(0.006, 0.0105)
+        x += rng.normal(0, 1, x.shape) * _per_bone_sigma(0.0075, 0.013)
     elif domain == "quest":
         # tracking latency: one-pole smoothing (~70 ms), then tracking noise
         a = 0.35

@@ -1,0 +1,108 @@
+"""The synthetic world: determinism, splits, validity, and calibration."""
+
+import numpy as np
+import pytest
+
+from cospeech import skeleton
+from cospeech.cli import main
+from cospeech.data.corpus import Corpus
+from cospeech.data.world import WORLD_PRESETS, WorldPreset, make_world
+from cospeech.data.world.calibration import (energy_speed_correlation, identity_probe,
+                                             jerk_by_domain)
+from cospeech.data.world.kinematics import pose_dirvec
+
+MINI = WorldPreset(name="mini", encoder_video=2, encoder_clips=1, encoder_seconds=4.0,
+                   prior_speakers=1, prior_clips=1, prior_seconds=5.0,
+                   test_mocap=1, test_quest=1, test_clips=1, test_seconds=4.0)
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory):
+    path = tmp_path_factory.mktemp("world") / "tiny"
+    make_world(path, preset="tiny", seed=0, progress=False)
+    return Corpus(path)
+
+
+def test_deterministic_and_worker_independent(tmp_path):
+    make_world(tmp_path / "a", preset=MINI, seed=3, workers=1, progress=False)
+    make_world(tmp_path / "b", preset=MINI, seed=3, workers=2, progress=False)
+    make_world(tmp_path / "c", preset=MINI, seed=4, workers=1, progress=False)
+    a, b, c = Corpus(tmp_path / "a"), Corpus(tmp_path / "b"), Corpus(tmp_path / "c")
+    ca, cb, cc = list(a.clips()), list(b.clips()), list(c.clips())
+    assert len(ca) == len(cb) == 6
+    for x, y in zip(ca, cb):
+        assert (x.speaker, x.split, x.domain) == (y.speaker, y.split, y.domain)
+        assert np.array_equal(x.dirvec, y.dirvec) and np.array_equal(x.audio, y.audio)
+    assert not np.array_equal(ca[0].dirvec[:50], cc[0].dirvec[:50])
+
+
+def test_speaker_does_not_change_when_population_grows(tmp_path):
+    bigger = WorldPreset(**{**MINI.__dict__, "name": "mini2", "encoder_video": 3})
+    make_world(tmp_path / "a", preset=MINI, seed=1, progress=False, workers=1)
+    make_world(tmp_path / "b", preset=bigger, seed=1, progress=False, workers=1)
+    a = next(Corpus(tmp_path / "a").clips(speaker="syn-t01"))
+    b = next(Corpus(tmp_path / "b").clips(speaker="syn-t01"))
+    assert np.array_equal(a.dirvec, b.dirvec)
+
+
+def test_tiny_splits_mirror_the_paper(tiny_world):
+    p = WORLD_PRESETS["tiny"]
+    assert len(tiny_world.speakers(split="test", domain="mocap")) == 7
+    assert len(tiny_world.speakers(split="test", domain="quest")) == 10
+    prior = tiny_world.speakers(split="prior")
+    assert len(prior) == p.prior_speakers and tiny_world.speakers(split="prior", domain="mocap") == prior
+    enc = tiny_world.speakers(split="encoder")
+    # encoder split mixes video identities with (short clips of) the prior speakers
+    assert set(prior) <= set(enc) and len(tiny_world.speakers(split="encoder", domain="video")) == p.encoder_video
+    assert not set(tiny_world.speakers(split="test")) & set(enc)
+    # test speakers have enough motion for enrollment plus disjoint evaluation windows
+    for spk in tiny_world.speakers(split="test"):
+        frames = sum(c.n_frames for c in tiny_world.clips(speaker=spk))
+        assert frames >= 3 * 144
+    assert tiny_world.meta["world"]["speakers"]["syn-t01"]["voice"]["name"]
+
+
+def test_motion_is_valid_and_in_ted_frame(tiny_world):
+    for k, clip in enumerate(tiny_world.clips()):
+        if k % 10:
+            continue
+        dv = np.asarray(clip.dirvec)
+        assert np.isfinite(dv).all()
+        assert np.allclose(np.linalg.norm(dv.reshape(len(dv), 42, 3), axis=-1), 1, atol=1e-4)
+        skeleton.check_ted_frame(dv)
+        assert abs(len(clip.audio) / 16000 - len(dv) / 15) < 0.1
+        assert clip.words and clip.meta["text"]
+
+
+def test_elbows_bend_the_anatomical_way():
+    T = 50
+    arm = np.zeros((T, 7))
+    arm[:, 3] = np.linspace(0.05, 2.4, T)  # elbow flexion sweep with the arm hanging
+    z5 = np.zeros((T, 5))
+    dv = pose_dirvec(left_arm=arm, right_arm=arm, left_curl=z5, right_curl=z5,
+                     left_spread=np.ones(T), right_spread=np.ones(T), head=np.zeros((T, 3)),
+                     torso=np.zeros((T, 3))).reshape(T, 42, 3)
+    fore_l, fore_r = dv[:, skeleton.BONE["left_elbow", "left_wrist"]], dv[:, skeleton.BONE["right_elbow", "right_wrist"]]
+    assert (fore_l[1:, 2] < 0).all() and (fore_r[1:, 2] < 0).all()  # forearms swing forward (-z)
+    assert np.allclose(fore_l[:, 0], -fore_r[:, 0])  # mirror-symmetric
+
+
+def test_calibration(tiny_world):
+    j = jerk_by_domain(tiny_world)
+    assert j["video"] > 3 * j["quest"] and j["quest"] > j["mocap"]
+    probe = identity_probe(tiny_world, split="test", domain="mocap")
+    assert probe["chance"] == pytest.approx(1 / 7)
+    assert 2.5 * probe["chance"] < probe["accuracy"] < 0.95  # identifiable, not trivially
+    quest = identity_probe(tiny_world, split="test", domain="quest")
+    assert 2.5 * quest["chance"] < quest["accuracy"] < probe["accuracy"] + 0.05
+    assert energy_speed_correlation(tiny_world) > 0.1
+
+
+def test_world_cli_errors(tmp_path, capsys):
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("x")
+    assert main(["world", "make", "--out", str(tmp_path / "full")]) == 2
+    assert main(["world", "make", "--out", str(tmp_path / "n"), "--preset", "huge"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all("error" in e for e in err)
+    assert not (tmp_path / "n").exists()
