@@ -1,0 +1,5 @@
+"""``python -m cospeech`` is the ``cospeech`` command."""
+
+from .cli import entrypoint
+
+entrypoint()
