@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from cospeech.config import build_config, config_from_dict, parse_override, preset, PRESETS
+from cospeech.config import build_config, config_from_dict, parse_override, preset
 from cospeech.errors import UserError
 
 
