@@ -22,3 +22,52 @@ def test_speed_and_errors():
     assert mean_speed(x) == pytest.approx(5.0)
     with pytest.raises(UserError):
         jerk(np.zeros((3, 4)))
+
+
+def test_frechet_distance_analytic():
+    from cospeech.eval.metrics import frechet_distance, frechet_distance_of
+    # 1-D: (m1-m2)^2 + (s1-s2)^2
+    assert frechet_distance([0.0], [[4.0]], [3.0], [[1.0]]) == pytest.approx(9 + 1)
+    # diagonal covariances
+    d = frechet_distance(np.zeros(3), np.diag([1.0, 4, 9]), np.ones(3), np.diag([4.0, 4, 1]))
+    assert d == pytest.approx(3 + (1 - 2) ** 2 + 0 + (3 - 1) ** 2)
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(4000, 5))
+    assert frechet_distance_of(a, rng.normal(size=(4000, 5))) < 0.02
+    assert frechet_distance_of(a, rng.normal(size=(4000, 5)) + 1) == pytest.approx(5, rel=0.05)
+    # rank-deficient covariances (fewer samples than dims) stay finite and >= 0
+    few = rng.normal(size=(3, 16))
+    assert np.isfinite(frechet_distance_of(few, few + 0.1)) and frechet_distance_of(few, few) >= 0
+
+
+def test_l1_diversity():
+    from cospeech.eval.metrics import l1_diversity
+    w = np.zeros((4, 2, 3))
+    assert l1_diversity(w) == 0
+    w[0] += 1.0
+    w[1] -= 1.0
+    assert l1_diversity(w) == pytest.approx((2 * 6 / 2) / 4)
+
+
+def test_beat_consistency_rewards_aligned_beats():
+    from conftest import smooth_dirvec
+    from cospeech import skeleton
+    from cospeech.eval.metrics import beat_consistency, motion_beats
+    fps, sr, T = 15, 16000, 150
+    # motion that moves and pauses: pauses at frames 20, 50, 80, 110
+    base = smooth_dirvec(T, seed=1, scale=0.0)
+    phase = np.zeros(T)
+    stops = [20, 50, 80, 110]
+    for k in range(T):
+        phase[k] = np.sin(np.pi * k / 30.0) ** 2
+    x = skeleton.MEAN_DIR_VEC[None] + 0.4 * np.cumsum(phase)[:, None] / 20 * np.sin(np.arange(126))[None]
+    x = skeleton.normalize_vectors(x)
+    beats = motion_beats(x, fps)
+    assert len(beats) >= 3
+    clicks = np.zeros(T * sr // fps, np.float32)
+    for b in beats:
+        i = int(b * sr)
+        clicks[i:i + 160] = np.hanning(160)
+    aligned = beat_consistency(x, clicks, sr, fps)
+    shifted = np.roll(clicks, int(0.25 * sr))
+    assert aligned > 0.8 and beat_consistency(x, shifted, sr, fps) < aligned - 0.3

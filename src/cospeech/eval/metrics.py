@@ -27,3 +27,109 @@ def mean_speed(x: np.ndarray) -> float:
     if x.ndim != 2 or len(x) < 2:
         raise UserError(f"speed needs a (T>=2, D) sequence, got shape {x.shape}")
     return float(np.linalg.norm(np.diff(x, axis=0), axis=1).mean())
+
+
+def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma2: np.ndarray,
+                     eps: float = 1e-6) -> float:
+    """Fréchet distance between Gaussians N(mu1, sigma1) and N(mu2, sigma2).
+
+    ``d² = |mu1 − mu2|² + tr(S1 + S2 − 2 (S1 S2)^½)``.  Numerically robust:
+    when the product is near-singular (few samples, rank-deficient latents)
+    ``eps·I`` is added to both covariances; tiny imaginary parts from
+    ``sqrtm`` round-off are dropped (large ones are an error).
+    """
+    from scipy import linalg
+
+    mu1, mu2 = np.atleast_1d(np.asarray(mu1, np.float64)), np.atleast_1d(np.asarray(mu2, np.float64))
+    s1, s2 = np.atleast_2d(np.asarray(sigma1, np.float64)), np.atleast_2d(np.asarray(sigma2, np.float64))
+    if mu1.shape != mu2.shape or s1.shape != s2.shape or s1.shape != (len(mu1), len(mu1)):
+        raise UserError(f"Fréchet distance: shapes disagree ({mu1.shape}, {s1.shape}, {mu2.shape}, {s2.shape})")
+    diff = mu1 - mu2
+    covmean = linalg.sqrtm(s1 @ s2)
+    if not np.isfinite(covmean).all() or np.abs(covmean.imag).max(initial=0) > 1e-3:
+        offset = np.eye(len(s1)) * eps
+        covmean = linalg.sqrtm((s1 + offset) @ (s2 + offset))
+    if np.iscomplexobj(covmean):
+        if np.abs(covmean.imag).max() > 1e-3 * max(1.0, np.abs(covmean.real).max()):
+            raise ValueError(f"Fréchet distance: sqrtm has a large imaginary part {np.abs(covmean.imag).max():.3g}")
+        covmean = covmean.real
+    return float(max(diff @ diff + np.trace(s1) + np.trace(s2) - 2 * np.trace(covmean), 0.0))
+
+
+def frechet_distance_of(real: np.ndarray, generated: np.ndarray) -> float:
+    """Fréchet distance between the Gaussians fitted to two sample sets (N, D)."""
+    real, generated = np.asarray(real, np.float64), np.asarray(generated, np.float64)
+    if real.ndim != 2 or generated.ndim != 2 or len(real) < 2 or len(generated) < 2:
+        raise UserError("Fréchet distance needs two (N>=2, D) sample sets")
+    return frechet_distance(real.mean(0), np.cov(real, rowvar=False),
+                            generated.mean(0), np.cov(generated, rowvar=False))
+
+
+def l1_diversity(windows: np.ndarray) -> float:
+    """Mean L1 distance of each window (N, T, D) from the mean window (DiffGesture's L1-div)."""
+    w = np.asarray(windows, dtype=np.float64)
+    if w.ndim != 3 or len(w) < 2:
+        raise UserError(f"diversity needs (N>=2, T, D) windows, got {w.shape}")
+    flat = w.reshape(len(w), -1)
+    return float(np.abs(flat - flat.mean(0)).sum(1).mean() / w.shape[1])
+
+
+def motion_beats(dirvec: np.ndarray, fps: float = 15.0) -> np.ndarray:
+    """Kinematic beats (seconds): local minima of the normalised joint-angle speed.
+
+    Follows DiffGesture/HA2G's beat consistency: for each bone pair in
+    ``skeleton.BEAT_CONSISTENCY['angle_pairs']`` the angle between the two
+    bones is tracked; its frame-to-frame change is divided by the dataset's
+    typical change (``change_angle``) and averaged over pairs; local minima
+    below ``thres`` relative level (i.e. moments where the motion pauses
+    after moving) are beats.
+    """
+    from scipy.signal import argrelextrema
+
+    from ..skeleton import BEAT_CONSISTENCY, N_BONES
+    x = np.asarray(dirvec, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3 * N_BONES:
+        raise UserError(f"motion_beats needs (T, 126) dirvecs, got {x.shape}")
+    v = x.reshape(len(x), N_BONES, 3)
+    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    # angle pairs index a 44-vector list in the original (42 bones + 2 palm normals)
+    palms = BEAT_CONSISTENCY["palm_vectors"]
+    extra = []
+    for key in ("index_42_left_palm", "index_43_right_palm"):
+        a, b = palms[key]
+        n = np.cross(v[:, a], v[:, b])
+        extra.append(n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-9))
+    allv = np.concatenate([v, np.stack(extra, 1)], 1)
+    pairs = np.asarray(BEAT_CONSISTENCY["angle_pairs"])
+    change = np.asarray(BEAT_CONSISTENCY["change_angle"])
+    cos = np.clip(np.sum(allv[:, pairs[:, 0]] * allv[:, pairs[:, 1]], -1), -1, 1)
+    ang = np.arccos(cos)  # (T, P)
+    speed = (np.abs(np.diff(ang, axis=0)) / change[None]).mean(1)  # (T-1,)
+    if len(speed) < 3:
+        return np.zeros(0)
+    minima = argrelextrema(speed, np.less, order=1)[0]
+    # keep pauses that follow real movement
+    thres = BEAT_CONSISTENCY["thres"]
+    minima = minima[speed[np.maximum(minima - 1, 0)] - speed[minima] > thres]
+    return (minima + 1) / fps
+
+
+def beat_consistency(dirvec: np.ndarray, audio: np.ndarray, sr: int = 16000, fps: float = 15.0,
+                     sigma: float | None = None) -> float:
+    """Beat consistency score in [0, 1] (higher: motion beats sit on audio onsets).
+
+    ``BC = mean over motion beats b of exp(−min_a (b − a)² / (2σ²))`` with
+    audio onsets a from :func:`cospeech.audio.onset_times` (spectral flux,
+    instead of librosa's detector, which needs numba) and σ = 0.1 s as in
+    DiffGesture.  Returns 0 when there are no motion beats or no onsets.
+    """
+    from ..audio import onset_times
+    from ..skeleton import BEAT_CONSISTENCY
+
+    sigma = BEAT_CONSISTENCY["sigma"] if sigma is None else sigma
+    mb = motion_beats(dirvec, fps)
+    ab = onset_times(np.asarray(audio, dtype=np.float32), sr)
+    if len(mb) == 0 or len(ab) == 0:
+        return 0.0
+    d = np.abs(mb[:, None] - ab[None]).min(1)
+    return float(np.exp(-d ** 2 / (2 * sigma ** 2)).mean())

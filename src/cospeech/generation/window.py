@@ -1,0 +1,247 @@
+"""One window: guidance set-up, conditions and the sampler call (paper §III-C, §IV-C).
+
+:class:`WindowGenerator` holds everything fixed for one generation call (the
+model, its guidance branches, the style modulation computed once, sampler and
+schedule) and :meth:`WindowGenerator.window` samples one 34-frame window from
+its 36,267 audio samples and its 4-frame seed.  Window geometry:
+:data:`HOP` = 30 frames between window starts.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from .. import FPS, SAMPLE_RATE
+from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, linear_schedule, sample
+from ..diffusion.schedule import EpsModel
+from ..errors import UserError
+from ..models import Denoiser, PersonalizedDenoiser
+from ..skeleton import DIM, normalize, normalize_vectors
+from ..timebase import SEED_FRAMES, WINDOW
+
+__all__ = ["HOP", "WindowInfo", "WindowGenerator", "n_frames_for", "n_windows_for"]
+
+#: Frames a window advances over the previous one (34 − 4 = 30); the overlap is the seed.
+HOP = WINDOW - SEED_FRAMES
+
+
+def n_frames_for(n_samples: int) -> int:
+    """Motion frames (15 Hz) for ``n_samples`` of 16 kHz audio: ``floor(n · 15 / 16000)``."""
+    return int(n_samples) * FPS // SAMPLE_RATE
+
+
+def n_windows_for(n_frames: int) -> int:
+    """Windows needed to cover ``n_frames`` (at least one): 34 frames, then 30 per window."""
+    return 1 if n_frames <= WINDOW else 1 + math.ceil((n_frames - WINDOW) / HOP)
+
+
+@dataclass(frozen=True)
+class WindowInfo:
+    """What one window did (passed to ``callback``).
+
+    ``seed``: the (4, 126) model-space seed it was conditioned on;
+    ``window``: its raw (34, 126) model-space sampler output, before
+    blending; ``seconds``: wall time (audio encoding + sampling);
+    ``forwards``: batched denoiser calls (= the sampler's steps).
+    """
+
+    index: int
+    start_frame: int
+    seed: np.ndarray
+    window: np.ndarray
+    seconds: float
+    forwards: int
+
+
+def _to_style(style: Any, dim: int) -> torch.Tensor:
+    if isinstance(style, torch.Tensor):
+        s = style.detach().to("cpu", torch.float32)
+    else:
+        try:
+            s = torch.from_numpy(np.asarray(style, dtype=np.float32).copy())
+        except (TypeError, ValueError) as e:
+            raise UserError(f"style must be a ({dim},) vector, got {type(style).__name__} ({e})") from None
+    s = s.reshape(-1) if s.ndim == 2 and s.shape[0] == 1 else s
+    if s.shape != (dim,):
+        raise UserError(f"style must be a ({dim},) embedding, got shape {tuple(s.shape)}")
+    if not bool(torch.isfinite(s).all()):
+        raise UserError("style embedding contains NaN or inf")
+    return s
+
+
+def _as_audio(chunk: Any) -> np.ndarray:
+    if isinstance(chunk, torch.Tensor):
+        chunk = chunk.detach().cpu().numpy()
+    a = np.asarray(chunk, dtype=np.float32)
+    if a.ndim != 1:
+        raise UserError(f"audio must be mono (N,) samples at {SAMPLE_RATE} Hz, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise UserError("audio contains NaN or inf")
+    return a
+
+
+class WindowGenerator:
+    """Everything fixed for one call, and the per-window function :meth:`window`.
+
+    Args:
+        model: a prior :class:`Denoiser` or a :class:`PersonalizedDenoiser`;
+            moved to ``device`` and put in eval mode (in place).
+        style: (256,) style embedding s (array, tensor, or anything
+            ``np.asarray`` accepts), or None for the prior behaviour.
+            A prior ``Denoiser`` with a style is a :class:`UserError`.
+        sampler: ``"ddpm"`` (all ``schedule.steps`` steps, the paper's
+            500-step reference), ``"ddim"`` or ``"dpm_solver_pp"`` (need ``steps``).
+        steps: denoising steps (= batched model forwards) per window.
+        g_a, g_s: audio and style guidance scales (paper: 1.15, 6).
+        seed: non-negative int; window k's noise comes from a generator
+            seeded with ``SeedSequence([seed, k])``.
+        device: where the model runs.
+        schedule: the training noise schedule (default: 500-step linear
+            1e-4..0.02, the paper's).
+        sampler_options: extra keyword arguments for the sampler (``eta``,
+            ``spacing``, ``order``, ``clip_x0``, ``variance``).
+    """
+
+    def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
+                 steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0,
+                 device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
+                 sampler_options: Mapping[str, Any] | None = None) -> None:
+        if isinstance(model, PersonalizedDenoiser):
+            self.prior = model.prior
+        elif isinstance(model, Denoiser):
+            if style is not None:
+                raise UserError("a style embedding needs a PersonalizedDenoiser (prior + style adapter); "
+                                "this model is the prior Denoiser alone: pass style=None")
+            self.prior = model
+        else:
+            raise UserError(f"model must be a Denoiser or PersonalizedDenoiser, got {type(model).__name__}")
+        if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
+            raise UserError(f"seed must be a non-negative integer, got {seed!r}")
+        if not (math.isfinite(g_a) and math.isfinite(g_s)):
+            raise UserError(f"guidance scales must be finite, got g_a={g_a}, g_s={g_s}")
+        self.schedule = schedule if schedule is not None else linear_schedule()
+        if sampler not in SAMPLERS:
+            raise UserError(f"unknown sampler {sampler!r} (choose from {', '.join(SAMPLERS)})")
+        n_train = self.schedule.steps
+        if sampler == "ddpm":
+            if steps not in (None, n_train):
+                raise UserError(f"ddpm runs all {n_train} steps; got steps={steps} (use ddim for fewer)")
+            steps = None
+        elif steps is None or not 1 <= int(steps) <= n_train:
+            raise UserError(f"sampler {sampler!r} needs steps= between 1 and {n_train}, got {steps}")
+        self.options = dict(sampler_options or {})
+        if {"generator", "steps", "callback"} & set(self.options):
+            raise UserError("sampler_options may not set generator, steps or callback")
+        self.takes_generator = "generator" in inspect.signature(SAMPLERS[sampler]).parameters
+        self.model, self.sampler, self.seed = model, sampler, int(seed)
+        self.steps = None if steps is None else int(steps)
+        self.forwards_per_window = n_train if steps is None else int(steps)
+        self.g_a, self.g_s = float(g_a), float(g_s)
+        self.device = torch.device(device)
+        model.to(self.device).eval()
+        self.dtype = next(self.prior.parameters()).dtype
+
+        personalised = isinstance(model, PersonalizedDenoiser)
+        self.styled = style is not None
+        #: guidance branches per forward: 3 = [ε0; ε1; ε2] (composite), 2 = [ε0; ε1] (audio only).
+        self.branches = 3 if self.styled else 2
+        self.style = None
+        with torch.inference_mode():
+            if self.styled:
+                self.style = _to_style(style, model.adapter.style_dim).to(self.device, self.dtype)
+                drop = torch.tensor([True, True, False], device=self.device)
+                self.style_mod = model.adapter(self.style[None].expand(3, -1), drop)
+            elif personalised:
+                self.style_mod = model.style_modulation(None, 2)
+            else:
+                self.style_mod = None
+            self.drop_context = torch.zeros(self.branches, dtype=torch.bool, device=self.device)
+            self.drop_context[0] = True
+
+    # ------------------------------------------------------------------ conditions
+    def initial_seed(self, prefix: Any = None) -> torch.Tensor:
+        """Window 0's seed, ``(1, 4, 126)`` model space: zeros (mean pose) or ``prefix`` (4, 126) dirvecs."""
+        if prefix is None:
+            return torch.zeros(1, SEED_FRAMES, DIM, dtype=self.dtype, device=self.device)
+        p = np.asarray(prefix, dtype=np.float32)
+        if p.shape != (SEED_FRAMES, DIM) or not np.isfinite(p).all():
+            raise UserError(f"prefix must be finite ({SEED_FRAMES}, {DIM}) dirvecs, got shape {p.shape}")
+        x = normalize(normalize_vectors(p))
+        return torch.from_numpy(x)[None].to(self.device, self.dtype)
+
+    def branch_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> BranchFn:
+        """``branch_fn(x (K, 34, 126), t (K,)) -> [ε0; ε1(; ε2)]`` for one window, K = :attr:`branches`.
+
+        ``audio_feat: (1, 34, audio_dim)`` from ``encode_audio``; ``seed: (1, 4, 126)``
+        model space.  Row 0 gets the learned null context; with a style, rows
+        0-1 the null style's modulation and row 2 the style's (precomputed once).
+        """
+        k = self.branches
+        af, sd = audio_feat.expand(k, -1, -1), seed.expand(k, -1, -1)
+
+        def fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.prior(x, t, audio_feat=af, seed=sd, drop_context=self.drop_context, style_mod=self.style_mod)
+
+        return fn
+
+    def model_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> EpsModel:
+        """The guided ``model_fn(x_t (1, 34, 126), t (1,)) -> ε̂ (1, 34, 126)`` for one window; one forward of K.
+
+        Evaluated in the paper's difference form, ε̂ = ε0 + g_a(ε1 − ε0) [+
+        g_s(ε2 − ε1)]: the same combination as
+        :func:`~cospeech.diffusion.composite_guidance` /
+        :func:`~cospeech.diffusion.audio_guidance` up to float rounding, but
+        when ε2 equals ε1 (a zero-initialised adapter) the style term is
+        exactly zero and the result is bit for bit the prior's.
+        """
+        fn, k, g_a, g_s = self.branch_fn(audio_feat, seed), self.branches, self.g_a, self.g_s
+
+        def guided(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            b = x_t.shape[0]
+            eps = fn(torch.cat([x_t] * k), torch.cat([torch.as_tensor(t, device=x_t.device).expand(b)] * k))
+            e = eps.reshape((k, b) + tuple(x_t.shape[1:]))
+            out = e[0] + g_a * (e[1] - e[0])
+            return out + g_s * (e[2] - e[1]) if k == 3 else out
+
+        return guided
+
+    def noise_generator(self, index: int) -> torch.Generator:
+        """CPU generator of window ``index``: seeded with ``SeedSequence([seed, index])``."""
+        state = np.random.SeedSequence([self.seed, int(index)]).generate_state(1, np.uint64)[0]
+        return torch.Generator(device="cpu").manual_seed(int(state))
+
+    # ------------------------------------------------------------------ one window
+    def window(self, index: int, audio: np.ndarray, seed: torch.Tensor) -> tuple[torch.Tensor, WindowInfo]:
+        """Sample window ``index`` from its audio ``(36267,) @ 16 kHz`` and ``seed (1, 4, 126)``.
+
+        Returns the model-space window ``(1, 34, 126)`` (on :attr:`device`)
+        and its :class:`WindowInfo`.
+        """
+        t0 = time.perf_counter()
+        forwards = 0
+        with torch.inference_mode():
+            wav = torch.from_numpy(np.ascontiguousarray(audio, dtype=np.float32))[None].to(self.device, self.dtype)
+            guided = self.model_fn(self.prior.encode_audio(wav), seed)
+
+            def counted(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+                nonlocal forwards
+                forwards += 1
+                return guided(x, t)
+
+            gen = self.noise_generator(index)
+            x_T = torch.randn((1, WINDOW, DIM), generator=gen, dtype=self.dtype).to(self.device)
+            kw = dict(self.options, generator=gen) if self.takes_generator else dict(self.options)
+            x0 = sample(self.sampler, counted, self.schedule, x_T, steps=self.steps, **kw)
+            out = x0.cpu().numpy()[0].astype(np.float32)
+            seed_np = seed.cpu().numpy()[0].astype(np.float32)
+        info = WindowInfo(index=index, start_frame=index * HOP, seed=seed_np, window=out,
+                          seconds=time.perf_counter() - t0, forwards=forwards)
+        return x0, info
