@@ -57,3 +57,17 @@ def test_file_and_round_trip(tmp_path):
         build_config(file=bad)
     with pytest.raises(UserError, match="no such config"):
         build_config(file=tmp_path / "missing.yaml")
+
+
+def test_cli_config_accepts_a_preset_name(tmp_path):
+    import argparse
+    from cospeech.cli.common import add_config_args, config_from_args
+    p = argparse.ArgumentParser()
+    add_config_args(p)
+    assert config_from_args(p.parse_args(["--config", "paper"])).denoiser.width == 512
+    f = tmp_path / "c.json"
+    f.write_text('{"preset": "paper", "denoiser": {"depth": 2}}')
+    cfg = config_from_args(p.parse_args(["--config", str(f), "--set", "denoiser.width=64"]))
+    assert (cfg.denoiser.depth, cfg.denoiser.width) == (2, 64)
+    with pytest.raises(UserError, match="disagree"):
+        config_from_args(p.parse_args(["--config", "paper", "--preset", "tiny"]))

@@ -10,14 +10,21 @@ from ..errors import UserError
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default=None, help="config preset: tiny (CPU) or paper")
-    p.add_argument("--config", default=None, help="YAML/JSON config file")
+    p.add_argument("--config", default=None,
+                   help="a preset name (tiny | paper) or a YAML/JSON config file")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="dotted override, e.g. --set denoiser.width=256 (repeatable)")
 
 
 def config_from_args(args):
-    from ..config import build_config
-    return build_config(preset_name=args.preset, file=args.config, overrides=args.overrides)
+    """Preset, then ``--config`` (a preset name or a file), then ``--set`` overrides."""
+    from ..config import PRESETS, build_config
+    name, file = args.preset, args.config
+    if file in PRESETS and not Path(file).exists():
+        if name and name != file:
+            raise UserError(f"--preset {name} and --config {file} disagree")
+        name, file = file, None
+    return build_config(preset_name=name, file=file, overrides=args.overrides)
 
 
 def output_path(path: str, *suffixes: str) -> Path:
