@@ -1,0 +1,82 @@
+"""Recipe: the audio-conditioned diffusion prior ε_θ (paper §III-C, DiffGesture training).
+
+Data: every 34-frame window (stride 10) of the corpus split ``"prior"``
+(:class:`~cospeech.data.windows.WindowDataset`): motion ``x0: (B, 34, 126)``
+in model space (dirvec − mean), its first 4 frames as the seed/prefix
+``(B, 4, 126)`` -- DiffGesture conditions on the first 4 frames of the
+target window itself -- and the window's 16 kHz audio ``(B, 36267)``.
+
+Loss (noise prediction, :meth:`NoiseSchedule.noise_loss`): t ~ U{0..T−1},
+ε ~ N(0, I), x_t = q_sample(x0, t, ε), with probability
+``cfg.diffusion.null_context_prob`` (0.1) an example's *whole* context
+(seed, flag and audio) is replaced by the learned null context;
+loss = mean ‖ε − ε_θ(x_t, t, context)‖².  t, ε and the drop mask are drawn
+in that order from the loop's generator.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ...config import Config
+from ...data.windows import WindowDataset
+from ...diffusion import NoiseSchedule, linear_schedule
+from ...errors import UserError
+from ...models.denoiser import build_denoiser
+from ..loop import LossFn, Recipe
+from ..state import seed_everything
+
+NAME = "prior"
+SPLIT = "prior"
+
+
+def schedule_from_config(cfg: Config) -> NoiseSchedule:
+    """The linear schedule of ``cfg.diffusion`` (500 steps, β 1e-4 .. 0.02)."""
+    d = cfg.diffusion
+    return linear_schedule(d.steps, d.beta_start, d.beta_end)
+
+
+def prior_loss(schedule: NoiseSchedule, *, null_context_prob: float) -> LossFn:
+    """``loss_fn(denoiser, batch, generator)`` for batches of :class:`WindowDataset` items.
+
+    ``batch``: ``motion (B, 34, 126)``, ``seed (B, 4, 126)``, ``audio (B, 36267)``.
+    Scalars: ``loss`` (added by the loop) and ``null_frac`` (fraction of
+    examples that got the null context).
+    """
+    if not 0.0 <= null_context_prob <= 1.0:
+        raise UserError(f"diffusion.null_context_prob must be in [0, 1], got {null_context_prob}")
+
+    def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
+        x0, seed, audio = batch["motion"], batch["seed"], batch["audio"]
+        b = x0.shape[0]
+        t = schedule.sample_timesteps(b, generator, device=x0.device)
+        noise = torch.randn(x0.shape, generator=generator, device=generator.device, dtype=x0.dtype).to(x0.device)
+        drop = (torch.rand(b, generator=generator, device=generator.device) < null_context_prob).to(x0.device)
+
+        def eps_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
+            return model(x_t, tt, audio=audio, seed=seed, drop_context=drop)
+
+        loss = schedule.noise_loss(eps_fn, x0, t, noise)
+        return loss, {"null_frac": drop.float().mean()}
+
+    return loss_fn
+
+
+def prior_dataset(corpus, *, split: str = SPLIT) -> WindowDataset:
+    """Windows of ``split`` with audio; UserError when the split has none."""
+    ds = WindowDataset(corpus, split=split, with_audio=True)
+    if len(ds) == 0:
+        raise UserError(f"{ds.corpus.path}: no 34-frame windows in split {split!r} "
+                        f"(splits: {', '.join(sorted({e['split'] for e in ds.corpus.entries})) or 'none'})")
+    return ds
+
+
+def prior_recipe(cfg: Config, corpus, *, split: str = SPLIT) -> Recipe:
+    """A fresh prior (``build_denoiser(cfg)``, initialised from ``cfg.train.seed``) and its loss on ``split``."""
+    dataset = prior_dataset(corpus, split=split)
+    seed_everything(cfg.train.seed)  # the initial weights depend on the seed only
+    model = build_denoiser(cfg)
+    loss_fn = prior_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob)
+    return Recipe(name=NAME, kind="prior", model=model, loss_fn=loss_fn, dataset=dataset,
+                  extra={"split": split, "corpus": str(dataset.corpus.path), "windows": len(dataset)})
