@@ -76,7 +76,13 @@ def _build_prior(cfg: Config, extra: dict) -> nn.Module:
     return build_denoiser(cfg)
 
 
+def _build_personalized(cfg: Config, extra: dict) -> nn.Module:
+    from .personalize import build_personalized
+    return build_personalized(cfg)
+
+
 register_kind("prior", _build_prior)
+register_kind("personalized", _build_personalized)
 
 
 @dataclass(frozen=True, kw_only=True)
