@@ -1,4 +1,11 @@
-"""``cospeech data ...``: inspect (and, in later subcommands, prepare) corpora.
+"""``cospeech data ...``: inspect and prepare corpora.
+
+``cospeech data prepare SOURCE ...`` converts a real dataset into a corpus;
+one nested subcommand per adapter in
+:data:`cospeech.data.sources.PREPARE_SOURCES` (each module's
+``register(prepare_subparsers)`` adds its own).  ``cospeech data
+migrate-tedx SRC DST`` rewrites an original (pyarrow-serialised)
+TED-Expressive lmdb as a pickled one, once, in a side environment.
 
 ``cospeech data info CORPUS [--json] [--jerk-clips N]`` prints clip and
 speaker counts and durations per split and domain, and the mean jerk
@@ -31,6 +38,39 @@ def register(subparsers) -> None:
     info.add_argument("--jerk-clips", type=int, default=50, metavar="N",
                       help="clips per domain used for the mean jerk (default 50; 0 = skip)")
     info.set_defaults(func=cmd_info)
+
+    from ..data.sources import PREPARE_SOURCES, load_source
+
+    prep = sub.add_parser("prepare", help="convert a real dataset (BEAT, Trinity, TED-Expressive, ...) "
+                                          "into a corpus",
+                          description="Convert a dataset into a corpus: parallel, resumable (items "
+                                      "already in the corpus are skipped), failures reported and "
+                                      "skipped, committed atomically.  Exit code 1 if any item failed.")
+    psub = prep.add_subparsers(dest="source", metavar="SOURCE", parser_class=type(p))
+    psub.required = True
+    for name in PREPARE_SOURCES:
+        load_source(name).register(psub)
+    mig = sub.add_parser("migrate-tedx", help="rewrite a pyarrow-serialised TED-Expressive lmdb as pickles",
+                         description="One-time migration of the original TED-Expressive lmdb "
+                                     "(values written with pyarrow.serialize, which pyarrow >= 12 "
+                                     "cannot read) to a pickled lmdb that `data prepare tedx` reads. "
+                                     "Runs the migration script under a Python that has "
+                                     "pyarrow==11.0.0, numpy<2 and lmdb: --python, or a side venv "
+                                     "that --venv creates (needs PyPI access, Python <= 3.11).")
+    mig.add_argument("src", metavar="SRC", help="original lmdb directory")
+    mig.add_argument("dst", metavar="DST", help="new lmdb directory (must not exist)")
+    g = mig.add_mutually_exclusive_group(required=True)
+    g.add_argument("--python", metavar="PY", help="interpreter that has pyarrow 11, numpy<2, lmdb")
+    g.add_argument("--venv", metavar="DIR", help="create (or reuse) a side venv here and use it")
+    mig.set_defaults(func=cmd_migrate_tedx)
+
+
+def cmd_migrate_tedx(args) -> int:
+    from ..data.sources.tedx import migrate_tedx
+
+    n = migrate_tedx(args.src, args.dst, python=args.python, venv=args.venv)
+    print(f"migrated {n} entries: {args.src} -> {args.dst}")
+    return 0
 
 
 def domain_jerk(corpus, max_clips: int = 50) -> dict:
