@@ -16,7 +16,7 @@ import sys
 from .. import __version__
 from ..errors import UserError
 
-COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget")
+COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget", "enroll", "generate", "style", "capture")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -25,7 +25,7 @@ from __future__ import annotations
 import importlib
 
 #: Adapters that ``cospeech data prepare`` offers, in help order.
-PREPARE_SOURCES = ("beat", "trinity", "tedx")
+PREPARE_SOURCES = ("beat", "trinity", "tedx", "quest")
 
 
 def load_source(name: str):

@@ -1,125 +1,108 @@
-"""``cospeech data prepare quest SESSION_DIR... --out CORPUS``: Quest takes -> corpus.
+"""``cospeech data prepare quest SESSION_DIR... --out CORPUS``: Quest 3 takes -> corpus.
 
-Each argument is a session folder written by ``cospeech capture serve`` (or
-a folder of them).  Every take is converted by
-:func:`cospeech.capture.convert.convert_session` (15 Hz, TED frame, 16 kHz
-audio); each valid stretch — no excluded interval, no tracking gap longer
-than 0.4 s — at least ``min_seconds`` long becomes one clip with
-``domain="quest"``.  Clip meta records the session, the time span, whether
-body tracking was present and which joints were estimated (``estimated_joints``,
-``estimated_fraction``) or synthesised from the head pose.
+Each argument is a session folder written by ``cospeech capture serve`` (format:
+:mod:`cospeech.capture.session`) or a folder of them.  Every take is converted
+by :func:`cospeech.capture.convert.convert_session`: resampled to 15 Hz by
+timestamp, mapped from WebXR (right-handed, y up, −z forward, metres) to the
+43-joint TED frame, short tracking gaps filled, long ones flagged, excluded
+intervals honoured, audio resampled to 16 kHz on the take clock.  Each valid
+stretch at least ``--min-seconds`` long becomes one clip (``domain="quest"``).
 
-Speaker ids: ``--speaker`` if given, else the take's ``speaker`` code, else
-``quest-<take id>``.  The run is resumable (takes already in the corpus are
-skipped), a failing take is reported with its reason and skipped, and the
-corpus is written atomically (all of this run's clips or none).
+Clip meta: ``session`` (take id), ``start_s``/``end_s`` (take time),
+``body_tracking``, ``estimated_joints`` / ``estimated_fraction`` (shoulders,
+elbows, neck and spine estimated from the head pose and two-bone IK when body
+tracking was absent), ``synthesised_joints`` (nose, eyes, ears from the head
+pose), ``filled_gaps``, ``long_gaps_in_take``, ``excluded``.
+
+Speaker ids: ``--speaker`` if given, else the take's participant code, else
+``quest-<take id>``.  Mirrored takes (left/right swapped or a reflected
+space) are detected and reported as failures.  Runs through
+:func:`cospeech.data.sources.pipeline.run_prepare` (resume key: the take id).
 """
 
 from __future__ import annotations
 
-import sys
-from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
+import argparse
+from dataclasses import dataclass
+from functools import partial
 
 from ... import FPS
 from ...errors import UserError
 from ...timebase import WINDOW
+from .common import add_common_args, finish
+from .pipeline import PrepareReport, Unit, run_prepare
 
 #: Shortest clip kept by default: one 34-frame window (2.27 s).
 MIN_SECONDS = WINDOW / FPS
 
 
-def _convert_one(path: str, min_frames: int):
+@dataclass(frozen=True)
+class QuestOptions:
+    split: str = "test"
+    speaker: str | None = None
+    min_seconds: float = MIN_SECONDS
+
+
+def discover(session_dirs) -> list[Unit]:
+    """One :class:`Unit` per take (key = take id, payload = its folder)."""
+    from ...capture.folder import find_sessions, read_meta
+
+    units, seen = [], set()
+    for p in find_sessions(session_dirs):
+        try:
+            key = read_meta(p)["id"]
+        except UserError:
+            key = f"unreadable:{p}"  # converting it reports why
+        if key not in seen:
+            seen.add(key)
+            units.append(Unit(key, (str(p),)))
+    return units
+
+
+def convert_quest(unit: Unit, opts: QuestOptions) -> list[dict]:
+    """Clips (CorpusWriter.add kwargs) of one take; UserError if it yields none."""
     from ...capture.convert import convert_session, take_clips
-    try:
-        take = convert_session(path)
-        clips = list(take_clips(take, min_frames))
-        if not clips:
-            return path, take.meta, None, (f"no valid stretch of at least {min_frames / FPS:.1f} s "
-                                           f"(excluded intervals or tracking gaps cover the take)")
-        return path, take.meta, clips, None
-    except (UserError, OSError, ValueError) as e:
-        return path, None, None, str(e)
+
+    take = convert_session(unit.payload[0])
+    min_frames = max(int(round(opts.min_seconds * FPS)), 1)
+    speaker = opts.speaker or take.meta.get("speaker") or f"quest-{take.session_id}"
+    clips = [{"speaker": speaker, "domain": "quest", "split": opts.split, "dirvec": dv, "audio": au,
+              "meta": meta} for dv, au, meta in take_clips(take, min_frames)]
+    if not clips:
+        raise UserError(f"no valid stretch of at least {min_frames / FPS:.1f} s (excluded intervals "
+                        f"or tracking gaps cover the take)")
+    return clips
 
 
 def prepare_quest(session_dirs, out, *, split: str = "test", speaker: str | None = None,
-                  min_seconds: float = MIN_SECONDS, jobs: int = 1, progress: bool = False) -> dict:
-    """Convert Quest session folders into the corpus at ``out`` (created or appended).
-
-    Returns ``{"added": [clip ids], "sessions": n converted, "skipped": [take
-    ids already present], "failed": [(folder, reason)]}``.
-    """
-    from ...capture.folder import find_sessions, read_meta
-    from ..corpus import INDEX, Corpus, CorpusWriter
-
-    out = Path(out)
+                  min_seconds: float = MIN_SECONDS, workers: int | None = None,
+                  progress: bool = True) -> PrepareReport:
+    """Convert Quest session folders into the corpus ``out`` (see the module doc)."""
     if not split:
-        raise UserError("--split must be a non-empty name")
-    min_frames = max(int(round(min_seconds * FPS)), 1)
-    done = set()
-    if (out / INDEX).exists():
-        done = {e.get("meta", {}).get("session") for e in Corpus(out).entries}
-    todo, skipped, failed = [], [], []
-    for p in find_sessions(session_dirs):
-        try:
-            sid = read_meta(p)["id"]
-        except UserError as e:
-            failed.append((str(p), str(e)))
-            continue
-        if sid in done:
-            skipped.append(sid)
-        else:
-            todo.append(str(p))
-    results = []
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-        bar = tqdm(total=len(todo), unit="take", desc="quest", file=sys.stderr)
-    if jobs > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
-            for r in pool.map(_convert_one, todo, [min_frames] * len(todo)):
-                results.append(r)
-                bar and bar.update()
-    else:
-        for p in todo:
-            results.append(_convert_one(p, min_frames))
-            bar and bar.update()
-    bar and bar.close()
-    added = []
-    good = [r for r in results if r[3] is None]
-    failed += [(p, err) for p, _, _, err in results if err is not None]
-    if good:
-        with CorpusWriter(out, append=True, meta={"sources": {"quest": "cospeech capture sessions"}}) as w:
-            for _, meta, clips, _ in good:
-                spk = speaker or meta.get("speaker") or f"quest-{meta['id']}"
-                for dirvec, audio, clip_meta in clips:
-                    added.append(w.add(speaker=spk, domain="quest", split=split, dirvec=dirvec,
-                                       audio=audio, meta=clip_meta))
-    return {"added": added, "sessions": len(good), "skipped": skipped, "failed": failed}
+        raise UserError("split must be a non-empty name")
+    if not min_seconds > 0:
+        raise UserError("min_seconds must be positive")
+    opts = QuestOptions(split=split, speaker=speaker or None, min_seconds=float(min_seconds))
+    meta = {"split": split, "speaker": speaker, "min_seconds": float(min_seconds)}
+    return run_prepare("quest", discover(session_dirs), partial(convert_quest, opts=opts), out,
+                       workers=workers, progress=progress, source_meta=meta)
 
 
 def register(prepare_subparsers) -> None:
-    """Add the ``quest`` parser to ``cospeech data prepare``'s subparsers."""
+    """Add ``cospeech data prepare quest``."""
     p = prepare_subparsers.add_parser(
-        "quest", help="Quest 3 capture sessions -> corpus (domain quest)",
-        description="Convert capture sessions (folders written by `cospeech capture serve`, or "
-                    "folders of them) into corpus clips: 15 Hz, 43-joint TED frame, 16 kHz audio.")
-    p.add_argument("sessions", nargs="+", metavar="SESSION_DIR", help="session folder(s)")
-    p.add_argument("--out", required=True, metavar="CORPUS", help="corpus directory (created or appended)")
-    p.add_argument("--split", default="test", help="split name for the clips (default test)")
-    p.add_argument("--speaker", default=None, help="speaker id for every clip (default: the take's code)")
+        "quest", help="Quest 3 capture sessions (cospeech capture serve)",
+        description=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("sessions", nargs="+", metavar="SESSION_DIR", help="session folder(s), or folders of them")
+    p.add_argument("--speaker", default=None, help="speaker id of every clip (default: the take's code)")
     p.add_argument("--min-seconds", type=float, default=MIN_SECONDS,
                    help=f"shortest valid stretch kept as a clip (default {MIN_SECONDS:.2f} s)")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_prepare_quest)
+    add_common_args(p, split="test", mirrored=False)
+    p.set_defaults(func=_cmd)
 
 
-def cmd_prepare_quest(args) -> int:
-    res = prepare_quest(args.sessions, args.out, split=args.split, speaker=args.speaker,
-                        min_seconds=args.min_seconds, jobs=max(args.jobs, 1), progress=not args.quiet)
-    print(f"quest: {res['sessions']} take(s) converted into {len(res['added'])} clip(s) in {args.out}; "
-          f"{len(res['skipped'])} already present; {len(res['failed'])} failed")
-    for path, reason in res["failed"]:
-        print(f"  failed: {path}: {reason}")
-    return 1 if res["failed"] else 0
+def _cmd(args) -> int:
+    report = prepare_quest(args.sessions, args.out, split=args.split, speaker=args.speaker,
+                           min_seconds=args.min_seconds, workers=args.workers,
+                           progress=not args.no_progress)
+    return finish(report, args)

@@ -1,0 +1,184 @@
+"""`cospeech generate` and its Python API (cospeech.style.generate_personalized)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cospeech import checkpoint
+from cospeech.audio import load_audio, save_wav
+from cospeech.errors import UserError
+from cospeech.generation import generate
+from cospeech.io import load_motion, save_motion
+from cospeech.style import enroll_style, generate_personalized, load_style, save_style
+from conftest import smooth_dirvec
+from test_style import cli, make_run
+
+N = 50_000  # samples at 16 kHz -> floor(50000 * 15 / 16000) = 46 frames, 2 windows
+FAST = ["--sampler", "ddim", "--steps", "2", "--quiet"]
+
+
+def speech(n, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 16000
+    return (0.2 * (0.5 + 0.5 * np.sin(2 * np.pi * 3 * t)) * rng.normal(size=n)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gen")
+    net, cfg = make_run(root / "run", seed=0)
+    make_run(root / "other", seed=9)
+    (root / "prior").mkdir()
+    checkpoint.save(root / "prior" / "model.safetensors", net.prior, kind="prior", cfg=cfg)
+    from cospeech.models.style_encoder import SpeakerClassifier
+    checkpoint.save(root / "enc.safetensors", SpeakerClassifier(net.encoder, 3), kind="encoder", cfg=cfg,
+                    extra={"n_speakers": 3})
+    save_motion(root / "alice.npz", smooth_dirvec(160, seed=1))
+    save_style(root / "alice.style.npz", enroll_style(root / "run", root / "alice.npz"))
+    save_style(root / "stranger.style.npz", enroll_style(root / "other", root / "alice.npz"))
+    save_wav(root / "talk.wav", speech(N))
+    return root
+
+
+def outputs(d):
+    return sorted(p.name for p in d.iterdir())
+
+
+def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
+    from cospeech.recording import load_recording
+
+    out, video, bvh = tmp_path / "m.npz", tmp_path / "m.mp4", tmp_path / "m.bvh"
+    rc = cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"),
+              "--model", str(env / "run"), "--out", str(out), "--video", str(video), "--bvh", str(bvh),
+              "--seed", "3", *FAST])
+    assert rc == 0
+    m = load_motion(out)  # validates unit vectors
+    assert m.dirvec.shape == (N * 15 // 16000, 126) == (46, 126) and m.fps == 15
+    audio = load_audio(env / "talk.wav")
+    assert int(m.extra["sr"]) == 16000 and np.array_equal(m.extra["audio"], audio)
+    rec = json.loads(str(m.extra["generation"]))
+    assert rec["guidance"] == "composite" and rec["g_a"] == 1.15 and rec["g_s"] == 6.0 and rec["seed"] == 3
+    assert rec["model_fingerprint"] == checkpoint.read_info(env / "run").fingerprint
+    assert rec["style"] == str(env / "alice.style.npz") and rec["steps"] == 2
+    assert video.stat().st_size > 1000
+    np.testing.assert_allclose(load_recording(bvh).dirvec, m.dirvec, atol=1e-4)
+    assert outputs(tmp_path) == ["m.bvh", "m.mp4", "m.npz"]
+    printed = capsys.readouterr().out.split()
+    assert printed == [str(out), str(video), str(bvh)]
+    # the API gives the same motion
+    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=3)
+    assert np.array_equal(api, m.dirvec)
+
+
+def test_text_uses_the_tts_and_its_length(env, tmp_path):
+    from cospeech.tts import speak
+
+    text = "Nice to meet you. I am a robot."
+    out = tmp_path / "t.npz"
+    assert cli(["generate", "--text", text, "--voice", "en-us+f3", "--style", str(env / "alice.style.npz"),
+                "--model", str(env / "run"), "--out", str(out), *FAST]) == 0
+    audio, _ = speak(text, "en-us+f3")
+    m = load_motion(out)
+    assert len(m.dirvec) == len(audio) * 15 // 16000 and np.array_equal(m.extra["audio"], audio)
+    rec = json.loads(str(m.extra["generation"]))
+    assert rec["text"] == text and rec["voice"] == "en-us+f3"
+
+
+def test_gs_zero_equals_prior_only_exactly(env, tmp_path):
+    base = ["--audio", str(env / "talk.wav"), "--model", str(env / "run"), *FAST]
+    style = ["--style", str(env / "alice.style.npz")]
+    assert cli(["generate", *base, *style, "--gs", "0", "--out", str(tmp_path / "g0.npz")]) == 0
+    assert cli(["generate", *base, "--prior-only", "--out", str(tmp_path / "p.npz")]) == 0
+    assert cli(["generate", *base, *style, "--out", str(tmp_path / "g6.npz")]) == 0
+    g0, p, g6 = (load_motion(tmp_path / f).dirvec for f in ("g0.npz", "p.npz", "g6.npz"))
+    assert np.array_equal(g0, p)
+    assert np.abs(g6 - p).max() > 1e-2  # the (perturbed) adapter makes the style matter
+    # the shortcut is the mathematics: the 3-branch composite with g_s = 0 gives the same motion
+    net, _ = checkpoint.load(env / "run")
+    audio = load_audio(env / "talk.wav")
+    three = generate(net.denoiser, audio, style=load_style(env / "alice.style.npz").embedding, g_s=0.0,
+                     sampler="ddim", steps=2)
+    np.testing.assert_allclose(three, p, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["prior", "lora"])
+def test_prior_and_lora_checkpoints_generate_without_a_style(env, tmp_path, kind):
+    path = env / "prior"
+    if kind == "lora":
+        from cospeech.config import build_config
+        from cospeech.models.denoiser import build_denoiser
+        from cospeech.models.lora import apply_lora
+        from test_style import SMALL
+        path = tmp_path / "lora.safetensors"
+        checkpoint.save(path, apply_lora(build_denoiser(build_config(overrides=SMALL)), 2), kind="lora",
+                        cfg=build_config(overrides=SMALL), extra={"rank": 2})
+    out = tmp_path / "prior.npz"
+    assert cli(["generate", "--audio", str(env / "talk.wav"), "--model", str(path),
+                "--out", str(out), *FAST]) == 0
+    prior, _ = checkpoint.load(path)
+    expect = generate(prior, load_audio(env / "talk.wav"), sampler="ddim", steps=2)
+    assert np.array_equal(load_motion(out).dirvec, expect)
+    assert json.loads(str(load_motion(out).extra["generation"]))["guidance"] == "audio"
+
+
+def test_bad_inputs_exit_2_with_one_line_and_no_outputs(env, tmp_path, capsys):
+    (tmp_path / "bad.style.npz").write_bytes(b"garbage")
+    save_wav(tmp_path / "tiny.wav", speech(500))
+    wav, run, alice = str(env / "talk.wav"), str(env / "run"), str(env / "alice.style.npz")
+    out = str(tmp_path / "o.npz")
+    cases = [
+        (["--audio", wav, "--style", str(env / "stranger.style.npz"), "--model", run], "belongs to another model"),
+        (["--audio", wav, "--model", run], "--style is required"),
+        (["--audio", wav, "--voice", "en-us", "--style", alice, "--model", run], "--voice applies only"),
+        (["--audio", str(tmp_path / "none.wav"), "--style", alice, "--model", run], "no such audio file"),
+        (["--audio", str(tmp_path / "tiny.wav"), "--style", alice, "--model", run], "shorter than one motion frame"),
+        (["--text", "  ", "--style", alice, "--model", run], "empty text"),
+        (["--text", "hi", "--voice", "klingon", "--style", alice, "--model", run], "unknown TTS voice"),
+        (["--audio", wav, "--style", str(tmp_path / "bad.style.npz"), "--model", run], "not a readable style"),
+        (["--audio", wav, "--style", alice, "--model", str(env / "prior")], "prior alone"),
+        (["--audio", wav, "--style", alice, "--model", str(env / "enc.safetensors")], "'encoder' checkpoint"),
+        (["--audio", wav, "--style", alice, "--model", str(tmp_path / "norun")], "no such checkpoint"),
+        (["--audio", wav, "--style", alice, "--model", run, "--video", str(tmp_path / "v.avi")], ".mp4 or .gif"),
+        (["--audio", wav, "--style", alice, "--model", run, "--bvh", str(tmp_path / "nodir" / "x.bvh")],
+         "does not exist"),
+        (["--audio", wav, "--style", alice, "--model", run, "--sampler", "ddpm", "--steps", "7"], "ddpm runs all"),
+        (["--audio", wav, "--style", alice, "--model", run, "--seed", "-1"], "non-negative"),
+    ]
+    for argv, needle in cases:
+        fast = FAST if "--sampler" not in argv else ["--quiet"]
+        assert cli(["generate", *argv, "--out", out, *fast]) == 2, needle
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("cospeech generate: error:") and needle in err, (needle, err)
+    assert cli(["generate", "--audio", wav, "--style", alice, "--model", run, "--out", str(tmp_path / "o.txt")]) == 2
+    with pytest.raises(SystemExit) as e:  # argparse: exactly one speech source
+        cli(["generate", "--audio", wav, "--text", "hi", "--model", run, "--out", out])
+    assert e.value.code == 2
+    assert outputs(tmp_path) == ["bad.style.npz", "tiny.wav"]
+
+
+def test_a_failing_output_leaves_no_partial_outputs(env, tmp_path, monkeypatch):
+    import cospeech.render
+
+    def broken(*a, **k):
+        raise UserError("the renderer broke")
+
+    monkeypatch.setattr(cospeech.render, "render_video", broken)
+    argv = ["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"),
+            "--model", str(env / "run"), "--out", str(tmp_path / "m.npz"), "--bvh", str(tmp_path / "m.bvh"),
+            "--video", str(tmp_path / "m.mp4"), *FAST]
+    assert cli(argv) == 2
+    assert outputs(tmp_path) == []  # motion and BVH were written to temporaries, then removed
+
+
+def test_api_checks_the_style_and_accepts_raw_embeddings(env):
+    audio = speech(20_000)
+    s = load_style(env / "alice.style.npz")
+    a = generate_personalized(env / "run", audio, s, sampler="ddim", steps=2)
+    b = generate_personalized(env / "run", audio, s.embedding, sampler="ddim", steps=2)
+    assert a.shape == (18, 126) and np.array_equal(a, b)
+    with pytest.raises(UserError, match="another model"):
+        generate_personalized(env / "other", audio, s, sampler="ddim", steps=2)
+    net, _ = checkpoint.load(env / "other")
+    with pytest.raises(UserError, match="another model"):  # in memory: the weights are hashed
+        generate_personalized(net, audio, s, sampler="ddim", steps=2)
