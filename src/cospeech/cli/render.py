@@ -26,7 +26,9 @@ DESCRIPTION = ('Render motion files (.npz, dirvecs) as a stick-figure MP4 or GIF
 def register(subparsers) -> None:
     p = subparsers.add_parser("render", help="render motion files to a stick-figure MP4 or GIF",
                               description=DESCRIPTION)
-    p.add_argument("motions", nargs="+", metavar="MOTION.npz", help="motion file(s); several form a grid")
+    p.add_argument("motions", nargs="+", metavar="MOTION.npz|TRAJ.json",
+                   help="motion file(s); several form a grid.  A robot trajectory (.json) draws "
+                        "the NAO arms, next to a human motion .npz if one is also given")
     p.add_argument("--out", required=True, help="output video, .mp4 or .gif")
     p.add_argument("--labels", default=None,
                    help="comma-separated labels, one per motion (e.g. real,ours,wrong,prior)")
@@ -80,10 +82,30 @@ def load_motions(paths: list[str]) -> tuple[list[np.ndarray], tuple[np.ndarray, 
     return motions, audio
 
 
+def run_trajectory(args, out: Path) -> int:
+    """``cospeech render TRAJ.json [HUMAN.npz] --out nao.mp4``: the robot, beside the human."""
+    from ..io import load_trajectory
+    from ..robot.render_robot import render_trajectory
+
+    trajs = [m for m in args.motions if m.lower().endswith(".json")]
+    humans = [m for m in args.motions if not m.lower().endswith(".json")]
+    if len(trajs) != 1 or len(humans) > 1:
+        raise UserError("a robot render takes one TRAJ.json and at most one human MOTION.npz")
+    human, embedded = load_motions(humans) if humans else ([None], None)
+    sound = read_wav(args.audio) if args.audio is not None else embedded
+    audio, sr = sound if sound is not None else (None, 16000)
+    render_trajectory(load_trajectory(trajs[0]), out, human=human[0], audio=audio, sr=sr,
+                      title=args.title, progress=not args.quiet)
+    print(out)
+    return 0
+
+
 def run(args) -> int:
     from ..render import render_video
 
     out = output_path(args.out, ".mp4", ".gif")
+    if any(m.lower().endswith(".json") for m in args.motions):
+        return run_trajectory(args, out)
     labels = parse_labels(args.labels, len(args.motions))
     motions, embedded = load_motions(args.motions)
     sound = read_wav(args.audio) if args.audio is not None else embedded

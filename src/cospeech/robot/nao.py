@@ -1,0 +1,719 @@
+"""Play NAO arm trajectories over NAOqi (``qi``), streamed window by window, with speech.
+
+Units and frames: angles in radians in :data:`cospeech.io.NAO_ARM_JOINTS`
+order (L/R ShoulderPitch, ShoulderRoll, ElbowYaw, ElbowRoll); times in
+seconds; keyframes on the 15 Hz motion grid.  A *window* is a
+:class:`TrajectoryWindow` whose ``times`` are measured from the start of
+the utterance (the same clock as the speech audio), so consecutive windows
+continue each other: window k+1's first time is window k's last time plus
+1/15 s.
+
+Protocol (what :class:`NaoPlayer` sends)
+----------------------------------------
+1. ``ALMotion.getStiffnesses(arms)`` (remembered), ``setStiffnesses(arms, 1.0)``.
+2. Speech preload: ``ALAudioPlayer.loadFile(path)`` for a WAV that must exist
+   *on the robot* (copy it first, e.g. ``scp speech.wav nao@HOST:/home/nao/``;
+   a virtual NAO on this machine reads the local path), or nothing for text.
+3. Get-ready move: ``angleInterpolation`` from the current pose to the first
+   keyframe at :data:`PREPARE_SPEED` (blocking).  The utterance clock starts
+   when it ends (t0).
+4. At t0: ``ALAudioPlayer.play(id)`` or ``ALTextToSpeech.say(text)`` and window
+   0's ``angleInterpolation(names, angleLists, timeLists, True)``, both with
+   ``_async=True``.  Window k's keyframe times are sent relative to the end
+   of window k−1 (for window 0: relative to its first keyframe, already
+   reached), so ALMotion, which *postpones* a task whose joints are busy
+   until the running one ends, plays window k+1 exactly after window k.
+5. Streaming: window k+1 is taken from the iterator (generated and
+   retargeted by the caller) while window k plays, sent as soon as it is
+   ready (it waits on the robot), and only then does the player wait for
+   window k to finish.  At most ``lookahead`` windows wait on the robot.
+   A window that arrives after the robot ran out of motion (production
+   slower than real time) is re-timed to the speech clock
+   (:func:`resync_window`: keyframes already past are dropped, the first
+   kept one is reached within 70 % of the URDF speeds), so the gestures
+   stay with the speech; ``resync=False`` plays it late instead.
+6. End (and on *any* error, ``KeyboardInterrupt`` included): audio stopped
+   (``stopAll``), running arm tasks killed (``killTasksUsingResources``), the
+   arms moved to :data:`REST_POSE` at :data:`REST_SPEED`, the stiffnesses
+   read in step 1 restored, and the session closed.
+
+Per-window timing (:class:`WindowTiming`) is logged and returned: production
+time (time spent inside the iterator; its generation/retarget split if the
+window reports it in ``timing``), when it was sent relative to t0, the
+slack before the robot needed it, and the paper's margin against the
+2.27-s window, ``WINDOW_S − (generation + retarget)``.
+
+Authentication.  NAOqi ≥ 2.9 listens on ``tcps://HOST:9503`` and asks for a
+user and a password ("token").  The ``qi`` 3.1.5 wheel exposes
+``Session.setClientAuthenticatorFactory``; :func:`connect` installs a factory
+whose authenticator answers ``{"user": ..., "token": ...}``.  Plain
+``tcp://HOST:9559`` (NAOqi ≤ 2.8, the virtual NAO) needs no credentials.
+
+``qi`` is imported lazily, so this module (and :func:`split_trajectory`)
+imports without it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass, field
+from urllib.parse import urlsplit
+
+import numpy as np
+
+from .. import FPS
+from ..errors import UserError
+from ..io import NAO_ARM_JOINTS, Trajectory
+from .nao_model import NAO_JOINTS
+
+_logger = logging.getLogger("cospeech.robot")
+
+#: Default NAOqi ports: plain TCP (NAOqi ≤ 2.8, virtual NAO) and TLS with authentication (NAOqi ≥ 2.9).
+TCP_PORT, TLS_PORT = 9559, 9503
+#: The paper's window: 34 frames at 15 Hz = 2.267 s (the latency budget of one window).
+WINDOW_S: float = 34 / FPS
+#: Frames per streamed window of a precomputed trajectory (the generator's 30-frame hop, 2 s).
+WINDOW_FRAMES: int = 30
+
+#: Safe rest pose of the arms (rad, NAO_ARM_JOINTS order): qibullet's NAO ``Stand``
+#: posture — arms hanging beside the body, elbows slightly bent, all inside the limits.
+REST_POSE: np.ndarray = np.array([NAO_JOINTS["postures_rad_qibullet"]["Stand"][n] for n in NAO_ARM_JOINTS])
+#: Peak joint speed (rad/s) of the move to the rest pose: slow (6–7 % of the URDF speeds).
+REST_SPEED: float = 0.5
+#: Peak joint speed (rad/s) of the get-ready move to the first keyframe.
+PREPARE_SPEED: float = 1.0
+#: Shortest duration (s) of a rest or get-ready move.
+MIN_MOVE_S: float = 0.5
+#: Fraction of the URDF speeds a late window's catch-up move may use (:func:`resync_window`).
+RESYNC_SPEED_FRACTION: float = 0.7
+#: Seconds added to "now" when re-timing a late window (the command's trip to the robot).
+SEND_LEAD_S: float = 0.02
+#: Limit tolerance (rad) for float noise (trajectory JSON keeps 6 decimals).
+LIMIT_TOL: float = 1e-6
+
+_LOWER = np.array([NAO_JOINTS["joints"][n]["lower"] for n in NAO_ARM_JOINTS])
+_UPPER = np.array([NAO_JOINTS["joints"][n]["upper"] for n in NAO_ARM_JOINTS])
+_VELOCITY = np.array([NAO_JOINTS["joints"][n]["velocity"] for n in NAO_ARM_JOINTS])
+_POLL_MS = 50
+
+
+class RobotError(RuntimeError):
+    """The robot (or virtual NAO) refused a command or a call failed; one-line message."""
+
+
+# ----------------------------------------------------------------------------
+# Windows
+# ----------------------------------------------------------------------------
+
+@dataclass
+class TrajectoryWindow:
+    """One streamed piece of an utterance's arm trajectory.
+
+    ``times`` (n,) seconds from the start of the utterance (15 Hz grid);
+    ``angles`` (n, 8) radians, :data:`~cospeech.io.NAO_ARM_JOINTS` order.
+    ``timing``: optional production times in seconds reported by whoever
+    made the window, e.g. ``{"generate_s": 0.41, "retarget_s": 0.0004}``.
+    """
+
+    times: np.ndarray
+    angles: np.ndarray
+    timing: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.times = np.asarray(self.times, dtype=np.float64).reshape(-1)
+        self.angles = np.asarray(self.angles, dtype=np.float64)
+        if self.angles.ndim != 2 or self.angles.shape[1] != len(NAO_ARM_JOINTS):
+            raise UserError(f"window angles must be (n, {len(NAO_ARM_JOINTS)}), got {self.angles.shape}")
+        if len(self.times) != len(self.angles) or len(self.times) == 0:
+            raise UserError(f"window has {len(self.times)} times for {len(self.angles)} keyframes")
+
+    @classmethod
+    def from_trajectory(cls, traj: Trajectory, timing: dict | None = None) -> "TrajectoryWindow":
+        if tuple(traj.joints) != tuple(NAO_ARM_JOINTS):
+            raise UserError(f"trajectory joints must be {', '.join(NAO_ARM_JOINTS)}; got {', '.join(traj.joints)}")
+        return cls(traj.times, traj.angles, dict(timing or {}))
+
+    @property
+    def duration(self) -> float:
+        """Seconds of motion this window adds: its keyframe count / 15 Hz."""
+        return len(self.times) / FPS
+
+
+def split_trajectory(traj: Trajectory, frames: int = WINDOW_FRAMES) -> list[TrajectoryWindow]:
+    """Cut a precomputed trajectory into consecutive windows of ``frames`` keyframes (last one shorter)."""
+    if frames < 1:
+        raise UserError(f"frames per window must be >= 1, got {frames}")
+    w = TrajectoryWindow.from_trajectory(traj)
+    return [TrajectoryWindow(w.times[i:i + frames], w.angles[i:i + frames]) for i in range(0, len(w.times), frames)]
+
+
+def check_window(window: TrajectoryWindow, prev_angles=None, prev_time: float | None = None) -> None:
+    """Refuse (:class:`UserError`) a window the robot must not receive.
+
+    Finite values; inside the URDF limits (±:data:`LIMIT_TOL`); times strictly
+    increasing and after ``prev_time``; joint speeds between consecutive
+    keyframes (and from ``prev_angles`` at ``prev_time``) within the URDF
+    velocity limits.  The player never clips or alters a command.
+    """
+    t, a = window.times, window.angles
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
+        raise UserError("window contains NaN or infinite values")
+    bad = (a < _LOWER - LIMIT_TOL) | (a > _UPPER + LIMIT_TOL)
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise UserError(f"{NAO_ARM_JOINTS[j]} = {a[i, j]:.4f} rad at t = {t[i]:.3f} s is outside "
+                        f"[{_LOWER[j]:.4f}, {_UPPER[j]:.4f}]")
+    if prev_time is not None:
+        t = np.concatenate([[prev_time], t])
+        a = np.vstack([np.asarray(prev_angles, dtype=np.float64).reshape(1, -1), a])
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.flatnonzero(dt <= 0)[0])
+        raise UserError(f"keyframe times must increase strictly (t = {t[i]:.4f} then {t[i + 1]:.4f} s)")
+    if len(t) > 1:
+        speed = np.abs(np.diff(a, axis=0)) / dt[:, None]
+        over = speed > _VELOCITY * (1 + 1e-6)
+        if over.any():
+            i, j = np.argwhere(over)[0]
+            raise UserError(f"{NAO_ARM_JOINTS[j]} would move at {speed[i, j]:.2f} rad/s at t = {t[i + 1]:.3f} s "
+                            f"(URDF limit {_VELOCITY[j]:.2f} rad/s)")
+
+
+def resync_window(times: np.ndarray, angles: np.ndarray, pose, speech_now: float):
+    """Re-time a late window to the speech clock: ``(relative times, angles, keyframes dropped)``.
+
+    The arms hold ``pose`` (rad) and the speech is at ``speech_now`` (s,
+    utterance time) already past the window's start.  Keyframes whose time
+    has passed are dropped, and so are the next ones until the first kept
+    keyframe can be reached from ``pose`` at :data:`RESYNC_SPEED_FRACTION` of
+    the URDF speeds; the kept ones play at their utterance times, i.e.
+    relative times ``t − speech_now``.  ``(None, None, n)`` if no keyframe
+    of the window can be kept in time (the arms hold, the next window retries).
+    """
+    times = np.asarray(times, dtype=np.float64)
+    angles = np.asarray(angles, dtype=np.float64)
+    vmax = RESYNC_SPEED_FRACTION * _VELOCITY
+    for i in range(len(times)):
+        rel = times[i] - speech_now
+        if rel > 0 and rel >= float(np.max(np.abs(angles[i] - pose) / vmax)):
+            return times[i:] - speech_now, angles[i:], i
+    return None, None, len(times)
+
+
+def check_windows(windows: list[TrajectoryWindow]) -> list[TrajectoryWindow]:
+    """:func:`check_window` on consecutive windows (each against the previous one's end); returns them."""
+    prev = (None, None)
+    for w in windows:
+        check_window(w, *prev)
+        prev = (w.angles[-1], float(w.times[-1]))
+    return windows
+
+
+def move_duration(start, target, speed: float) -> float:
+    """Seconds for a straight joint move from ``start`` to ``target`` (rad) at peak ``speed`` rad/s."""
+    d = float(np.max(np.abs(np.asarray(target, dtype=np.float64) - np.asarray(start, dtype=np.float64))))
+    return max(MIN_MOVE_S, d / speed)
+
+
+# ----------------------------------------------------------------------------
+# Connection
+# ----------------------------------------------------------------------------
+
+_QI = None
+
+
+def _qi():
+    """Import ``qi`` (once) and silence its 'No Application was created' path warning."""
+    global _QI
+    if _QI is None:
+        try:
+            import qi
+        except ImportError as e:  # pragma: no cover - qi is a dependency
+            raise UserError(f"the 'qi' package (libqi-python) is needed for NAOqi: pip install qi==3.1.5 "
+                            f"({e})") from None
+        qi.logging.setFilters("-qi.path.sdklayout")
+        _QI = qi
+    return _QI
+
+
+def normalize_url(url: str) -> str:
+    """``HOST``, ``HOST:PORT``, ``tcp://HOST[:PORT]`` or ``tcps://HOST[:PORT]`` -> a full qi URL.
+
+    Default ports: 9559 for ``tcp``, 9503 for ``tcps``.
+    """
+    if not isinstance(url, str) or not url.strip():
+        raise UserError("robot URL is empty")
+    url = url.strip()
+    if "://" not in url:
+        url = "tcp://" + url
+    parts = urlsplit(url)
+    if parts.scheme not in ("tcp", "tcps"):
+        raise UserError(f"robot URL must start with tcp:// or tcps://, got {url!r}")
+    try:
+        port = parts.port
+    except ValueError:
+        raise UserError(f"bad port in robot URL {url!r}") from None
+    if not parts.hostname:
+        raise UserError(f"no host in robot URL {url!r}")
+    port = port if port is not None else (TLS_PORT if parts.scheme == "tcps" else TCP_PORT)
+    host = f"[{parts.hostname}]" if ":" in parts.hostname else parts.hostname
+    return f"{parts.scheme}://{host}:{port}"
+
+
+class _Authenticator:
+    """qi client authenticator: NAOqi 2.9's user/token capability map."""
+
+    def __init__(self, user: str, token: str):
+        self._data = {"user": user, "token": token}
+
+    def initialAuthData(self):  # noqa: N802 - qi API
+        return dict(self._data)
+
+    def _processAuth(self, data):  # noqa: N802 - qi API; NAOqi 2.9 needs no second round
+        return {}
+
+
+class _AuthenticatorFactory:
+    def __init__(self, user: str, token: str):
+        self.user, self.token = user, token
+
+    def newAuthenticator(self):  # noqa: N802 - qi API
+        return _Authenticator(self.user, self.token)
+
+    def authVersionMajor(self):  # noqa: N802 - qi API
+        return 1
+
+    def authVersionMinor(self):  # noqa: N802 - qi API
+        return 0
+
+
+def connect(url: str, *, user: str | None = None, token: str | None = None, timeout: float = 10.0):
+    """Open a ``qi.Session`` to ``url`` (see :func:`normalize_url`); close it when done.
+
+    ``user``/``token``: NAOqi 2.9 credentials (both or neither), sent through
+    ``Session.setClientAuthenticatorFactory``.  Raises :class:`UserError` when
+    the robot cannot be reached within ``timeout`` seconds or refuses.
+    """
+    qi = _qi()
+    url = normalize_url(url)
+    if (user is None) != (token is None):
+        raise UserError("give both a user and a password/token for NAOqi authentication, or neither")
+    session = qi.Session()
+    try:
+        if user is not None:
+            if not hasattr(session, "setClientAuthenticatorFactory"):
+                raise UserError("NAOqi authentication is unsupported by this qi package "
+                                "(no Session.setClientAuthenticatorFactory)")
+            session.setClientAuthenticatorFactory(_AuthenticatorFactory(user, token))
+        fut = session.connect(url, _async=True)
+        deadline = time.monotonic() + timeout
+        while not fut.isFinished():
+            if time.monotonic() > deadline:
+                with contextlib.suppress(Exception):
+                    fut.cancel()
+                raise UserError(f"cannot reach {url}: no answer within {timeout:g} s")
+            fut.wait(_POLL_MS)
+        if fut.hasError():
+            raise UserError(f"cannot connect to {url}: {_first_line(fut.error())}")
+    except BaseException:
+        session.close()
+        raise
+    return session
+
+
+def _first_line(msg) -> str:
+    lines = [s for s in str(msg).strip().splitlines() if s.strip()]
+    return lines[0] if lines else str(msg)
+
+
+# ----------------------------------------------------------------------------
+# Reports
+# ----------------------------------------------------------------------------
+
+@dataclass
+class WindowTiming:
+    """Timing of one window, seconds.
+
+    ``start_s``/``end_s``: utterance time of its first/last keyframe.
+    ``produce_s``: wall time inside the window iterator; ``generate_s`` /
+    ``retarget_s``: the split the window reported (None if it did not).
+    ``sent_s``: when its command left, relative to t0 (motion/speech start;
+    window 0 is sent at ≈0).  ``dropped``: keyframes left out to catch up
+    with the speech after a late window (:func:`resync_window`).  ``needed_s``: when the robot starts it
+    (relative to t0: the previous window's end).  ``slack_s = needed_s −
+    sent_s`` (< 0: the robot waited, a gap).  ``margin_s``: the paper's
+    latency margin, :data:`WINDOW_S` − (generate + retarget), or − produce
+    when the split is unknown.  ``done_s``: when the robot reported it
+    finished (client clock, relative to t0, taken in the future's callback);
+    ``lag_s = done_s − (end_s − start_of_utterance)``, the delay of the
+    motion versus the speech clock (includes the reply's network trip).
+    """
+
+    index: int
+    frames: int
+    start_s: float
+    end_s: float
+    produce_s: float
+    generate_s: float | None
+    retarget_s: float | None
+    sent_s: float
+    needed_s: float
+    slack_s: float
+    margin_s: float
+    done_s: float | None = None
+    lag_s: float | None = None
+    dropped: int = 0
+
+    def line(self) -> str:
+        gen = "" if self.generate_s is None else f" gen {self.generate_s * 1e3:7.1f} ms"
+        ret = "" if self.retarget_s is None else f" retarget {self.retarget_s * 1e3:6.2f} ms"
+        lag = "" if self.lag_s is None else f" lag {self.lag_s * 1e3:+6.1f} ms"
+        lag += f" dropped {self.dropped}" if self.dropped else ""
+        return (f"window {self.index:3d} [{self.start_s:6.2f}, {self.end_s:6.2f}] s {self.frames:3d} frames:"
+                f" produce {self.produce_s * 1e3:7.1f} ms{gen}{ret} | sent t0{self.sent_s:+7.3f} s"
+                f" slack {self.slack_s:+6.3f} s margin {self.margin_s:+6.3f} s{lag}")
+
+
+@dataclass
+class PlayReport:
+    """What one utterance did: per-window timing and totals (seconds)."""
+
+    url: str
+    windows: list[WindowTiming] = field(default_factory=list)
+    first_window_s: float = float("nan")   # producing window 0
+    prepare_s: float = float("nan")        # get-ready move (connect excluded)
+    time_to_first_motion_s: float = float("nan")  # play() call -> t0
+    motion_s: float = float("nan")         # t0 -> last window done
+    speech: str = "none"
+    aborted: bool = False
+    error: str | None = None
+
+    @property
+    def gaps(self) -> int:
+        """Windows that reached the robot after it needed them (the robot idled)."""
+        return sum(1 for w in self.windows[1:] if w.slack_s < 0)
+
+    @property
+    def min_margin_s(self) -> float:
+        return min((w.margin_s for w in self.windows), default=float("nan"))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.update(gaps=self.gaps, min_margin_s=self.min_margin_s)
+        return d
+
+    def summary(self) -> str:
+        state = "aborted" if self.aborted else "done"
+        return (f"{state}: {len(self.windows)} windows, time to first motion {self.time_to_first_motion_s:.3f} s "
+                f"(window 0 {self.first_window_s:.3f} s, get-ready {self.prepare_s:.3f} s), "
+                f"motion {self.motion_s:.2f} s, gaps {self.gaps}, min margin {self.min_margin_s:+.3f} s")
+
+
+# ----------------------------------------------------------------------------
+# The player
+# ----------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Ignore Ctrl-C while the arms go to rest (main thread only); restore afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+class NaoPlayer:
+    """A NAOqi client that plays streamed arm trajectories with speech.
+
+    ``url``: ``tcp://HOST:9559`` or ``tcps://HOST:9503`` (:func:`normalize_url`);
+    ``user``/``token``: NAOqi 2.9 credentials.  ``log``: a callable taking one
+    line (default: the ``cospeech.robot`` logger at INFO).  ``resync``: re-time
+    late windows to the speech clock (see the module doc).  Use as a context
+    manager or call :meth:`close`; after :meth:`play` (success or failure) the
+    arms are at :data:`REST_POSE` with their stiffness as found.
+    """
+
+    joints: tuple[str, ...] = NAO_ARM_JOINTS
+
+    def __init__(self, url: str, *, user: str | None = None, token: str | None = None,
+                 timeout: float = 10.0, log: Callable[[str], None] | None = None, resync: bool = True):
+        self.url = normalize_url(url)
+        self.resync = resync
+        self.log = log or _logger.info
+        self.session = connect(self.url, user=user, token=token, timeout=timeout)
+        self._services: dict[str, object] = {}
+        self._futures: list = []          # our angleInterpolation futures still on the robot
+        self._speech_future = None
+        self._saved_stiffness: list[float] | None = None
+        self._closed = False
+
+    # -- plumbing ------------------------------------------------------------------
+    def service(self, name: str):
+        """The proxy of NAOqi service ``name`` (cached); :class:`RobotError` if the robot lacks it."""
+        if name not in self._services:
+            try:
+                self._services[name] = self.session.service(name)
+            except RuntimeError as e:
+                raise RobotError(f"{self.url} has no {name} service ({_first_line(e)})") from None
+        return self._services[name]
+
+    def _call(self, service: str, method: str, *args):
+        """Synchronous call; remote errors become :class:`RobotError`."""
+        try:
+            return getattr(self.service(service), method)(*args)
+        except RuntimeError as e:
+            raise RobotError(f"{service}.{method}: {_first_line(e)}") from None
+
+    def _async(self, service: str, method: str, *args):
+        """Asynchronous call: a qi future (remote errors surface when it finishes)."""
+        try:
+            return getattr(self.service(service), method)(*args, _async=True)
+        except RuntimeError as e:  # e.g. the connection is gone
+            raise RobotError(f"{service}.{method}: {_first_line(e)}") from None
+
+    def _wait(self, fut, what: str, timeout: float | None = None) -> None:
+        """Poll ``fut`` (so Ctrl-C gets through) until it finishes; raise on error or timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not fut.isFinished():
+            if deadline is not None and time.monotonic() > deadline:
+                raise RobotError(f"{what}: no answer within {timeout:g} s")
+            fut.wait(_POLL_MS)
+            self._check_futures()
+        if fut.hasError():
+            raise RobotError(f"{what}: {_first_line(fut.error())}")
+
+    def _check_futures(self) -> None:
+        for f, what in self._futures:
+            if f.isFinished() and f.hasError():
+                raise RobotError(f"{what}: {_first_line(f.error())}")
+        s = self._speech_future
+        if s is not None and s[0].isFinished() and s[0].hasError():
+            raise RobotError(f"{s[1]}: {_first_line(s[0].error())}")
+
+    def _interpolation_args(self, times_rel: np.ndarray, angles: np.ndarray):
+        names = list(self.joints)
+        angle_lists = [angles[:, j].tolist() for j in range(len(names))]
+        time_lists = [times_rel.tolist() for _ in names]
+        return names, angle_lists, time_lists, True
+
+    def current_angles(self) -> np.ndarray:
+        """Commanded arm angles now (rad, NAO_ARM_JOINTS order), ``ALMotion.getAngles(arms, False)``."""
+        return np.asarray(self._call("ALMotion", "getAngles", list(self.joints), False), dtype=np.float64)
+
+    # -- arms ------------------------------------------------------------------------
+    def wake_arms(self) -> None:
+        """Remember the arms' stiffnesses, then set them to 1.0 (required before any motion)."""
+        if self._saved_stiffness is None:
+            self._saved_stiffness = [float(s) for s in self._call("ALMotion", "getStiffnesses", list(self.joints))]
+        self._call("ALMotion", "setStiffnesses", list(self.joints), [1.0] * len(self.joints))
+
+    def move_to(self, target, speed: float, what: str) -> float:
+        """Blocking straight move of the arms to ``target`` (rad) at peak ``speed`` rad/s; returns its duration."""
+        target = np.asarray(target, dtype=np.float64).reshape(1, -1)
+        start = self.current_angles()
+        duration = move_duration(start, target[0], speed)
+        check_window(TrajectoryWindow([duration], target), start, 0.0)
+        fut = self._async("ALMotion", "angleInterpolation", *self._interpolation_args(np.array([duration]), target))
+        self._wait(fut, f"ALMotion.angleInterpolation ({what})", timeout=duration + 10.0)
+        return duration
+
+    def rest(self) -> None:
+        """Arms to :data:`REST_POSE` slowly (:data:`REST_SPEED`), then their stiffness as found."""
+        self.move_to(REST_POSE, REST_SPEED, "rest")
+        if self._saved_stiffness is not None:
+            self._call("ALMotion", "setStiffnesses", list(self.joints), self._saved_stiffness)
+            self._saved_stiffness = None
+
+    def stop(self) -> None:
+        """Emergency path: stop speech, kill our arm tasks, go to rest; never raises (logs instead)."""
+        with _sigint_deferred():
+            if self._speech_future is not None:
+                fut, what = self._speech_future
+                with contextlib.suppress(Exception):
+                    self._call(what.split(".")[0], "stopAll")
+                fut.wait(1000)
+                self._speech_future = None
+            if self._saved_stiffness is None and not self._futures:
+                return  # the arms were never woken, so never moved by us
+            deadline = time.monotonic() + 3.0
+            while True:
+                with contextlib.suppress(Exception):
+                    self._call("ALMotion", "killTasksUsingResources", list(self.joints))
+                pending = [f for f, _ in self._futures if not f.isFinished()]
+                if not pending or time.monotonic() > deadline:
+                    break
+                pending[0].wait(_POLL_MS)
+            self._futures.clear()
+            try:
+                self.rest()
+                self.log("arms at rest pose")
+            except Exception as e:  # the robot is gone or refuses: report, nothing more to do
+                self.log(f"could not move the arms to rest: {e}")
+
+    # -- playback ----------------------------------------------------------------------
+    def play(self, windows: Iterable[TrajectoryWindow | Trajectory], *, audio: str | None = None,
+             text: str | None = None, lookahead: int = 1) -> PlayReport:
+        """Play an utterance: the windows from ``windows`` with the speech, then rest.
+
+        ``windows``: an iterable (typically a generator that generates and
+        retargets window k+1 while k plays) of :class:`TrajectoryWindow` or
+        :class:`~cospeech.io.Trajectory`, times from the utterance start
+        (15 Hz), angles in rad.  ``audio``: path of a WAV *on the robot*
+        (``ALAudioPlayer``); ``text``: spoken with ``ALTextToSpeech.say``
+        (at most one of the two).  Both start with window 0's motion.
+        ``lookahead``: windows allowed to wait on the robot behind the one
+        playing.  On any exception (``KeyboardInterrupt`` included) the arms
+        go to rest first, then it propagates.  Returns a :class:`PlayReport`.
+        """
+        if audio is not None and text is not None:
+            raise UserError("give audio or text for the speech, not both")
+        if lookahead < 1:
+            raise UserError(f"lookahead must be >= 1, got {lookahead}")
+        report = PlayReport(url=self.url, speech="audio" if audio else "text" if text else "none")
+        t_call = time.monotonic()
+        try:
+            self._play(iter(windows), audio, text, lookahead, report, t_call)
+        except BaseException as e:
+            report.aborted = True
+            report.error = "interrupted" if isinstance(e, KeyboardInterrupt) else str(e)
+            self.log(f"stopping ({report.error}): arms to rest")
+            self.stop()
+            raise
+        self.rest()
+        self.log("arms at rest pose")
+        return report
+
+    def _next(self, it: Iterator) -> tuple[TrajectoryWindow | None, float]:
+        t = time.monotonic()
+        try:
+            w = next(it)
+        except StopIteration:
+            return None, time.monotonic() - t
+        if isinstance(w, Trajectory):
+            w = TrajectoryWindow.from_trajectory(w)
+        elif not isinstance(w, TrajectoryWindow):
+            raise UserError(f"windows must be TrajectoryWindow or Trajectory, got {type(w).__name__}")
+        return w, time.monotonic() - t
+
+    def _timing(self, k: int, w: TrajectoryWindow, produce: float, sent: float, needed: float) -> WindowTiming:
+        gen, ret = w.timing.get("generate_s"), w.timing.get("retarget_s")
+        cost = produce if gen is None and ret is None else (gen or 0.0) + (ret or 0.0)
+        return WindowTiming(index=k, frames=len(w.times), start_s=float(w.times[0]), end_s=float(w.times[-1]),
+                            produce_s=produce, generate_s=gen, retarget_s=ret, sent_s=sent, needed_s=needed,
+                            slack_s=needed - sent, margin_s=WINDOW_S - cost)
+
+    def _play(self, it: Iterator, audio, text, lookahead: int, report: PlayReport, t_call: float) -> None:
+        w, produce = self._next(it)
+        if w is None:
+            raise UserError("no trajectory windows to play")
+        report.first_window_s = produce
+        check_window(w)
+        self.wake_arms()
+        audio_id = None
+        if audio is not None:
+            audio_id = self._call("ALAudioPlayer", "loadFile", str(audio))
+        elif text is not None:
+            self.service("ALTextToSpeech")  # fetch the proxy now, not at t0
+        t = time.monotonic()
+        self.move_to(w.angles[0], PREPARE_SPEED, "get ready")
+        report.prepare_s = time.monotonic() - t
+
+        origin = float(w.times[0])  # utterance time that t0 stands for
+        t0 = time.monotonic()
+        report.time_to_first_motion_s = t0 - t_call
+        if audio_id is not None:
+            self._speech_future = (self._async("ALAudioPlayer", "play", audio_id), "ALAudioPlayer.play")
+        elif text is not None:
+            self._speech_future = (self._async("ALTextToSpeech", "say", str(text)), "ALTextToSpeech.say")
+        # robot_end / robot_pose: utterance time at which the robot runs out of motion, and the pose there
+        robot_end, robot_pose = origin, w.angles[0]
+        body_t, body_a = w.times[1:], w.angles[1:]  # keyframe 0 was reached by the get-ready move
+        pending: list = []  # (future or None, WindowTiming, [completion time]) of windows sent, not finished
+        k = 0
+        while w is not None:
+            speech_now = origin + (time.monotonic() - t0) + SEND_LEAD_S
+            dropped = 0
+            if k and speech_now > robot_end and self.resync:  # late: the arms have been holding still
+                rel, ang, dropped = resync_window(body_t, body_a, robot_pose, speech_now)
+            else:
+                rel, ang = body_t - robot_end, body_a
+            fut, done = None, []
+            if rel is not None and len(rel):
+                check_window(TrajectoryWindow(rel, ang), robot_pose, 0.0)
+                fut = self._async("ALMotion", "angleInterpolation", *self._interpolation_args(rel, ang))
+                fut.addCallback(lambda _f, box=done: box.append(time.monotonic()))
+                self._futures.append((fut, f"ALMotion.angleInterpolation (window {k})"))
+            timing = self._timing(k, w, produce, time.monotonic() - t0, robot_end - origin if k else 0.0)
+            timing.dropped = dropped
+            report.windows.append(timing)
+            pending.append((fut, timing, done))
+            if k and timing.slack_s < 0:
+                self.log(f"window {k} reached the robot {-timing.slack_s:.3f} s late"
+                         + (f": {dropped} keyframes dropped to stay with the speech" if self.resync else
+                            ": the arms paused"))
+            if rel is not None and len(rel):
+                robot_end, robot_pose = float(w.times[-1]), ang[-1]  # kept keyframes keep their utterance times
+            last_t = float(w.times[-1])
+            w, produce = self._next(it)  # window k+1 is produced while window k plays
+            k += 1
+            if w is None:
+                break
+            if w.times[0] <= last_t:
+                raise UserError(f"window {k} starts at {w.times[0]:.3f} s, not after the previous "
+                                f"window's end {last_t:.3f} s")
+            body_t, body_a = w.times, w.angles
+            while len(pending) > lookahead:  # at most `lookahead` windows wait behind the playing one
+                self._finish(*pending.pop(0), t0, origin)
+        for entry in pending:
+            self._finish(*entry, t0, origin)
+        report.motion_s = time.monotonic() - t0
+        if self._speech_future is not None:
+            fut, what = self._speech_future
+            self._wait(fut, what, timeout=None)
+            self._speech_future = None
+        self._futures.clear()
+
+    def _finish(self, fut, timing: WindowTiming, done: list, t0: float, origin: float) -> None:
+        if fut is not None:
+            self._wait(fut, f"ALMotion.angleInterpolation (window {timing.index})")
+            timing.done_s = (done[0] if done else time.monotonic()) - t0
+            timing.lag_s = timing.done_s - (timing.end_s - origin)
+            self._futures = [(f, w) for f, w in self._futures if f is not fut]
+        self.log(timing.line())
+
+    # -- life cycle ------------------------------------------------------------------
+    def close(self) -> None:
+        """Drop every proxy and future, then close the session (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._futures.clear()
+        self._speech_future = None
+        self._services.clear()
+        with contextlib.suppress(Exception):
+            self.session.close()
+        self.session = None
+
+    def __enter__(self) -> "NaoPlayer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def play_trajectory(url: str, traj: Trajectory, *, audio: str | None = None, text: str | None = None,
+                    frames: int = WINDOW_FRAMES, log: Callable[[str], None] | None = None,
+                    user: str | None = None, token: str | None = None) -> PlayReport:
+    """Connect, play a precomputed trajectory in ``frames``-keyframe windows with the speech, rest, close."""
+    windows = check_windows(split_trajectory(traj, frames))
+    with NaoPlayer(url, user=user, token=token, log=log) as player:
+        return player.play(windows, audio=audio, text=text)
