@@ -120,8 +120,8 @@ def test_bad_checkpoints(tmp_path, cfg, model):
         checkpoint.load(plain)
     with pytest.raises(CheckpointError, match="unknown checkpoint format version 99"):
         checkpoint.load(_rewrite(good, tmp_path / "v.safetensors", header={"version": 99}))
-    with pytest.raises(CheckpointError, match="unknown checkpoint kind 'judge'"):
-        checkpoint.load(_rewrite(good, tmp_path / "k.safetensors", header={"kind": "judge"}))
+    with pytest.raises(CheckpointError, match="unknown checkpoint kind 'telepathy'"):
+        checkpoint.load(_rewrite(good, tmp_path / "k.safetensors", header={"kind": "telepathy"}))
     wide = cfg.to_dict()
     wide["denoiser"]["width"] = 64
     with pytest.raises(CheckpointError, match="shape mismatch"):

@@ -81,8 +81,56 @@ def _build_personalized(cfg: Config, extra: dict) -> nn.Module:
     return build_personalized(cfg)
 
 
+def _need(extra: dict, kind: str, *keys: str) -> None:
+    missing = [k for k in keys if k not in extra]
+    if missing:
+        raise CheckpointError(f"a {kind!r} checkpoint needs {', '.join(missing)} in its extra metadata")
+
+
+def _build_encoder(cfg: Config, extra: dict) -> nn.Module:
+    """E_φ (``cfg.style``: kind, sizes, VAE head) + cosine speaker head over ``extra["n_speakers"]``."""
+    from .models.style_encoder import SpeakerClassifier, build_style_encoder
+    _need(extra, "encoder", "n_speakers")
+    return SpeakerClassifier(build_style_encoder(cfg.style), int(extra["n_speakers"]), scale=extra.get("scale"))
+
+
+def _build_lora(cfg: Config, extra: dict) -> nn.Module:
+    """The prior ε_θ of ``cfg`` with LoRA factors of ``extra["rank"]`` (``alpha``, ``targets``) on its blocks."""
+    from .models.denoiser import build_denoiser
+    from .models.lora import DEFAULT_TARGETS, apply_lora
+    _need(extra, "lora", "rank")
+    return apply_lora(build_denoiser(cfg), int(extra["rank"]), alpha=extra.get("alpha"),
+                      dropout=float(extra.get("dropout", 0.0)), targets=tuple(extra.get("targets", DEFAULT_TARGETS)))
+
+
 register_kind("prior", _build_prior)
 register_kind("personalized", _build_personalized)
+register_kind("encoder", _build_encoder)
+register_kind("lora", _build_lora)
+
+
+def _build_fgd(cfg: Config, extra: dict) -> nn.Module:
+    """The FGD motion autoencoder with the architecture in ``extra["ae"]`` (defaults when absent)."""
+    from .models.motion_ae import build_motion_ae
+    return build_motion_ae(extra.get("ae"))
+
+
+def _build_judge(cfg: Config, extra: dict) -> nn.Module:
+    """An SRA judge: E_φ-like encoder (``cfg.style``) over ``extra["space"]`` windows + cosine speaker head."""
+    from .models.style_encoder import SpeakerClassifier, build_style_encoder
+    _need(extra, "judge", "space", "n_speakers")
+    widths = {"human": MEAN_DIR_VEC.shape[0], "robot": 8}
+    if extra["space"] not in widths:
+        raise CheckpointError(f"unknown judge space {extra['space']!r} (human or robot)")
+    in_dim = int(extra.get("in_dim", widths[extra["space"]]))
+    model = SpeakerClassifier(build_style_encoder(cfg.style, in_dim=in_dim), int(extra["n_speakers"]),
+                              scale=extra.get("scale"))
+    model.input_mean = None if extra.get("mean") is None else np.asarray(extra["mean"], dtype=np.float32)
+    return model
+
+
+register_kind("fgd", _build_fgd)
+register_kind("judge", _build_judge)
 
 
 @dataclass(frozen=True, kw_only=True)

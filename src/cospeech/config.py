@@ -85,6 +85,52 @@ class TrainConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class WarmupConfig:
+    """CE speaker-classification warm-up of E_phi (``cospeech train encoder``).
+
+    ``epochs`` replaces ``train.epochs`` (the prior's) for this recipe;
+    ``val_fraction`` of each speaker's windows (the tail of its last clip)
+    is held out for validation accuracy; ``kl_weight`` scales the VAE
+    head's KL term (ignored for a deterministic head).
+    """
+    epochs: int = 30
+    val_fraction: float = 0.1
+    kl_weight: float = 1e-3
+
+
+@dataclass(frozen=True, kw_only=True)
+class RefineConfig:
+    """Joint refinement of E_phi + adapter under the diffusion loss (``cospeech train refine``).
+
+    ``epochs`` replaces ``train.epochs`` (paper: 20); the style embedding of
+    a target window is the mean of E_phi over ``ref_windows`` consecutive
+    windows (stride 10; 12 = one 144-frame enrollment segment) of *another*
+    recording of the same speaker; ``kl_weight`` for a variational encoder.
+    """
+    epochs: int = 20
+    ref_windows: int = 12
+    kl_weight: float = 1e-3
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoRAConfig:
+    """Per-user LoRA baseline (``cospeech train lora``).
+
+    ``epochs`` and ``lr`` replace ``train.epochs``/``train.lr`` (paper: 60
+    epochs); ``rank`` r and ``alpha`` (0 = r, i.e. scaling alpha/r = 1) of
+    the factors; ``dropout`` on the LoRA input; ``frames``: how much of the
+    person's motion is used, from the start of their first clip
+    (144 = the 12 enrollment windows).
+    """
+    epochs: int = 60
+    lr: float = 1e-3
+    rank: int = 8
+    alpha: float = 0.0
+    dropout: float = 0.0
+    frames: int = 144
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
     preset: str = "tiny"
     audio: AudioEncoderConfig = field(default_factory=AudioEncoderConfig)
@@ -93,6 +139,9 @@ class Config:
     style: StyleEncoderConfig = field(default_factory=StyleEncoderConfig)
     adapter: AdapterConfig = field(default_factory=AdapterConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    warmup: WarmupConfig = field(default_factory=WarmupConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    lora: LoRAConfig = field(default_factory=LoRAConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

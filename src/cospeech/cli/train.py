@@ -7,6 +7,24 @@ writes ``RUN/model.safetensors`` (checkpoint kind ``"prior"``), plus
 ``state.pt`` (resume), ``scalars.jsonl`` and ``config.json``.  Under
 ``torchrun --nproc_per_node K`` the same command trains with DDP.
 
+``cospeech train encoder --data CORPUS --out RUN [--kind attention|gru|tcn]
+[--variational]`` runs the CE speaker-classification warm-up of E_φ over
+the identities of the splits ``encoder`` + ``prior`` (kind ``"encoder"``;
+validation accuracy per epoch in ``RUN/validation.jsonl``).
+``cospeech train refine --prior PRIOR_RUN --encoder ENCODER_RUN|scratch
+--data CORPUS --out RUN [--freeze-encoder] [--kind K] [--variational]``
+jointly refines E_φ and the style adapter with the prior frozen (kind
+``"personalized"``; 20 epochs by default, ``refine.epochs``).
+``cospeech train lora --prior PRIOR_RUN --data CORPUS --speaker ID --out RUN
+[--rank r]`` trains the per-user LoRA baseline (kind ``"lora"``; 60 epochs,
+``lora.epochs``).  For these three, ``--epochs`` overrides the recipe's own
+epoch count (``warmup``/``refine``/``lora.epochs``), not ``train.epochs``.
+``cospeech train fgd --data CORPUS --out RUN [--split encoder,prior]``
+trains the FGD motion autoencoder on real motion (kind ``"fgd"``);
+``cospeech train judge --data CORPUS --out RUN [--space human|robot]
+[--kind K]`` trains an SRA judge on the held-in identities (kind
+``"judge"``).  Both: 30 epochs unless ``--epochs``.
+
 Each recipe is one ``_register_<name>(sub)`` function listed in
 :data:`RECIPES`; its handler builds a :class:`~cospeech.training.Recipe`
 and calls :func:`run_recipe`, which holds the options every recipe shares.
@@ -44,8 +62,11 @@ def run_config(args):
     return cfg if args.epochs is None else replace(cfg, train=replace(cfg.train, epochs=args.epochs))
 
 
-def run_recipe(args, recipe, cfg) -> int:
-    """Train ``recipe`` with the shared options of ``args``; print a summary on rank 0."""
+def run_recipe(args, recipe, cfg, *, on_step=None):
+    """Train ``recipe`` with the shared options of ``args``; print a summary on rank 0.
+
+    ``on_step``: passed to :func:`~cospeech.training.train`.  Returns 0 (the exit status).
+    """
     from ..errors import UserError
     from ..training import train
 
@@ -55,7 +76,7 @@ def run_recipe(args, recipe, cfg) -> int:
             raise UserError(f"--{name.replace('_', '-')} must be {'positive' if name == 'log_every' else '>= 0'}")
     res = train(recipe, cfg=cfg, run_dir=args.out, resume=args.resume, device=args.device,
                 progress=not args.quiet, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
-                max_steps=args.max_steps)
+                max_steps=args.max_steps, on_step=on_step)
     if res.model_path is not None and not args.quiet:
         loss = res.last.get("loss")
         print(f"trained {recipe.name}: {res.steps} steps ({res.steps_this_call} now, "
@@ -83,12 +104,157 @@ def cmd_prior(args) -> int:
     return run_recipe(args, prior_recipe(cfg, args.data, split=args.split), cfg)
 
 
+def _add_encoder_choice(p) -> None:
+    p.add_argument("--kind", default=None, choices=("attention", "gru", "tcn"),
+                   help="style encoder architecture (default: style.kind, attention)")
+    p.add_argument("--variational", action="store_true", default=None,
+                   help="VAE head (KL weight: warmup.kl_weight / refine.kl_weight)")
+
+
+def _register_encoder(sub) -> None:
+    p = sub.add_parser("encoder", help="CE speaker-classification warm-up of the style encoder",
+                       description="Train the style encoder E_phi with a cosine speaker classifier (cross-entropy) "
+                                   "over every identity of the given splits; the tail of each speaker's last clip "
+                                   "is held out and its accuracy logged per epoch to RUN/validation.jsonl.")
+    p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
+    p.add_argument("--split", dest="splits", action="append", default=None, metavar="SPLIT",
+                   help="corpus split whose speakers are classified (repeatable; default: encoder and prior)")
+    _add_encoder_choice(p)
+    add_run_args(p)
+    p.set_defaults(func=cmd_encoder)
+
+
+def cmd_encoder(args) -> int:
+    from ..training.recipes.encoder import SPLITS, ValidationLog, encoder_config, encoder_recipe, speaker_windows
+
+    cfg = encoder_config(config_from_args(args), kind=args.kind, variational=args.variational, epochs=args.epochs)
+    splits = tuple(args.splits or SPLITS)
+    data = speaker_windows(args.data, splits=splits, val_fraction=cfg.warmup.val_fraction)
+    recipe = encoder_recipe(cfg, splits=splits, data=data)
+    val = ValidationLog(recipe.model, data.val, args.out)
+    run_recipe(args, recipe, cfg, on_step=val)
+    if len(data.val) and (val.last is None or val.last["step"] != _last_step(args.out)):
+        val.run(step=_last_step(args.out), epoch=-1)
+    if val.last is not None and not args.quiet:
+        print(f"validation: accuracy {val.last['val_acc']:.3f} on {val.last['windows']} held-out windows of "
+              f"{len(data.speakers)} speakers (chance {1 / len(data.speakers):.3f})", file=sys.stderr)
+    return 0
+
+
+def _last_step(run_dir) -> int:
+    from ..checkpoint import read_info
+    return int(read_info(run_dir).state.get("step", 0))
+
+
+def _register_refine(sub) -> None:
+    p = sub.add_parser("refine", help="joint refinement of style encoder + adapter (prior frozen)",
+                       description="Train the style encoder and the zero-initialised style adapter with the "
+                                   "diffusion loss on the 'prior' split while every prior weight stays frozen; "
+                                   "each window's style comes from another recording of the same speaker.")
+    p.add_argument("--prior", required=True, metavar="PRIOR_RUN", help="prior run directory or checkpoint")
+    p.add_argument("--encoder", required=True, metavar="ENCODER_RUN",
+                   help="CE warm-up run (cospeech train encoder), or 'scratch' for a random encoder")
+    p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
+    p.add_argument("--split", default="prior", help="corpus split to train on (default: prior)")
+    p.add_argument("--freeze-encoder", action="store_true",
+                   help="train the adapter only (the 'frozen CE encoder' ablation)")
+    _add_encoder_choice(p)
+    add_run_args(p)
+    p.set_defaults(func=cmd_refine)
+
+
+def cmd_refine(args) -> int:
+    from ..training.recipes.refine import refine_config, refine_recipe
+
+    cfg = refine_config(config_from_args(args), prior=args.prior, encoder=args.encoder, kind=args.kind,
+                        variational=args.variational, epochs=args.epochs)
+    recipe = refine_recipe(cfg, args.data, prior=args.prior, encoder=args.encoder,
+                           freeze_encoder=args.freeze_encoder, split=args.split)
+    return run_recipe(args, recipe, cfg)
+
+
+def _register_lora(sub) -> None:
+    p = sub.add_parser("lora", help="per-user LoRA baseline on the prior",
+                       description="Fine-tune LoRA factors on the prior's attention/MLP layers with the diffusion "
+                                   "loss on one person's enrollment motion (the first lora.frames = 144 frames).")
+    p.add_argument("--prior", required=True, metavar="PRIOR_RUN", help="prior run directory or checkpoint")
+    p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
+    p.add_argument("--speaker", required=True, metavar="ID", help="the person (a corpus speaker id)")
+    p.add_argument("--split", default=None, help="look for the speaker in this split only (default: any)")
+    p.add_argument("--rank", type=int, default=None, metavar="R", help="LoRA rank (default: lora.rank, 8)")
+    add_run_args(p)
+    p.set_defaults(func=cmd_lora)
+
+
+def cmd_lora(args) -> int:
+    from ..training.recipes.lora import lora_config, lora_recipe
+
+    cfg = lora_config(config_from_args(args), prior=args.prior, rank=args.rank, epochs=args.epochs)
+    return run_recipe(args, lora_recipe(cfg, args.data, prior=args.prior, speaker=args.speaker, split=args.split), cfg)
+
+
+def _register_fgd(sub) -> None:
+    p = sub.add_parser("fgd", help="motion autoencoder for the FGD metric",
+                       description="Train the FGD motion autoencoder (34x126 -> 128-D latent, L1 reconstruction) on "
+                                   "real motion of the held-in splits (kind 'fgd'; 30 epochs unless --epochs).")
+    p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
+    p.add_argument("--split", dest="splits", action="append", default=None, metavar="SPLIT[,SPLIT]",
+                   help="corpus splits to train on (comma list or repeated; default: encoder,prior)")
+    add_run_args(p)
+    p.set_defaults(func=cmd_fgd)
+
+
+def cmd_fgd(args) -> int:
+    from ..training.recipes.fgd import fgd_config, fgd_recipe, parse_splits
+
+    cfg = fgd_config(config_from_args(args), epochs=args.epochs)
+    return run_recipe(args, fgd_recipe(cfg, args.data, splits=parse_splits(args.splits)), cfg)
+
+
+def _register_judge(sub) -> None:
+    p = sub.add_parser("judge", help="SRA judge: speaker classifier on held-in identities (human or robot space)",
+                       description="Train an SRA judge (style-encoder architecture + cosine speaker head, its own "
+                                   "seed) on the identities of the held-in splits; --space robot trains on the NAO "
+                                   "8-joint trajectories retargeted from them (kind 'judge'; 30 epochs unless "
+                                   "--epochs; validation accuracy per epoch in RUN/validation.jsonl).")
+    p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
+    p.add_argument("--space", default="human", choices=("human", "robot"),
+                   help="human: 126-D dirvec windows (default); robot: NAO arm angles (8 joints, rad)")
+    p.add_argument("--kind", default=None, choices=("attention", "gru", "tcn"),
+                   help="encoder architecture (default: style.kind, attention)")
+    p.add_argument("--split", dest="splits", action="append", default=None, metavar="SPLIT[,SPLIT]",
+                   help="held-in splits whose speakers are classified (default: encoder,prior; 'test' is refused)")
+    add_run_args(p)
+    p.set_defaults(func=cmd_judge)
+
+
+def cmd_judge(args) -> int:
+    from ..training.recipes.encoder import ValidationLog
+    from ..training.recipes.fgd import parse_splits
+    from ..training.recipes.judge import SPLITS, judge_config, judge_recipe, judge_windows
+
+    cfg = judge_config(config_from_args(args), space=args.space, kind=args.kind, epochs=args.epochs)
+    splits = parse_splits(args.splits) if args.splits else SPLITS
+    data = judge_windows(args.data, space=args.space, splits=splits, val_fraction=cfg.warmup.val_fraction,
+                         progress=not args.quiet)
+    recipe = judge_recipe(cfg, space=args.space, data=data)
+    val = ValidationLog(recipe.model, data.val, args.out)
+    run_recipe(args, recipe, cfg, on_step=val)
+    if len(data.val) and (val.last is None or val.last["step"] != _last_step(args.out)):
+        val.run(step=_last_step(args.out), epoch=-1)
+    if val.last is not None and not args.quiet:
+        print(f"validation ({args.space} judge): accuracy {val.last['val_acc']:.3f} on {val.last['windows']} "
+              f"held-out windows of {len(data.speakers)} speakers (chance {1 / len(data.speakers):.3f})",
+              file=sys.stderr)
+    return 0
+
+
 #: One registration function per recipe, in help order.
-RECIPES = (_register_prior,)
+RECIPES = (_register_prior, _register_encoder, _register_refine, _register_lora, _register_fgd, _register_judge)
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train models (prior, ...)",
+    p = subparsers.add_parser("train", help="train models (prior, encoder, refine, lora, fgd, judge)",
                               description="Train a model into a run directory (resumable; DDP under torchrun).")
     sub = p.add_subparsers(dest="recipe", metavar="RECIPE", parser_class=type(p))
     sub.required = True

@@ -1,0 +1,1 @@
+"""End-to-end pipeline behind ``cospeech demo``: world -> models -> styles -> videos -> report."""

@@ -1,0 +1,195 @@
+"""The demo pipeline: every stage of the paper on the synthetic world, cached.
+
+Stages (each reported as it runs):
+
+1. world — synthesise (or reuse) the co-speech world;
+2. models — train the prior, the CE style encoder, the joint refinement
+   (encoder + adapter, prior frozen), the FGD autoencoder and the human and
+   robot SRA judges; each run is cached under ``OUT/<name>/`` with a content
+   key (world, recipe, settings, upstream runs), so a second demo reuses it;
+3. styles — enroll every unseen test speaker (one forward pass each);
+4. videos — for one unseen speaker: own-voice and TTS generation, a grid
+   real / ours / wrong / prior, and the NAO robot video;
+5. evaluation — the paper's protocol (main table, TTS, g_s sweep, robot),
+   written as ``metrics.json``, ``report.md``, ``report.html``, ``figures/``.
+
+``OUT/model`` is the personalized run, usable as ``--model`` by
+``enroll``, ``generate`` and ``robot play``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import FPS, SAMPLE_RATE
+from ..errors import UserError
+from .settings import DemoSettings
+
+KEY_FILE = "demo_key.json"
+
+
+def say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _key(*parts) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def cached_run(out: Path, name: str, key: str, argv: list[str], *, quiet: bool) -> Path:
+    """Run ``cospeech train ...`` into ``out/name`` unless a run with ``key`` is there."""
+    from ..cli import main
+
+    run = out / name
+    stamp = run / KEY_FILE
+    if stamp.is_file() and json.loads(stamp.read_text()).get("key") == key and (run / "model.safetensors").is_file():
+        say(f"      {name}: cached ({key})")
+        return run
+    if run.exists():
+        shutil.rmtree(run)
+    t0 = time.time()
+    rc = main(["train", *argv, "--out", str(run), *(["--quiet"] if quiet else [])])
+    if rc != 0:
+        raise UserError(f"training {name} failed (exit {rc})")
+    stamp.write_text(json.dumps({"key": key, "argv": argv, "seconds": round(time.time() - t0, 1)}))
+    say(f"      {name}: trained in {time.time() - t0:.0f} s")
+    return run
+
+
+def build_world(out: Path, s: DemoSettings, seed: int, *, quiet: bool) -> tuple[Path, str]:
+    from ..data.corpus import INDEX
+    from ..data.world import make_world
+
+    world = out / "world"
+    wkey = _key("world", s.world if isinstance(s.world, str) else s.world.__dict__, seed)
+    stamp = world / KEY_FILE
+    if (world / INDEX).is_file() and stamp.is_file() and json.loads(stamp.read_text())["key"] == wkey:
+        say(f"[1/5] reusing the world at {world}")
+    else:
+        if world.exists():
+            shutil.rmtree(world)
+        say(f"[1/5] synthesising the world -> {world}")
+        make_world(world, preset=s.world, seed=seed, progress=not quiet)
+        stamp.write_text(json.dumps({"key": wkey}))
+    return world, wkey
+
+
+def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: bool) -> dict[str, Path]:
+    say("[2/5] training the models (tiny recipes; cached by content)")
+    sets = [a for o in s.model_overrides for a in ("--set", o)]
+    data = ["--data", str(world)]
+    ep = s.epochs
+    runs: dict[str, Path] = {}
+    k_prior = _key(wkey, "prior", sets, ep["prior"])
+    runs["prior"] = cached_run(out, "prior", k_prior, ["prior", *data, *sets, "--epochs", str(ep["prior"])], quiet=quiet)
+    k_enc = _key(wkey, "encoder", sets, ep["encoder"])
+    runs["encoder"] = cached_run(out, "encoder", k_enc, ["encoder", *data, *sets, "--epochs", str(ep["encoder"])],
+                                 quiet=quiet)
+    k_model = _key(k_prior, k_enc, "refine", ep["refine"])
+    runs["model"] = cached_run(out, "model", k_model,
+                               ["refine", "--prior", str(runs["prior"]), "--encoder", str(runs["encoder"]),
+                                *data, *sets, "--epochs", str(ep["refine"])], quiet=quiet)
+    runs["fgd"] = cached_run(out, "fgd", _key(wkey, "fgd", sets, ep["fgd"]),
+                             ["fgd", *data, *sets, "--epochs", str(ep["fgd"])], quiet=quiet)
+    # judges get their own seed, so their weights are independent of the style encoder's
+    jsets = [*sets, "--set", "train.seed=1001"]
+    runs["judge"] = cached_run(out, "judge", _key(wkey, "judge", jsets, ep["judge"]),
+                               ["judge", *data, *jsets, "--space", "human", "--epochs", str(ep["judge"])],
+                               quiet=quiet)
+    runs["judge_robot"] = cached_run(out, "judge_robot", _key(wkey, "judge_robot", jsets, ep["judge_robot"]),
+                                     ["judge", *data, *jsets, "--space", "robot", "--epochs",
+                                      str(ep["judge_robot"])], quiet=quiet)
+    return runs
+
+
+def enroll_speakers(out: Path, world: Path, model: Path) -> dict[str, Path]:
+    from ..data.corpus import Corpus
+    from ..style import enroll_style, save_style
+
+    say("[3/5] enrolling every unseen test speaker (one forward pass each)")
+    corpus = Corpus(world)
+    styles_dir = out / "styles"
+    styles_dir.mkdir(exist_ok=True)
+    styles = {}
+    for spk in corpus.speakers(split="test"):
+        clip = next(corpus.clips(split="test", speaker=spk))
+        style = enroll_style(model, f"{world}::{clip.id}", speaker=spk)
+        styles[spk] = save_style(styles_dir / f"{spk}.style.npz", style)
+    return styles
+
+
+def make_videos(out: Path, world: Path, runs: dict[str, Path], styles: dict[str, Path], s: DemoSettings,
+                *, quiet: bool) -> dict[str, str]:
+    from ..checkpoint import load
+    from ..data.corpus import Corpus
+    from ..generate import generate
+    from ..io import save_motion, save_trajectory
+    from ..render import render_video
+    from ..robot import retarget
+    from ..robot.render_robot import render_trajectory
+    from ..style import generate_personalized, load_style
+    from ..tts import DEFAULT_TTS_VOICES, speak
+
+    say("[4/5] generating for own-voice and TTS speech, rendering the grid and the robot")
+    corpus = Corpus(world)
+    vdir = out / "videos"
+    vdir.mkdir(exist_ok=True)
+    mocap = corpus.speakers(split="test", domain="mocap")
+    target, other = mocap[0], mocap[1]
+    clips = list(corpus.clips(split="test", speaker=target))
+    clip = clips[-1]  # a clip not used for enrollment
+    n = min(int(s.video_seconds * FPS), clip.n_frames)
+    audio = np.asarray(clip.audio[:int(round(n / FPS * SAMPLE_RATE))])
+    real = np.asarray(clip.dirvec[:n])
+    kw = dict(sampler=s.sampler, steps=s.steps, seed=0)
+    ours = generate_personalized(runs["model"], audio, load_style(styles[target]), **kw)
+    wrong = generate_personalized(runs["model"], audio, load_style(styles[other]), **kw)
+    prior, _ = load(runs["prior"])
+    prior_motion = generate(prior, audio, **kw)
+    for name, m in (("real", real), ("ours", ours), ("wrong", wrong), ("prior", prior_motion)):
+        save_motion(vdir / f"{target}_{name}.npz", m, fps=FPS, audio=audio, sr=SAMPLE_RATE)
+    grid = vdir / f"{target}_grid.mp4"
+    render_video([real, ours, wrong, prior_motion], grid,
+                 labels=["real", "ours", f"wrong ({other})", "prior"], audio=audio, sr=SAMPLE_RATE,
+                 title=f"unseen speaker {target}: same speech", progress=not quiet)
+    # TTS speech in one of the paper's five synthetic voices
+    tts_audio, _ = speak("Thanks for coming today. Let me show you how this works, step by step.",
+                         DEFAULT_TTS_VOICES[0])
+    tts_motion = generate_personalized(runs["model"], tts_audio, load_style(styles[target]), **kw)
+    save_motion(vdir / f"{target}_tts.npz", tts_motion, fps=FPS, audio=tts_audio, sr=SAMPLE_RATE)
+    traj = retarget(ours, check=False)  # generated motion is in the TED frame by construction
+    save_trajectory(vdir / f"{target}_ours_nao.json", traj)
+    robot = vdir / f"{target}_robot.mp4"
+    render_trajectory(traj, robot, human=ours, audio=audio, sr=SAMPLE_RATE, progress=not quiet)
+    return {"grid": str(grid), "robot": str(robot), "speaker": target, "wrong_style": other}
+
+
+def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = False) -> dict:
+    from ..data.corpus import Corpus
+    from ..eval.protocol import EvalConfig, EvalModels
+    from ..eval.report import write_report
+    from ..eval.runner import run_evaluation
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    world, wkey = build_world(out, s, seed, quiet=quiet)
+    runs = train_models(out, world, wkey, s, quiet=quiet)
+    styles = enroll_speakers(out, world, runs["model"])
+    videos = make_videos(out, world, runs, styles, s, quiet=quiet)
+    say(f"[5/5] evaluating ({s.sections}; {s.seeds} seeds, {s.sampler}-{s.steps})")
+    cfg = EvalConfig(seeds=tuple(range(s.seeds)), sampler=s.sampler, steps=s.steps,
+                     max_eval_seconds=s.max_eval_seconds)
+    metrics = run_evaluation(EvalModels.from_dir(out), Corpus(world), seeds=cfg.seeds, only=s.sections,
+                             sampler=s.sampler, steps=s.steps, config=cfg, progress=not quiet, log=say)
+    metrics["demo"] = {"settings": s.name, "seed": seed, "videos": videos,
+                       "seconds": round(time.time() - t0, 1)}
+    write_report(metrics, out)
+    return metrics

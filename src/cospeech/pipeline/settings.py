@@ -1,0 +1,44 @@
+"""Sizes of the demo pipeline: the full CPU demo and the quick CI run.
+
+``quick`` shrinks every stage (a smaller world, narrower models, a few
+epochs, 2 seeds, short evaluation spans) but runs every one of them, so CI
+keeps the whole path from world to report working.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..data.world import WorldPreset
+
+
+@dataclass(frozen=True, kw_only=True)
+class DemoSettings:
+    name: str
+    world: str | WorldPreset
+    #: ``--set`` overrides shared by every model (prior and personalized must agree).
+    model_overrides: tuple[str, ...]
+    epochs: dict = field(default_factory=dict)  # recipe -> epochs
+    seeds: int = 5
+    sampler: str = "ddim"
+    steps: int = 10
+    max_eval_seconds: float = 12.0
+    sections: str = "main,tts,sweep,robot"
+    video_seconds: float = 10.0
+
+
+QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encoder_seconds=8.0,
+                          prior_speakers=4, prior_clips=2, prior_seconds=20.0,
+                          test_mocap=3, test_quest=3, test_clips=2, test_seconds=16.0)
+
+FULL = DemoSettings(
+    name="full", world="tiny", model_overrides=(),
+    epochs={"prior": 40, "encoder": 30, "refine": 20, "fgd": 30, "judge": 30, "judge_robot": 30},
+    seeds=5, sampler="ddim", steps=10, max_eval_seconds=12.0)
+
+QUICK = DemoSettings(
+    name="quick", world=QUICK_WORLD,
+    model_overrides=("denoiser.width=48", "denoiser.depth=2", "denoiser.heads=2",
+                     "style.hidden=48", "style.mid=32", "style.heads=2", "audio.channels=8"),
+    epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2},
+    seeds=2, sampler="ddim", steps=3, max_eval_seconds=6.0, video_seconds=4.0)

@@ -1,0 +1,285 @@
+"""Recipe: joint refinement of E_φ and the style adapter under the diffusion loss (paper §IV-C).
+
+Model: a :class:`~cospeech.personalize.PersonalizedModel` whose prior ε_θ is
+loaded from a ``prior`` run and frozen (``requires_grad=False``, eval mode:
+no dropout), whose zero-initialised adapter makes it *exactly* the prior at
+step 0, and whose encoder E_φ comes from the CE warm-up (``encoder`` run),
+or is built from scratch (deterministic or VAE; the ablations "joint det.,
+scratch" / "joint VAE, scratch").  E_φ and the adapter train together
+(``freeze_encoder``: only the adapter, the "frozen CE encoder" ablation,
+with E_φ kept in eval mode).
+
+Loss, per target window ``x0: (B, 34, 126)`` of the ``prior`` split::
+
+    s   = mean_r E_φ(R_r)                  R: (B, r, 34, 126) reference windows
+    t ~ U{0..T−1}, ε ~ N(0, I), x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε
+    L   = ‖ε − ε_θ(x_t, t, a; b(s), γ_ℓ(s), β_ℓ(s))‖²  (+ kl_weight · KL for a VAE E_φ)
+
+with the whole audio/seed context a replaced by the learned null context on
+``cfg.diffusion.null_context_prob`` of the examples and s by the learned
+null style s∅ on ``cfg.adapter.null_style_prob`` (independent draws; t, ε,
+context drop and style drop come from the loop's generator in that order).
+
+**Reference windows.**  s must *not* be computed from the target window
+itself: E_φ would learn to pass the target motion through to the adapter
+(the diffusion loss rewards copying) instead of summarising style.
+:class:`ReferenceWindowDataset` gives every target window a reference of
+``cfg.refine.ref_windows`` (12) consecutive windows, stride 10 -- one
+144-frame segment, exactly what enrollment averages over -- cut at a random
+frame of a random *other* clip of the same speaker (uniform over all valid
+segment starts of those clips, so longer clips weigh more).  Cross-recording
+references make s carry what is stable across a person's recordings, which
+is what deployment needs (enroll once, generate for any later speech).  A
+speaker with a single usable clip falls back to a segment of the same clip
+that does not overlap the target window; target windows with no valid
+reference at all are left out (counted in the checkpoint's ``extra``).
+The reference is drawn afresh at every visit with torch's global RNG
+(checkpointed by the loop: exact resume with ``train.num_workers = 0``;
+with workers it is deterministic per epoch but a mid-epoch resume draws
+other references).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from ... import checkpoint as ckpt
+from ...config import Config
+from ...data.windows import WindowDataset
+from ...diffusion import NoiseSchedule
+from ...errors import UserError
+from ...personalize import PersonalizedModel, build_personalized
+from ...skeleton import MEAN_DIR_VEC
+from ...timebase import motion_windows
+from ..loop import LossFn, Recipe
+from ..state import seed_everything
+from .prior import prior_dataset, schedule_from_config
+
+NAME = "refine"
+SPLIT = "prior"
+#: ``--encoder`` value for a randomly initialised E_φ.
+SCRATCH = "scratch"
+
+
+def _load_kind(path, kind: str, role: str):
+    info = ckpt.read_info(path)
+    if info.kind != kind:
+        raise UserError(f"{info.path}: the {role} must be a {kind!r} checkpoint, this one is {info.kind!r}")
+    return info
+
+
+def with_prior_sections(cfg: Config, prior_cfg: Config) -> Config:
+    """``cfg`` with the prior's architecture (``audio``, ``denoiser``) and noise schedule
+    (``diffusion.steps``, ``beta_start``, ``beta_end``); guidance and drop rates stay ``cfg``'s."""
+    d = prior_cfg.diffusion
+    return replace(cfg, audio=prior_cfg.audio, denoiser=prior_cfg.denoiser,
+                   diffusion=replace(cfg.diffusion, steps=d.steps, beta_start=d.beta_start, beta_end=d.beta_end))
+
+
+def refine_config(cfg: Config, *, prior, encoder=SCRATCH, kind: str | None = None,
+                  variational: bool | None = None, epochs: int | None = None) -> Config:
+    """The config of a refinement run (reads checkpoint headers only).
+
+    Architecture and schedule from ``prior`` (a ``prior`` run); ``style``
+    from ``encoder`` (an ``encoder`` run), or for ``encoder="scratch"``
+    ``cfg.style`` with ``kind``/``variational`` applied (both are errors with a
+    trained encoder, whose own settings rule); ``train.epochs = epochs``
+    (default ``cfg.refine.epochs``, paper 20).
+    """
+    cfg = with_prior_sections(cfg, _load_kind(prior, "prior", "prior").config)
+    if str(encoder) == SCRATCH:
+        style = replace(cfg.style, **({"kind": kind} if kind is not None else {}),
+                        **({"variational": bool(variational)} if variational is not None else {}))
+    else:
+        if kind is not None or variational is not None:
+            raise UserError("--kind/--variational choose a scratch encoder; a trained --encoder keeps its own")
+        style = _load_kind(encoder, "encoder", "encoder").config.style
+    n = cfg.refine.epochs if epochs is None else int(epochs)
+    return replace(cfg, style=style, train=replace(cfg.train, epochs=n))
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Valid reference-segment starts: clip ``cids[k]`` frames ``lo[k] .. lo[k] + count[k] − 1``."""
+    cids: tuple[str, ...]
+    lo: np.ndarray
+    cum: np.ndarray  # cumulative counts, cum[-1] = total
+
+    def draw(self) -> tuple[str, int]:
+        u = int(torch.randint(int(self.cum[-1]), ()))
+        k = int(np.searchsorted(self.cum, u, side="right"))
+        return self.cids[k], int(self.lo[k] + u - (self.cum[k - 1] if k else 0))
+
+
+def _plan(ranges: list[tuple[str, int, int]]) -> _Plan | None:
+    ranges = [(c, lo, hi) for c, lo, hi in ranges if hi >= lo]
+    if not ranges:
+        return None
+    return _Plan(tuple(c for c, _, _ in ranges), np.array([lo for _, lo, _ in ranges], np.int64),
+                 np.cumsum([hi - lo + 1 for _, lo, hi in ranges]))
+
+
+class ReferenceWindowDataset(Dataset):
+    """The windows of ``base``, each with a same-speaker style reference (see the module doc).
+
+    Item: ``base``'s item (``motion (34, 126)``, ``seed (4, 126)``, ``audio``,
+    ``speaker``, ...) plus ``ref: (ref_windows, 34, 126)`` float32 model-space
+    windows (stride ``base.stride``) and ``ref_clip``/``ref_start`` (where
+    the reference segment was cut).  ``dropped``: target windows left out
+    for lack of a valid reference.
+    """
+
+    def __init__(self, base: WindowDataset, *, ref_windows: int = 12) -> None:
+        if ref_windows < 1:
+            raise UserError(f"refine.ref_windows must be >= 1, got {ref_windows}")
+        self.base, self.ref_windows = base, int(ref_windows)
+        self.ref_frames = (self.ref_windows - 1) * base.stride + base.window
+        corpus, index = base.corpus, base.window_index()
+        n_frames = {c: corpus.clip(c).n_frames for c in dict.fromkeys(c for c, _ in index)}
+        speaker = {c: corpus.clip(c).speaker for c in n_frames}
+        usable: dict[str, list[str]] = {}
+        for c in n_frames:
+            if n_frames[c] >= self.ref_frames:
+                usable.setdefault(speaker[c], []).append(c)
+        top = {c: n_frames[c] - self.ref_frames for c in n_frames}  # last valid segment start
+        other: dict[str, _Plan | None] = {c: _plan([(o, 0, top[o]) for o in usable.get(speaker[c], []) if o != c])
+                                          for c in n_frames}
+        self._plans: list[_Plan] = []
+        plan_id: dict[str, int] = {}
+        keep, plan_of = [], []
+        for i, (c, t) in enumerate(index):
+            p = other[c]
+            if p is not None:
+                if c not in plan_id:
+                    plan_id[c] = len(self._plans)
+                    self._plans.append(p)
+                k = plan_id[c]
+            else:  # same clip, not overlapping the target frames [t, t + window)
+                p = _plan([(c, 0, min(t - self.ref_frames, top[c])), (c, t + base.window, top[c])])
+                if p is None:
+                    continue
+                k = len(self._plans)
+                self._plans.append(p)
+            keep.append(i)
+            plan_of.append(k)
+        self._keep = np.asarray(keep, np.int64)
+        self._plan_of = np.asarray(plan_of, np.int64)
+        self.dropped = len(index) - len(keep)
+
+    def __len__(self) -> int:
+        return len(self._keep)
+
+    def __getitem__(self, i: int) -> dict:
+        item = self.base[int(self._keep[i])]
+        cid, start = self._plans[int(self._plan_of[i])].draw()
+        seg = np.asarray(self.base.corpus.clip(cid).motion(start, start + self.ref_frames), np.float32)
+        ref = motion_windows(seg - MEAN_DIR_VEC, self.base.window, self.base.stride)
+        item.update(ref=torch.from_numpy(np.ascontiguousarray(ref, np.float32)), ref_clip=cid, ref_start=start)
+        return item
+
+
+def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style_prob: float,
+                kl_weight: float = 0.0, freeze_encoder: bool = False) -> LossFn:
+    """``loss_fn(personalized_model, batch, generator)`` (see the module doc).
+
+    ``batch``: ``motion (B, 34, 126)``, ``seed (B, 4, 126)``, ``audio (B, 36267)``,
+    ``ref (B, r, 34, 126)``.  Scalars: ``diff`` (the diffusion MSE),
+    ``null_frac``, ``null_style_frac`` and, for a trainable VAE encoder, ``kl``.
+    """
+    for name, p in (("diffusion.null_context_prob", null_context_prob), ("adapter.null_style_prob", null_style_prob)):
+        if not 0.0 <= p <= 1.0:
+            raise UserError(f"{name} must be in [0, 1], got {p}")
+    if kl_weight < 0 or not math.isfinite(kl_weight):
+        raise UserError(f"refine.kl_weight must be a finite number >= 0, got {kl_weight}")
+
+    def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
+        x0, seed, audio, ref = batch["motion"], batch["seed"], batch["audio"], batch["ref"]
+        b, r = ref.shape[:2]
+        flat = ref.reshape(b * r, *ref.shape[2:])
+        if freeze_encoder:
+            model.encoder.eval()
+            with torch.no_grad():
+                enc = model.encoder.encode(flat)
+        else:
+            enc = model.encoder.encode(flat)
+        s = enc.s.reshape(b, r, -1).mean(dim=1)  # (B, 256): mean over the reference windows, as at enrollment
+        t = schedule.sample_timesteps(b, generator, device=x0.device)
+        noise = torch.randn(x0.shape, generator=generator, device=generator.device, dtype=x0.dtype).to(x0.device)
+        drop_ctx = (torch.rand(b, generator=generator, device=generator.device) < null_context_prob).to(x0.device)
+        drop_style = (torch.rand(b, generator=generator, device=generator.device) < null_style_prob).to(x0.device)
+
+        def eps_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
+            return model.denoiser(x_t, tt, style=s, audio=audio, seed=seed, drop_context=drop_ctx,
+                                  drop_style=drop_style)
+
+        diff = schedule.noise_loss(eps_fn, x0, t, noise)
+        scalars = {"diff": diff.detach(), "null_frac": drop_ctx.float().mean(),
+                   "null_style_frac": drop_style.float().mean()}
+        loss = diff
+        if enc.logvar is not None and not freeze_encoder:
+            kl = enc.kl.mean()
+            loss = loss + kl_weight * kl
+            scalars["kl"] = kl.detach()
+        return loss, scalars
+
+    return loss_fn
+
+
+def _check_same(cfg: Config, other: Config, sections: tuple[str, ...], what: str) -> None:
+    bad = [s for s in sections if getattr(cfg, s) != getattr(other, s)]
+    if bad:
+        raise UserError(f"the config's {', '.join(bad)} differ from the {what}'s (build it with refine_config)")
+
+
+def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder: bool = False,
+                  split: str = SPLIT) -> Recipe:
+    """The refinement recipe for ``cfg`` (from :func:`refine_config`) on ``split`` of ``corpus``.
+
+    ``prior``: a ``prior`` checkpoint or run; ``encoder``: an ``encoder``
+    checkpoint or run, or ``"scratch"``; ``freeze_encoder``: train the adapter
+    only (needs a trained encoder).  The adapter (and a scratch E_φ) are
+    initialised from ``cfg.train.seed``.  Checkpoint kind ``"personalized"``;
+    ``extra`` records both sources' paths and fingerprints.
+    """
+    prior_model, pinfo = ckpt.load(prior)
+    if pinfo.kind != "prior":
+        raise UserError(f"{pinfo.path}: the prior must be a 'prior' checkpoint, this one is {pinfo.kind!r}")
+    if not np.array_equal(pinfo.mean_dir_vec, MEAN_DIR_VEC):
+        raise UserError(f"{pinfo.path}: the prior was trained with another normaliser (mean_dir_vec)")
+    _check_same(cfg, with_prior_sections(cfg, pinfo.config), ("audio", "denoiser", "diffusion"), "prior")
+    scratch = str(encoder) == SCRATCH
+    if scratch and freeze_encoder:
+        raise UserError("--freeze-encoder needs a trained --encoder (a frozen random encoder carries no style)")
+    dataset = ReferenceWindowDataset(prior_dataset(corpus, split=split), ref_windows=cfg.refine.ref_windows)
+    if len(dataset) == 0:
+        raise UserError(f"{dataset.base.corpus.path}: no window of split {split!r} has a same-speaker reference "
+                        f"of {dataset.ref_frames} frames")
+    seed_everything(cfg.train.seed)
+    model: PersonalizedModel = build_personalized(cfg)
+    model.denoiser.prior.load_state_dict(prior_model.state_dict())
+    einfo = None
+    if not scratch:
+        classifier, einfo = ckpt.load(encoder)
+        if einfo.kind != "encoder":
+            raise UserError(f"{einfo.path}: the encoder must be an 'encoder' checkpoint, this one is {einfo.kind!r}")
+        _check_same(cfg, einfo.config, ("style",), "encoder")
+        model.encoder.load_state_dict(classifier.encoder.state_dict())
+    trainable = [k for k, _ in model.named_parameters()
+                 if k.startswith("denoiser.adapter.") or (k.startswith("encoder.") and not freeze_encoder)]
+    loss_fn = refine_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob,
+                          null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
+                          freeze_encoder=freeze_encoder)
+    extra = {"prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,
+             "encoder": SCRATCH if scratch else str(einfo.path),
+             "encoder_fingerprint": None if scratch else einfo.fingerprint,
+             "freeze_encoder": bool(freeze_encoder), "variational": bool(cfg.style.variational),
+             "ref_windows": dataset.ref_windows, "split": split, "corpus": str(dataset.base.corpus.path),
+             "windows": len(dataset), "dropped_windows": dataset.dropped}
+    return Recipe(name=NAME, kind="personalized", model=model, loss_fn=loss_fn, dataset=dataset,
+                  trainable=trainable, extra=extra)

@@ -1,0 +1,151 @@
+"""The evaluation report: metrics.json shape (issue 6), report.md / report.html / figures, atomic writes."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cospeech.errors import UserError
+from cospeech.eval.report import write_report
+
+SEEDS = 3
+L = "list"  # a per-seed list of numbers
+N = "number"
+#: metrics.json as issue 6 specifies it; dicts whose values are L or N must match key for key.
+COND = {"sra": L, "fgd": L}
+SET = {"chance": N, "ceiling": {"sra": L}, "prior": COND, "wrong": {"sra": L, "owner": L, "fgd": L}, "ours": COND}
+ISSUE_SHAPE = {
+    "main": {"mocap": SET, "quest": SET, "tts": {"chance": N, "ours": {"sra": L}, "wrong": {"sra": L, "owner": L}}},
+    "robot": {"chance": N, "ceiling": {"sra": L}, "prior": {"sra": L}, "wrong": {"sra": L, "owner": L},
+              "ours": {"sra": L}},
+    "sweep": {"mocap": {g: COND for g in ("4", "5", "6", "7")}, "quest": {g: COND for g in ("4", "5", "6", "7")}},
+    "ablation": {k: COND for k in ("frozen_ce", "vae_scratch", "det_scratch", "ours", "lora")},
+    "encoders": {"tcn": N, "gru": N, "attention": N},
+    "stats": {k: {"speed": N, "jerk": N} for k in ("real", "prior", "ours")},
+    "config": dict, "version": str,
+}
+def check_shape(m, shape=ISSUE_SHAPE, seeds=SEEDS, path="", frac=False):
+    """Assert ``m`` has the issue's shape.  Per-condition dicts (all values per-seed lists) match key for
+    key; other dicts may hold extra keys ("other keys may be added").  SRA / owner rates, chance levels
+    and encoder accuracies are fractions in [0, 1]."""
+    if shape in (L, N):
+        vals = m if shape == L else [m]
+        assert (isinstance(m, list) and len(m) == seeds) if shape == L else isinstance(m, (int, float)), path
+        assert all(isinstance(x, (int, float)) and math.isfinite(x) for x in vals), path
+        assert not frac or all(0.0 <= x <= 1.0 for x in vals), path
+        return
+    if shape in (dict, str):
+        assert isinstance(m, shape), path
+        return
+    assert isinstance(m, dict), path
+    assert not set(shape) - set(m), f"{path}: missing {set(shape) - set(m)}"
+    if all(v == L for v in shape.values()):
+        assert set(m) == set(shape), f"{path}: keys {sorted(m)} != {sorted(shape)}"
+    for k, v in shape.items():
+        check_shape(m[k], v, seeds, f"{path}.{k}".strip("."),
+                    k in ("sra", "owner", "chance") or path == "encoders")
+
+
+def fake_metrics(seeds=SEEDS, seed=0):
+    rng = np.random.default_rng(seed)
+
+    def fr():
+        return rng.uniform(0.05, 0.95, seeds).tolist()
+
+    def fgd():
+        return rng.uniform(5, 40, seeds).tolist()
+
+    def one_set(c):
+        return {"chance": c, "ceiling": {"sra": [0.8] * seeds}, "prior": {"sra": fr(), "fgd": fgd()},
+                "wrong": {"sra": fr(), "owner": fr(), "fgd": fgd()}, "ours": {"sra": fr(), "fgd": fgd()}}
+    return {
+        "main": {"mocap": one_set(1 / 7), "quest": one_set(0.1),
+                 "tts": {"chance": 1 / 7, "ours": {"sra": fr()}, "wrong": {"sra": fr(), "owner": fr()},
+                         "voices": ["a", "b"], "per_voice": {v: {"ours": fr(), "wrong": fr(), "owner": fr()}
+                                                             for v in ("a", "b")}}},
+        "robot": {"chance": 1 / 7, "ceiling": {"sra": [0.5] * seeds}, "prior": {"sra": fr()},
+                  "wrong": {"sra": fr(), "owner": fr()}, "ours": {"sra": fr()}},
+        "sweep": {d: {g: {"sra": fr(), "fgd": fgd()} for g in ("4", "5", "6", "7")} for d in ("mocap", "quest")},
+        "sweep_prior": {d: {"fgd": fgd()} for d in ("mocap", "quest")},
+        "ablation": {k: {"sra": fr(), "fgd": fgd()}
+                     for k in ("frozen_ce", "vae_scratch", "det_scratch", "ours", "lora")},
+        "encoders": {"tcn": 0.6, "gru": 0.7, "attention": 0.8},
+        "encoders_detail": {k: {"mocap": v, "quest": v / 2, "chance": {"mocap": 1 / 7, "quest": 0.1}}
+                            for k, v in (("tcn", 0.6), ("gru", 0.7), ("attention", 0.8))},
+        "stats": {k: {"speed": 0.01, "jerk": 0.002, "beat": 0.5, "diversity": 3.0} for k in ("real", "prior", "ours")},
+        "config": {"seeds": list(range(seeds)), "g_s": 6.0, "g_a": 1.15, "primary": "mocap", "sampler": "ddim",
+                   "steps": 50, "models": {"model": {"path": "runs/model"}}},
+        "version": "0.1.0", "test_sets": {}, "elapsed_s": 12.0,
+    }
+
+
+def test_the_checker_accepts_the_issue_shape_and_rejects_deviations():
+    m = fake_metrics()
+    check_shape(m)
+    bad = fake_metrics()
+    del bad["main"]["quest"]["wrong"]["owner"]
+    with pytest.raises(AssertionError):
+        check_shape(bad)
+    bad = fake_metrics()
+    bad["robot"]["ours"]["sra"] = [1.5] * SEEDS  # SRA is a fraction
+    with pytest.raises(AssertionError):
+        check_shape(bad)
+    bad = fake_metrics()
+    bad["ablation"]["lora"]["fgd"] = [1.0]  # one value per seed
+    with pytest.raises(AssertionError):
+        check_shape(bad)
+
+
+def test_report_files_tables_and_embedded_figures(tmp_path):
+    m = fake_metrics()
+    out = write_report(m, tmp_path / "rep")
+    assert {p.name for p in out.iterdir()} == {"metrics.json", "report.md", "report.html", "figures"}
+    figs = sorted(p.name for p in (out / "figures").iterdir())
+    assert figs == ["main_sra.png", "robot_sra.png", "sweep.png"]
+    assert all((out / "figures" / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figs)
+    back = json.loads((out / "metrics.json").read_text())
+    check_shape(back)
+    assert back == json.loads(json.dumps(m))
+    md = (out / "report.md").read_text()
+    for title in ("Personalization", "Guidance sweep", "Robot space", "Style-encoder selection", "ablations",
+                  "Motion statistics", "Configuration"):
+        assert title in md
+    mu, sd = np.mean(m["main"]["mocap"]["ours"]["sra"]) * 100, np.std(m["main"]["mocap"]["ours"]["sra"], ddof=1) * 100
+    assert f"{mu:.1f} ± {sd:.1f}" in md  # mean ± sample s.d., in %
+    assert "](figures/sweep.png)" in md
+    page = (out / "report.html").read_text()
+    assert page.count("src='data:image/png;base64,") == 3 and "figures/" not in page.split("<body>")[1].split("<img")[0]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # temp dir gone
+
+
+def test_partial_metrics_and_nan_become_null(tmp_path):
+    m = {"robot": fake_metrics()["robot"], "config": {"g_s": 6.0}, "version": "x"}
+    m["robot"]["ours"]["sra"][0] = float("nan")
+    out = write_report(m, tmp_path / "r")
+    assert json.loads((out / "metrics.json").read_text())["robot"]["ours"]["sra"][0] is None
+    assert [p.name for p in (out / "figures").iterdir()] == ["robot_sra.png"]
+    assert "Robot space" in (out / "report.md").read_text()
+
+
+def test_writing_into_an_existing_directory_keeps_other_files(tmp_path):
+    out = tmp_path / "demo"
+    (out / "videos").mkdir(parents=True)
+    (out / "videos" / "a.mp4").write_bytes(b"x")
+    (out / "figures").mkdir()
+    (out / "figures" / "stale.png").write_bytes(b"old")
+    (out / "metrics.json").write_text("{}")
+    write_report(fake_metrics(), out)
+    assert (out / "videos" / "a.mp4").read_bytes() == b"x"
+    assert not (out / "figures" / "stale.png").exists() and (out / "figures" / "sweep.png").exists()
+    check_shape(json.loads((out / "metrics.json").read_text()))
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_bad_output_paths(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(UserError):
+        write_report(fake_metrics(), tmp_path / "f")
+    with pytest.raises(UserError):
+        write_report(fake_metrics(), tmp_path / "no" / "such")

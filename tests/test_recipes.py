@@ -1,0 +1,221 @@
+"""Personalization recipes: CE encoder warm-up, joint refinement (prior frozen), per-user LoRA."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from scipy.ndimage import gaussian_filter1d
+
+import cospeech.cli
+from cospeech import checkpoint, skeleton
+from cospeech.config import build_config
+from cospeech.data.corpus import CorpusWriter
+from cospeech.errors import UserError
+from cospeech.models.style_encoder import SpeakerClassifier
+from cospeech.personalize import PersonalizedModel
+from cospeech.training import train
+from cospeech.training.recipes import (ReferenceWindowDataset, enrollment_dataset, lora_config,
+                                       prior_dataset, prior_recipe, prototype_identification, refine_config,
+                                       refine_recipe, speaker_windows, train_lora_speakers)
+
+TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2", "audio.channels=8",
+        "audio.out_dim=8", "style.hidden=16", "style.mid=16", "style.heads=2", "style.embed_dim=16",
+        "adapter.hidden=16", "train.batch_size=16"]
+SETS = [a for s in TINY for a in ("--set", s)]
+
+
+def person_clip(T, speaker, take):
+    """Smooth unit-dirvec motion whose amplitude and tempo depend on the speaker; matching audio."""
+    rng = np.random.default_rng([speaker, take])
+    sigma, amp = 2.0 + 1.5 * (speaker % 3), 0.15 + 0.12 * (speaker % 4)
+    noise = gaussian_filter1d(rng.normal(0, 1, (T + 40, 126)), sigma, axis=0)[20:20 + T]
+    dirvec = skeleton.normalize_vectors(skeleton.MEAN_DIR_VEC[None] + amp * noise / noise.std())
+    n = round(T / 15 * 16000)
+    audio = 0.2 * np.sin(np.arange(n) * 2 * np.pi * (110 + 30 * speaker) / 16000) * rng.uniform(0.2, 1, n)
+    return dirvec.astype(np.float32), audio.astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    """prior: 3 speakers x 2 clips x 180 frames (+ one single-clip speaker); encoder: 4 video speakers;
+    test: 3 unseen speakers x 2 clips x 160 frames."""
+    path = tmp_path_factory.mktemp("recipes") / "corpus"
+    with CorpusWriter(path) as w:
+        for k in range(3):
+            for take in range(2):
+                w.add(speaker=f"p{k}", domain="mocap", split="prior", dirvec=(c := person_clip(180, k, take))[0],
+                      audio=c[1])
+        w.add(speaker="solo", domain="mocap", split="prior", dirvec=(c := person_clip(200, 7, 0))[0], audio=c[1])
+        for k in range(4):
+            for take in range(2):
+                w.add(speaker=f"v{k}", domain="video", split="encoder",
+                      dirvec=(c := person_clip(100, 10 + k, take))[0], audio=c[1])
+        for k in range(3):
+            for take in range(2):
+                w.add(speaker=f"t{k}", domain="mocap", split="test", dirvec=(c := person_clip(160, 20 + k, take))[0],
+                      audio=c[1])
+    return path
+
+
+@pytest.fixture(scope="module")
+def prior_run(corpus, tmp_path_factory):
+    cfg = build_config(preset_name="tiny", overrides=TINY)
+    run = tmp_path_factory.mktemp("prior") / "run"
+    train(prior_recipe(cfg, corpus), cfg=cfg, run_dir=run, progress=False, max_steps=6)
+    return run
+
+
+@pytest.fixture(scope="module")
+def encoder_run(corpus, tmp_path_factory):
+    run = tmp_path_factory.mktemp("encoder") / "run"
+    assert cospeech.cli.main(["train", "encoder", "--data", str(corpus), "--out", str(run), *SETS,
+                              "--epochs", "3", "--quiet"]) == 0
+    return run
+
+
+# ----------------------------------------------------------------------------- encoder warm-up
+
+def test_holdout_windows_are_disjoint_from_training_frames(corpus):
+    d = speaker_windows(corpus, val_fraction=0.2)
+    assert d.speakers == ["p0", "p1", "p2", "solo", "v0", "v1", "v2", "v3"]
+    index = d.base.window_index()
+    train_w = {index[i] for i in d.train.indices}
+    val_w = {index[i] for i in d.val.indices}
+    assert val_w and not train_w & val_w
+    for clip, s in val_w:
+        assert all(t + 34 <= s for c, t in train_w if c == clip) or all(c != clip for c, _ in train_w)
+    labels = d.base.labels()
+    assert set(labels[d.train.indices]) == set(range(8))
+    assert len(speaker_windows(corpus, val_fraction=0.0).val) == 0
+    with pytest.raises(UserError, match="val_fraction"):
+        speaker_windows(corpus, val_fraction=1.0)
+
+
+def test_train_encoder_checkpoint_validation_and_prototypes(corpus, encoder_run):
+    model, info = checkpoint.load(encoder_run)
+    assert isinstance(model, SpeakerClassifier) and info.kind == "encoder"
+    assert info.extra["n_speakers"] == 8 and info.extra["speakers"][0] == "p0" and info.config.train.epochs == 3
+    lines = [json.loads(x) for x in (encoder_run / "validation.jsonl").read_text().splitlines()]
+    assert [x["epoch"] for x in lines] == [1, 2, 3] and all(0 <= x["val_acc"] <= 1 for x in lines)
+    r = prototype_identification(model, corpus, split="test")
+    assert r["speakers"] == 3 and r["chance"] == pytest.approx(1 / 3)
+    assert r["windows"] == 3 * 13 and r["segments"] == 3 and 0 <= r["window_acc"] <= 1
+
+
+def test_encoder_variants_gru_vae(corpus, tmp_path):
+    run = tmp_path / "vae"
+    assert cospeech.cli.main(["train", "encoder", "--data", str(corpus), "--out", str(run), *SETS, "--kind", "gru",
+                              "--variational", "--max-steps", "2", "--quiet"]) == 0
+    model, info = checkpoint.load(run)
+    assert info.config.style.kind == "gru" and info.config.style.variational
+    assert "kl" in json.loads((run / "scalars.jsonl").read_text().splitlines()[-1])
+
+
+# ----------------------------------------------------------------------------- refinement
+
+def test_reference_windows_come_from_another_recording(corpus):
+    ds = ReferenceWindowDataset(prior_dataset(corpus), ref_windows=12)
+    assert len(ds) + ds.dropped == len(ds.base)
+    torch.manual_seed(0)
+    seen = set()
+    for i in range(0, len(ds), 7):
+        item = ds[i]
+        assert item["ref"].shape == (12, 34, 126) and item["ref_clip"].split("-")[0] == item["clip"].split("-")[0]
+        if item["speaker_name"] == "solo":  # one clip: same clip, but no overlap with the target window
+            assert item["ref_clip"] == item["clip"]
+            a, b = item["ref_start"], item["ref_start"] + 144
+            assert b <= item["start"] or a >= item["start"] + 34
+        else:
+            assert item["ref_clip"] != item["clip"]
+        seen.add(item["speaker_name"])
+        clip = ds.base.corpus.clip(item["ref_clip"])
+        expect = np.asarray(clip.motion(item["ref_start"] + 10, item["ref_start"] + 44)) - skeleton.MEAN_DIR_VEC
+        np.testing.assert_array_equal(item["ref"][1].numpy(), expect)
+    assert "solo" in seen and ds.dropped > 0  # solo's middle windows leave no room for a 144-frame segment
+
+
+def test_refine_keeps_prior_identical_starts_at_prior_and_learns(corpus, prior_run, encoder_run, tmp_path):
+    cfg = refine_config(build_config(preset_name="tiny", overrides=[*TINY, "train.lr=3e-3"]), prior=prior_run,
+                        encoder=encoder_run, epochs=4)
+    recipe = refine_recipe(cfg, corpus, prior=prior_run, encoder=encoder_run)
+    model = recipe.model
+    prior_sd, _ = checkpoint.load_state(prior_run)
+    batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(0, len(recipe.dataset), 9)])
+    model.eval()
+    with torch.no_grad():  # step 0: the personalised network is exactly the prior
+        s = model.encoder(batch["ref"][:, 0])
+        x, t = torch.randn_like(batch["motion"]), torch.randint(0, 500, (len(s),))
+        ours = model.denoiser(x, t, style=s, audio=batch["audio"], seed=batch["seed"])
+        ref = model.prior(x, t, audio=batch["audio"], seed=batch["seed"])
+    assert torch.equal(ours, ref)
+
+    def fixed_loss():
+        model.eval()
+        with torch.no_grad():
+            g = torch.Generator().manual_seed(1)
+            return float(np.mean([recipe.loss_fn(model, batch, g)[0] for _ in range(4)]))
+
+    before = fixed_loss()
+    enc_before = {k: v.clone() for k, v in model.encoder.state_dict().items()}
+    res = train(recipe, cfg=cfg, run_dir=tmp_path / "refine", progress=False)
+    assert res.steps == 4 * -(-len(recipe.dataset) // 16)
+    assert fixed_loss() < before
+    m2, info = checkpoint.load(tmp_path / "refine")
+    assert isinstance(m2, PersonalizedModel) and info.kind == "personalized"
+    assert info.extra["prior_fingerprint"] == checkpoint.read_info(prior_run).fingerprint
+    assert info.extra["encoder_fingerprint"] == checkpoint.read_info(encoder_run).fingerprint
+    for k, v in prior_sd.items():  # every prior tensor bit-identical, in memory and on disk
+        assert torch.equal(model.prior.state_dict()[k], v) and torch.equal(m2.prior.state_dict()[k], v), k
+    assert all(not p.requires_grad for p in model.prior.parameters())
+    assert any(not torch.equal(v, model.encoder.state_dict()[k]) for k, v in enc_before.items())
+
+
+def test_refine_ablations_frozen_encoder_and_scratch_vae(corpus, prior_run, encoder_run, tmp_path):
+    run = tmp_path / "frozen"
+    assert cospeech.cli.main(["train", "refine", "--prior", str(prior_run), "--encoder", str(encoder_run),
+                              "--data", str(corpus), "--out", str(run), *SETS, "--freeze-encoder",
+                              "--max-steps", "2", "--quiet"]) == 0
+    m, _ = checkpoint.load(run)
+    enc, _ = checkpoint.load(encoder_run)
+    for k, v in enc.encoder.state_dict().items():
+        assert torch.equal(m.encoder.state_dict()[k], v), k
+    run = tmp_path / "vae"
+    assert cospeech.cli.main(["train", "refine", "--prior", str(prior_run), "--encoder", "scratch", "--variational",
+                              "--data", str(corpus), "--out", str(run), *SETS, "--max-steps", "2", "--quiet"]) == 0
+    m, info = checkpoint.load(run)
+    assert info.config.style.variational and info.extra["encoder"] == "scratch"
+    assert "kl" in json.loads((run / "scalars.jsonl").read_text().splitlines()[-1])
+    assert cospeech.cli.main(["train", "refine", "--prior", str(prior_run), "--encoder", "scratch",
+                              "--freeze-encoder", "--data", str(corpus), "--out", str(tmp_path / "x")]) == 2
+    assert cospeech.cli.main(["train", "refine", "--prior", str(encoder_run), "--encoder", "scratch",
+                              "--data", str(corpus), "--out", str(tmp_path / "y")]) == 2
+
+
+# ----------------------------------------------------------------------------- per-user LoRA
+
+def test_lora_enrollment_data_and_training(corpus, prior_run, tmp_path):
+    ds = enrollment_dataset(corpus, speaker="t1", frames=144)
+    assert len(ds) == 12 and {ds[i]["clip"] for i in range(12)} == {"t1-00000"}
+    assert [ds[i]["start"] for i in range(12)] == list(range(0, 120, 10))
+    assert len(enrollment_dataset(corpus, speaker="t1", frames=160 + 44)) == 13 + 2
+    with pytest.raises(UserError, match="no speaker"):
+        enrollment_dataset(corpus, speaker="nobody")
+    run = tmp_path / "lora"
+    assert cospeech.cli.main(["train", "lora", "--prior", str(prior_run), "--data", str(corpus), "--speaker", "t1",
+                              "--out", str(run), *SETS, "--rank", "2", "--epochs", "3", "--quiet"]) == 0
+    m, info = checkpoint.load(run)
+    assert info.kind == "lora" and info.extra["rank"] == 2 and info.config.train.epochs == 3
+    assert info.state["step"] == 3  # 12 windows = one batch per epoch
+    prior_sd, _ = checkpoint.load_state(prior_run)
+    sd = m.state_dict()
+    for k, v in prior_sd.items():
+        key = k if k in sd else k.replace(".weight", ".base.weight").replace(".bias", ".base.bias")
+        assert torch.equal(sd[key], v), k
+    assert any(float(v.abs().max()) > 0 for k, v in sd.items() if k.endswith("lora_b"))
+
+    cfg = lora_config(build_config(preset_name="tiny", overrides=[*TINY, "lora.epochs=1", "lora.rank=1"]),
+                      prior=prior_run)
+    res = train_lora_speakers(cfg, corpus, prior=prior_run, speakers=["t0", "t2"], out=tmp_path / "many")
+    assert set(res) == {"t0", "t2"}
+    assert checkpoint.read_info(tmp_path / "many" / "t2").extra["speaker"] == "t2"
