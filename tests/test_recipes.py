@@ -160,7 +160,9 @@ def test_refine_keeps_prior_identical_starts_at_prior_and_learns(corpus, prior_r
     enc_before = {k: v.clone() for k, v in model.encoder.state_dict().items()}
     res = train(recipe, cfg=cfg, run_dir=tmp_path / "refine", progress=False)
     assert res.steps == 4 * -(-len(recipe.dataset) // 16)
-    assert fixed_loss() < before
+    after = fixed_loss()
+    print("LOSS", before, after)
+    assert after < before
     m2, info = checkpoint.load(tmp_path / "refine")
     assert isinstance(m2, PersonalizedModel) and info.kind == "personalized"
     assert info.extra["prior_fingerprint"] == checkpoint.read_info(prior_run).fingerprint

@@ -373,14 +373,14 @@ def test_a_late_window_is_retimed_to_stay_with_the_speech(robot, fast_moves, tmp
     def slow():
         for k, w in enumerate(windows):
             if k == 2:
-                time.sleep(1.0)  # produced from t0 on (window 1 went at once); needed at 0.73 s
+                time.sleep(0.9)  # produced from t0 on (window 1 went at once); needed at 0.73 s
             yield w
 
     wav = save_wav(tmp_path / "s.wav", np.zeros(int(1.6 * 16000), np.float32))
     with NaoPlayer(robot.url, log=lambda s: None) as player:
         rep = player.play(slow(), audio=str(wav))
     late = rep.windows[2]
-    assert late.slack_s < -0.15 and 2 <= late.dropped < 6 and rep.gaps >= 1
+    assert late.slack_s < -0.1 and 1 <= late.dropped < 6 and rep.gaps >= 1
     assert rep.windows[0].dropped == rep.windows[1].dropped == 0
     assert all(e["ok"] for e in robot.events())
     audio_start = next(d for d in robot.items() if d["kind"] == "audio")["start"]

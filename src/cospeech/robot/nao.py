@@ -57,29 +57,22 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import signal
-import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass, field
-from urllib.parse import urlsplit
 
 import numpy as np
 
-from .. import FPS
 from ..errors import UserError
 from ..io import NAO_ARM_JOINTS, Trajectory
 from .nao_model import NAO_JOINTS
+from .nao_report import PlayReport, WindowTiming
+from .nao_session import (_POLL_MS, TCP_PORT, TLS_PORT, RobotError, _first_line, _sigint_deferred, connect,
+                          normalize_url)
+from .nao_session import _Authenticator, _AuthenticatorFactory, _qi  # noqa: F401 - re-exported for tests/virtual
+from .nao_windows import (LIMIT_TOL, RESYNC_SPEED_FRACTION, SEND_LEAD_S, WINDOW_FRAMES, WINDOW_S, TrajectoryWindow,
+                          check_window, resync_window, split_trajectory)
 
 _logger = logging.getLogger("cospeech.robot")
-
-#: Default NAOqi ports: plain TCP (NAOqi ≤ 2.8, virtual NAO) and TLS with authentication (NAOqi ≥ 2.9).
-TCP_PORT, TLS_PORT = 9559, 9503
-#: The paper's window: 34 frames at 15 Hz = 2.267 s (the latency budget of one window).
-WINDOW_S: float = 34 / FPS
-#: Frames per streamed window of a precomputed trajectory (the generator's 30-frame hop, 2 s).
-WINDOW_FRAMES: int = 30
-
 #: Safe rest pose of the arms (rad, NAO_ARM_JOINTS order): qibullet's NAO ``Stand``
 #: posture — arms hanging beside the body, elbows slightly bent, all inside the limits.
 REST_POSE: np.ndarray = np.array([NAO_JOINTS["postures_rad_qibullet"]["Stand"][n] for n in NAO_ARM_JOINTS])
@@ -89,120 +82,6 @@ REST_SPEED: float = 0.5
 PREPARE_SPEED: float = 1.0
 #: Shortest duration (s) of a rest or get-ready move.
 MIN_MOVE_S: float = 0.5
-#: Fraction of the URDF speeds a late window's catch-up move may use (:func:`resync_window`).
-RESYNC_SPEED_FRACTION: float = 0.7
-#: Seconds added to "now" when re-timing a late window (the command's trip to the robot).
-SEND_LEAD_S: float = 0.02
-#: Limit tolerance (rad) for float noise (trajectory JSON keeps 6 decimals).
-LIMIT_TOL: float = 1e-6
-
-_LOWER = np.array([NAO_JOINTS["joints"][n]["lower"] for n in NAO_ARM_JOINTS])
-_UPPER = np.array([NAO_JOINTS["joints"][n]["upper"] for n in NAO_ARM_JOINTS])
-_VELOCITY = np.array([NAO_JOINTS["joints"][n]["velocity"] for n in NAO_ARM_JOINTS])
-_POLL_MS = 50
-
-
-class RobotError(RuntimeError):
-    """The robot (or virtual NAO) refused a command or a call failed; one-line message."""
-
-
-# ----------------------------------------------------------------------------
-# Windows
-# ----------------------------------------------------------------------------
-
-@dataclass
-class TrajectoryWindow:
-    """One streamed piece of an utterance's arm trajectory.
-
-    ``times`` (n,) seconds from the start of the utterance (15 Hz grid);
-    ``angles`` (n, 8) radians, :data:`~cospeech.io.NAO_ARM_JOINTS` order.
-    ``timing``: optional production times in seconds reported by whoever
-    made the window, e.g. ``{"generate_s": 0.41, "retarget_s": 0.0004}``.
-    """
-
-    times: np.ndarray
-    angles: np.ndarray
-    timing: dict = field(default_factory=dict)
-
-    def __post_init__(self):
-        self.times = np.asarray(self.times, dtype=np.float64).reshape(-1)
-        self.angles = np.asarray(self.angles, dtype=np.float64)
-        if self.angles.ndim != 2 or self.angles.shape[1] != len(NAO_ARM_JOINTS):
-            raise UserError(f"window angles must be (n, {len(NAO_ARM_JOINTS)}), got {self.angles.shape}")
-        if len(self.times) != len(self.angles) or len(self.times) == 0:
-            raise UserError(f"window has {len(self.times)} times for {len(self.angles)} keyframes")
-
-    @classmethod
-    def from_trajectory(cls, traj: Trajectory, timing: dict | None = None) -> "TrajectoryWindow":
-        if tuple(traj.joints) != tuple(NAO_ARM_JOINTS):
-            raise UserError(f"trajectory joints must be {', '.join(NAO_ARM_JOINTS)}; got {', '.join(traj.joints)}")
-        return cls(traj.times, traj.angles, dict(timing or {}))
-
-    @property
-    def duration(self) -> float:
-        """Seconds of motion this window adds: its keyframe count / 15 Hz."""
-        return len(self.times) / FPS
-
-
-def split_trajectory(traj: Trajectory, frames: int = WINDOW_FRAMES) -> list[TrajectoryWindow]:
-    """Cut a precomputed trajectory into consecutive windows of ``frames`` keyframes (last one shorter)."""
-    if frames < 1:
-        raise UserError(f"frames per window must be >= 1, got {frames}")
-    w = TrajectoryWindow.from_trajectory(traj)
-    return [TrajectoryWindow(w.times[i:i + frames], w.angles[i:i + frames]) for i in range(0, len(w.times), frames)]
-
-
-def check_window(window: TrajectoryWindow, prev_angles=None, prev_time: float | None = None) -> None:
-    """Refuse (:class:`UserError`) a window the robot must not receive.
-
-    Finite values; inside the URDF limits (±:data:`LIMIT_TOL`); times strictly
-    increasing and after ``prev_time``; joint speeds between consecutive
-    keyframes (and from ``prev_angles`` at ``prev_time``) within the URDF
-    velocity limits.  The player never clips or alters a command.
-    """
-    t, a = window.times, window.angles
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(a))):
-        raise UserError("window contains NaN or infinite values")
-    bad = (a < _LOWER - LIMIT_TOL) | (a > _UPPER + LIMIT_TOL)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise UserError(f"{NAO_ARM_JOINTS[j]} = {a[i, j]:.4f} rad at t = {t[i]:.3f} s is outside "
-                        f"[{_LOWER[j]:.4f}, {_UPPER[j]:.4f}]")
-    if prev_time is not None:
-        t = np.concatenate([[prev_time], t])
-        a = np.vstack([np.asarray(prev_angles, dtype=np.float64).reshape(1, -1), a])
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        i = int(np.flatnonzero(dt <= 0)[0])
-        raise UserError(f"keyframe times must increase strictly (t = {t[i]:.4f} then {t[i + 1]:.4f} s)")
-    if len(t) > 1:
-        speed = np.abs(np.diff(a, axis=0)) / dt[:, None]
-        over = speed > _VELOCITY * (1 + 1e-6)
-        if over.any():
-            i, j = np.argwhere(over)[0]
-            raise UserError(f"{NAO_ARM_JOINTS[j]} would move at {speed[i, j]:.2f} rad/s at t = {t[i + 1]:.3f} s "
-                            f"(URDF limit {_VELOCITY[j]:.2f} rad/s)")
-
-
-def resync_window(times: np.ndarray, angles: np.ndarray, pose, speech_now: float):
-    """Re-time a late window to the speech clock: ``(relative times, angles, keyframes dropped)``.
-
-    The arms hold ``pose`` (rad) and the speech is at ``speech_now`` (s,
-    utterance time) already past the window's start.  Keyframes whose time
-    has passed are dropped, and so are the next ones until the first kept
-    keyframe can be reached from ``pose`` at :data:`RESYNC_SPEED_FRACTION` of
-    the URDF speeds; the kept ones play at their utterance times, i.e.
-    relative times ``t − speech_now``.  ``(None, None, n)`` if no keyframe
-    of the window can be kept in time (the arms hold, the next window retries).
-    """
-    times = np.asarray(times, dtype=np.float64)
-    angles = np.asarray(angles, dtype=np.float64)
-    vmax = RESYNC_SPEED_FRACTION * _VELOCITY
-    for i in range(len(times)):
-        rel = times[i] - speech_now
-        if rel > 0 and rel >= float(np.max(np.abs(angles[i] - pose) / vmax)):
-            return times[i:] - speech_now, angles[i:], i
-    return None, None, len(times)
 
 
 def check_windows(windows: list[TrajectoryWindow]) -> list[TrajectoryWindow]:
@@ -220,216 +99,10 @@ def move_duration(start, target, speed: float) -> float:
     return max(MIN_MOVE_S, d / speed)
 
 
-# ----------------------------------------------------------------------------
-# Connection
-# ----------------------------------------------------------------------------
-
-_QI = None
-
-
-def _qi():
-    """Import ``qi`` (once) and silence its 'No Application was created' path warning."""
-    global _QI
-    if _QI is None:
-        try:
-            import qi
-        except ImportError as e:  # pragma: no cover - qi is a dependency
-            raise UserError(f"the 'qi' package (libqi-python) is needed for NAOqi: pip install qi==3.1.5 "
-                            f"({e})") from None
-        qi.logging.setFilters("-qi.path.sdklayout")
-        _QI = qi
-    return _QI
-
-
-def normalize_url(url: str) -> str:
-    """``HOST``, ``HOST:PORT``, ``tcp://HOST[:PORT]`` or ``tcps://HOST[:PORT]`` -> a full qi URL.
-
-    Default ports: 9559 for ``tcp``, 9503 for ``tcps``.
-    """
-    if not isinstance(url, str) or not url.strip():
-        raise UserError("robot URL is empty")
-    url = url.strip()
-    if "://" not in url:
-        url = "tcp://" + url
-    parts = urlsplit(url)
-    if parts.scheme not in ("tcp", "tcps"):
-        raise UserError(f"robot URL must start with tcp:// or tcps://, got {url!r}")
-    try:
-        port = parts.port
-    except ValueError:
-        raise UserError(f"bad port in robot URL {url!r}") from None
-    if not parts.hostname:
-        raise UserError(f"no host in robot URL {url!r}")
-    port = port if port is not None else (TLS_PORT if parts.scheme == "tcps" else TCP_PORT)
-    host = f"[{parts.hostname}]" if ":" in parts.hostname else parts.hostname
-    return f"{parts.scheme}://{host}:{port}"
-
-
-class _Authenticator:
-    """qi client authenticator: NAOqi 2.9's user/token capability map."""
-
-    def __init__(self, user: str, token: str):
-        self._data = {"user": user, "token": token}
-
-    def initialAuthData(self):  # noqa: N802 - qi API
-        return dict(self._data)
-
-    def _processAuth(self, data):  # noqa: N802 - qi API; NAOqi 2.9 needs no second round
-        return {}
-
-
-class _AuthenticatorFactory:
-    def __init__(self, user: str, token: str):
-        self.user, self.token = user, token
-
-    def newAuthenticator(self):  # noqa: N802 - qi API
-        return _Authenticator(self.user, self.token)
-
-    def authVersionMajor(self):  # noqa: N802 - qi API
-        return 1
-
-    def authVersionMinor(self):  # noqa: N802 - qi API
-        return 0
-
-
-def connect(url: str, *, user: str | None = None, token: str | None = None, timeout: float = 10.0):
-    """Open a ``qi.Session`` to ``url`` (see :func:`normalize_url`); close it when done.
-
-    ``user``/``token``: NAOqi 2.9 credentials (both or neither), sent through
-    ``Session.setClientAuthenticatorFactory``.  Raises :class:`UserError` when
-    the robot cannot be reached within ``timeout`` seconds or refuses.
-    """
-    qi = _qi()
-    url = normalize_url(url)
-    if (user is None) != (token is None):
-        raise UserError("give both a user and a password/token for NAOqi authentication, or neither")
-    session = qi.Session()
-    try:
-        if user is not None:
-            if not hasattr(session, "setClientAuthenticatorFactory"):
-                raise UserError("NAOqi authentication is unsupported by this qi package "
-                                "(no Session.setClientAuthenticatorFactory)")
-            session.setClientAuthenticatorFactory(_AuthenticatorFactory(user, token))
-        fut = session.connect(url, _async=True)
-        deadline = time.monotonic() + timeout
-        while not fut.isFinished():
-            if time.monotonic() > deadline:
-                with contextlib.suppress(Exception):
-                    fut.cancel()
-                raise UserError(f"cannot reach {url}: no answer within {timeout:g} s")
-            fut.wait(_POLL_MS)
-        if fut.hasError():
-            raise UserError(f"cannot connect to {url}: {_first_line(fut.error())}")
-    except BaseException:
-        session.close()
-        raise
-    return session
-
-
-def _first_line(msg) -> str:
-    lines = [s for s in str(msg).strip().splitlines() if s.strip()]
-    return lines[0] if lines else str(msg)
-
-
-# ----------------------------------------------------------------------------
-# Reports
-# ----------------------------------------------------------------------------
-
-@dataclass
-class WindowTiming:
-    """Timing of one window, seconds.
-
-    ``start_s``/``end_s``: utterance time of its first/last keyframe.
-    ``produce_s``: wall time inside the window iterator; ``generate_s`` /
-    ``retarget_s``: the split the window reported (None if it did not).
-    ``sent_s``: when its command left, relative to t0 (motion/speech start;
-    window 0 is sent at ≈0).  ``dropped``: keyframes left out to catch up
-    with the speech after a late window (:func:`resync_window`).  ``needed_s``: when the robot starts it
-    (relative to t0: the previous window's end).  ``slack_s = needed_s −
-    sent_s`` (< 0: the robot waited, a gap).  ``margin_s``: the paper's
-    latency margin, :data:`WINDOW_S` − (generate + retarget), or − produce
-    when the split is unknown.  ``done_s``: when the robot reported it
-    finished (client clock, relative to t0, taken in the future's callback);
-    ``lag_s = done_s − (end_s − start_of_utterance)``, the delay of the
-    motion versus the speech clock (includes the reply's network trip).
-    """
-
-    index: int
-    frames: int
-    start_s: float
-    end_s: float
-    produce_s: float
-    generate_s: float | None
-    retarget_s: float | None
-    sent_s: float
-    needed_s: float
-    slack_s: float
-    margin_s: float
-    done_s: float | None = None
-    lag_s: float | None = None
-    dropped: int = 0
-
-    def line(self) -> str:
-        gen = "" if self.generate_s is None else f" gen {self.generate_s * 1e3:7.1f} ms"
-        ret = "" if self.retarget_s is None else f" retarget {self.retarget_s * 1e3:6.2f} ms"
-        lag = "" if self.lag_s is None else f" lag {self.lag_s * 1e3:+6.1f} ms"
-        lag += f" dropped {self.dropped}" if self.dropped else ""
-        return (f"window {self.index:3d} [{self.start_s:6.2f}, {self.end_s:6.2f}] s {self.frames:3d} frames:"
-                f" produce {self.produce_s * 1e3:7.1f} ms{gen}{ret} | sent t0{self.sent_s:+7.3f} s"
-                f" slack {self.slack_s:+6.3f} s margin {self.margin_s:+6.3f} s{lag}")
-
-
-@dataclass
-class PlayReport:
-    """What one utterance did: per-window timing and totals (seconds)."""
-
-    url: str
-    windows: list[WindowTiming] = field(default_factory=list)
-    first_window_s: float = float("nan")   # producing window 0
-    prepare_s: float = float("nan")        # get-ready move (connect excluded)
-    time_to_first_motion_s: float = float("nan")  # play() call -> t0
-    motion_s: float = float("nan")         # t0 -> last window done
-    speech: str = "none"
-    aborted: bool = False
-    error: str | None = None
-
-    @property
-    def gaps(self) -> int:
-        """Windows that reached the robot after it needed them (the robot idled)."""
-        return sum(1 for w in self.windows[1:] if w.slack_s < 0)
-
-    @property
-    def min_margin_s(self) -> float:
-        return min((w.margin_s for w in self.windows), default=float("nan"))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d.update(gaps=self.gaps, min_margin_s=self.min_margin_s)
-        return d
-
-    def summary(self) -> str:
-        state = "aborted" if self.aborted else "done"
-        return (f"{state}: {len(self.windows)} windows, time to first motion {self.time_to_first_motion_s:.3f} s "
-                f"(window 0 {self.first_window_s:.3f} s, get-ready {self.prepare_s:.3f} s), "
-                f"motion {self.motion_s:.2f} s, gaps {self.gaps}, min margin {self.min_margin_s:+.3f} s")
-
 
 # ----------------------------------------------------------------------------
 # The player
 # ----------------------------------------------------------------------------
-
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Ignore Ctrl-C while the arms go to rest (main thread only); restore afterwards."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-
 
 class NaoPlayer:
     """A NAOqi client that plays streamed arm trajectories with speech.
@@ -717,3 +390,9 @@ def play_trajectory(url: str, traj: Trajectory, *, audio: str | None = None, tex
     windows = check_windows(split_trajectory(traj, frames))
     with NaoPlayer(url, user=user, token=token, log=log) as player:
         return player.play(windows, audio=audio, text=text)
+
+
+__all__ = ["LIMIT_TOL", "MIN_MOVE_S", "PREPARE_SPEED", "RESYNC_SPEED_FRACTION", "REST_POSE", "REST_SPEED",
+           "SEND_LEAD_S", "TCP_PORT", "TLS_PORT", "WINDOW_FRAMES", "WINDOW_S", "NaoPlayer", "PlayReport",
+           "RobotError", "TrajectoryWindow", "WindowTiming", "check_window", "check_windows", "connect",
+           "move_duration", "normalize_url", "play_trajectory", "resync_window", "split_trajectory"]

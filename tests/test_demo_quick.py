@@ -1,0 +1,50 @@
+"""End to end: `cospeech demo --quick` runs every stage and leaves a usable layout.
+
+This is the CI's guard that world -> training -> enrollment -> generation ->
+robot -> evaluation -> report keeps working (a few minutes on 2 cores).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from cospeech.cli import main
+
+
+@pytest.mark.slow
+def test_demo_quick_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--quiet", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for name in ("metrics.json", "report.md", "report.html"):
+        assert (out / name).is_file()
+    assert list((out / "figures").glob("*.png"))
+    assert (out / "videos" / f"{summary['videos']['speaker']}_grid.mp4").stat().st_size > 10_000
+    assert (out / "videos" / f"{summary['videos']['speaker']}_robot.mp4").stat().st_size > 10_000
+    styles = sorted((out / "styles").glob("*.style.npz"))
+    assert len(styles) == 6  # every unseen test speaker of the quick world
+    m = json.loads((out / "metrics.json").read_text())
+    for dom in ("mocap", "quest"):
+        main_d = m["main"][dom]
+        assert set(main_d) >= {"chance", "ceiling", "prior", "wrong", "ours"}
+        for cond in ("prior", "wrong", "ours"):
+            assert len(main_d[cond]["sra"]) == 2 and all(0 <= v <= 1 for v in main_d[cond]["sra"])
+    assert set(m["sweep"]["mocap"]) == {"4", "5", "6", "7"} and "ours" in m["robot"] and "tts" in m["main"]
+    # OUT/model is a run that enroll and generate accept as is
+    style = tmp_path / "x.style.npz"
+    clip = out / "videos" / f"{summary['videos']['speaker']}_real.npz"
+    long = np.concatenate([np.load(clip)["dirvec"]] * 3)
+    from cospeech.io import save_motion
+    save_motion(tmp_path / "long.npz", long)
+    assert main(["enroll", str(tmp_path / "long.npz"), "--model", str(out / "model"), "--out", str(style)]) == 0
+    assert main(["generate", "--text", "Hello there.", "--style", str(style), "--model", str(out / "model"),
+                 "--out", str(tmp_path / "g.npz"), "--sampler", "ddim", "--steps", "2", "--quiet"]) == 0
+    # a second run reuses the world and every trained model (content-keyed cache)
+    from cospeech.pipeline.demo import build_world, train_models
+    from cospeech.pipeline.settings import QUICK
+    capsys.readouterr()
+    world, key = build_world(out, QUICK, 0, quiet=True)
+    train_models(out, world, key, QUICK, quiet=True)
+    err = capsys.readouterr().err
+    assert "reusing the world" in err and err.count(": cached") == 6
