@@ -16,3 +16,14 @@ def smooth_dirvec(T=120, seed=0, scale=0.3):
 @pytest.fixture
 def motion():
     return smooth_dirvec()
+
+
+def sigint_default():
+    """``preexec_fn`` for subprocesses that are stopped with SIGINT in a test.
+
+    A shell without job control starts background jobs with SIGINT ignored,
+    and Python keeps an ignored SIGINT ignored; restoring the default lets the
+    child's Python install its KeyboardInterrupt handler as in a terminal.
+    """
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

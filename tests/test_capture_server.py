@@ -17,6 +17,7 @@ from cospeech.capture.synthetic import client_meta, xr_frames
 from cospeech import skeleton
 
 from browser.quest_helpers import known_motion
+from conftest import sigint_default
 
 TOKEN = "t" * 24
 
@@ -361,7 +362,8 @@ def test_serve_command_prints_token_and_stops_on_ctrl_c(tmp_path):
 
     code = ("import cospeech.cli as c; c.COMMANDS = ('capture',); "
             f"raise SystemExit(c.main(['capture', 'serve', '--out', {str(tmp_path / 'takes')!r}, '--port', '0']))")
-    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=sigint_default)
     try:
         lines = [p.stdout.readline() for _ in range(4)]
         url = lines[0].split("serving ")[1].split()[0]

@@ -161,7 +161,6 @@ def test_refine_keeps_prior_identical_starts_at_prior_and_learns(corpus, prior_r
     res = train(recipe, cfg=cfg, run_dir=tmp_path / "refine", progress=False)
     assert res.steps == 4 * -(-len(recipe.dataset) // 16)
     after = fixed_loss()
-    print("LOSS", before, after)
     assert after < before
     m2, info = checkpoint.load(tmp_path / "refine")
     assert isinstance(m2, PersonalizedModel) and info.kind == "personalized"

@@ -5,6 +5,7 @@ runs in this process; clients run in subprocesses where the brief asks
 for a clean exit (no abort at interpreter exit).
 """
 
+from conftest import sigint_default
 import http.server
 import json
 import signal
@@ -136,7 +137,7 @@ def test_ctrl_c_mid_play_sends_the_arms_to_rest_and_exits_cleanly(robot, tmp_pat
     save_wav(tmp_path / "s.wav", np.zeros(12 * 16000, np.float32))
     proc = subprocess.Popen([sys.executable, "-c", CLI, "robot", "play", "--url", robot.url, "--audio",
                              str(tmp_path / "s.wav"), "--traj", str(tmp_path / "t.json")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default)
     try:
         deadline = time.monotonic() + 20
         while len(robot.motions()) < 3 and time.monotonic() < deadline:  # get-ready, window 0, window 1

@@ -4,6 +4,7 @@ Angles in radians, times in seconds; the virtual robot's records are seconds
 since it started (``VirtualNao.epoch``, monotonic clock).
 """
 
+from conftest import sigint_default
 import json
 import math
 import os
@@ -173,7 +174,7 @@ def test_cli_virtual_records_and_renders_what_it_received(tmp_path):
     rec = tmp_path / "rec"
     proc = subprocess.Popen([sys.executable, "-c", CLI, "robot", "virtual", "--listen", "tcp://127.0.0.1:0",
                              "--record", str(rec), "--render"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=sigint_default)
     try:
         line = proc.stdout.readline()
         assert "listening on tcp://127.0.0.1:" in line, proc.stderr.read()

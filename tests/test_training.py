@@ -74,6 +74,8 @@ def test_sampler_is_deterministic_sharded_and_resumable():
 
 KILL_SCRIPT = textwrap.dedent("""
     import os, signal, sys
+    import torch
+    torch.set_num_threads(1)  # the same reduction order as the reference run
     from cospeech.config import build_config
     from cospeech.training import train
     from cospeech.training.recipes.prior import prior_recipe
@@ -87,7 +89,16 @@ KILL_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_killed_and_resumed_run_is_bit_identical(corpus, tmp_path):
+@pytest.fixture
+def one_thread():
+    """Bit-exact comparisons across processes need the same intra-op thread count."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_killed_and_resumed_run_is_bit_identical(corpus, tmp_path, one_thread):
     # 36 windows / batch 8 = 5 batches per epoch; 2 epochs = 10 steps.  Checkpoints at
     # 3, 5 (epoch end), 6, 9, 10; the kill at step 8 loses steps 7-8 (mid-epoch 2).
     over = [*TINY, "train.epochs=2", "train.ema=0.9"]  # dropout stays on (0.1): global RNG matters
