@@ -27,3 +27,18 @@ def sigint_default():
     """
     import signal
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op torch thread for a module's tests.
+
+    Tiny models gain nothing from a second thread (on a busy 2-core machine it
+    stalls them), and bit-exact comparisons across processes need the same
+    thread count on both sides.
+    """
+    import torch
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -5,7 +5,9 @@ import json
 import pytest
 
 from test_eval_report import check_shape
-from test_eval_smoke import one_thread, runs, world  # noqa: F401  (module fixtures)
+from test_eval_smoke import runs, world  # noqa: F401  (module fixtures)
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest.one_thread
 
 FAST = ["--seeds", "2", "--steps", "2", "--max-eval-seconds", "3", "--sweep", "6", "--quiet"]
 

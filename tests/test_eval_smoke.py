@@ -31,13 +31,7 @@ PRESET = WorldPreset(name="evaltest", encoder_video=2, encoder_clips=1, encoder_
 FAST = dict(steps=2, sweep=(5.0, 6.0), tts_voices=("en-us+m3", "en-us+f3"), tts_sentences=1, max_eval_seconds=4.0)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny models on a shared 2-core box: one torch thread avoids oversubscription."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest.one_thread
 
 
 @pytest.fixture(scope="module")

@@ -32,12 +32,7 @@ def person_clip(T, speaker, take):
     return d.astype(np.float32), np.zeros(round(T / 15 * 16000), np.float32)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest.one_thread
 
 
 @pytest.fixture(scope="module")

@@ -89,13 +89,6 @@ KILL_SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.fixture
-def one_thread():
-    """Bit-exact comparisons across processes need the same intra-op thread count."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_killed_and_resumed_run_is_bit_identical(corpus, tmp_path, one_thread):
