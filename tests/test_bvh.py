@@ -12,17 +12,12 @@ from cospeech import cli, skeleton
 from cospeech.data import bvh
 from cospeech.errors import UserError
 from cospeech.io import save_motion
+from conftest import smooth_motion as _smooth_motion
 
 
 def smooth_motion(t: int = 60, seed: int = 0, amp: float = 0.3) -> np.ndarray:
-    """MEAN_DIR_VEC perturbed by Gaussian-smoothed noise, renormalised: (t, 126) float32."""
-    rng = np.random.default_rng(seed)
-    noise = rng.normal(size=(t + 40, skeleton.DIM))
-    k = np.exp(-0.5 * (np.arange(-20, 21) / 6.0) ** 2)
-    k /= k.sum()
-    sm = np.stack([np.convolve(noise[:, j], k, mode="valid") for j in range(skeleton.DIM)], 1)[:t]
-    sm *= amp / sm.std()
-    return skeleton.normalize_vectors(skeleton.MEAN_DIR_VEC[None] + sm).astype(np.float32)
+    """A 60-frame smooth motion (the shared helper with this file's defaults)."""
+    return _smooth_motion(t, seed, amp)
 
 
 def rx(a):

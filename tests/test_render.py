@@ -13,19 +13,9 @@ from PIL import Image
 from cospeech import cli, render, skeleton
 from cospeech.errors import UserError
 from cospeech.io import save_motion
+from conftest import smooth_motion
 
 REST = skeleton.normalize_vectors(skeleton.MEAN_DIR_VEC[None]).astype(np.float32)
-
-
-def smooth_motion(t: int = 20, seed: int = 0, amp: float = 0.15) -> np.ndarray:
-    """MEAN_DIR_VEC perturbed by Gaussian-smoothed noise, renormalised: (t, 126) float32."""
-    rng = np.random.default_rng(seed)
-    noise = rng.normal(size=(t + 40, skeleton.DIM))
-    k = np.exp(-0.5 * (np.arange(-20, 21) / 6.0) ** 2)
-    k /= k.sum()
-    sm = np.stack([np.convolve(noise[:, j], k, mode="valid") for j in range(skeleton.DIM)], 1)[:t]
-    sm *= amp / sm.std()
-    return skeleton.normalize_vectors(skeleton.MEAN_DIR_VEC[None] + sm).astype(np.float32)
 
 
 def ffmpeg_info(path) -> tuple[int, str]:

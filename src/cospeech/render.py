@@ -394,12 +394,16 @@ def render_frame(motions, t: int = 0, *, labels: list[str] | None = None, title:
 
 def save_frame_png(motions, out, t: int = 0, **kwargs) -> Path:
     """Write :func:`render_frame` (same arguments) to a PNG file atomically."""
+    return save_png(render_frame(motions, t, **kwargs), out)
+
+
+def save_png(img: np.ndarray, out) -> Path:
+    """Write an (H, W, 3) uint8 image to ``out`` (must end in .png), atomically."""
     from PIL import Image
 
     out = Path(out)
     if out.suffix.lower() != ".png":
         raise UserError(f"{out.name}: a frame is saved as .png")
-    img = render_frame(motions, t, **kwargs)
     with atomic_path(out) as tmp:
         Image.fromarray(img).save(tmp, format="PNG")
     return out

@@ -238,17 +238,9 @@ def render_trajectory_frame(traj: Trajectory, t: int = 0, *, human=None, fps: fl
 
 def save_trajectory_frame_png(traj: Trajectory, out, t: int = 0, **kwargs) -> Path:
     """Write :func:`render_trajectory_frame` to a PNG atomically."""
-    from PIL import Image
+    from ..render import save_png
 
-    from ..io import atomic_path
-
-    out = Path(out)
-    if out.suffix.lower() != ".png":
-        raise UserError(f"{out.name}: a frame is saved as .png")
-    img = render_trajectory_frame(traj, t, **kwargs)
-    with atomic_path(out) as tmp:
-        Image.fromarray(img).save(tmp, format="PNG")
-    return out
+    return save_png(render_trajectory_frame(traj, t, **kwargs), out)
 
 
 def render_trajectory(traj: Trajectory, out, human=None, audio=None, *, sr: int = SAMPLE_RATE, fps: float = FPS,
