@@ -9,7 +9,7 @@ import torch
 
 from cospeech import skeleton
 from cospeech.config import build_config
-from cospeech.diffusion import audio_guidance, composite_guidance, linear_schedule
+from cospeech.diffusion import Parameterization, audio_guidance, composite_guidance, linear_schedule
 from cospeech.errors import UserError
 from cospeech.generate import HOP, WindowGenerator, WindowStream, generate, n_frames_for, n_windows_for
 from cospeech.models import PersonalizedDenoiser, build_adapter, build_denoiser
@@ -249,6 +249,34 @@ def test_window_model_fn_matches_paper_guidance_wrappers():
                                    drop_context=torch.tensor([True, False]))
         torch.testing.assert_close(gp.model_fn(af, seed)(x, t), audio_guidance(two, 1.15)(x, t),
                                    rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["x0", "edm"])
+def test_x0_predicting_model_is_converted_to_eps_for_the_sampler(kind):
+    """The guided raw output goes through the model's to_eps (after net_input); one DDIM step from t = 499
+    returns x̂0 itself."""
+    cfg = build_config(overrides=["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "audio.channels=8",
+                                  "audio.out_dim=8", "adapter.hidden=16", f"diffusion.prediction={kind}"])
+    param = Parameterization(kind, cfg.diffusion.sigma_data)
+    torch.manual_seed(0)
+    prior = build_denoiser(cfg)
+    sched = linear_schedule()
+    x = torch.randn(1, WINDOW, 126)
+    t = torch.tensor([250])
+    seed = torch.zeros(1, SEED_FRAMES, 126)
+    with torch.inference_mode():
+        af = prior.encode_audio(torch.from_numpy(speech(AUDIO_WINDOW))[None])
+        gen = WindowGenerator(prior, g_a=1.15, sampler="ddim", steps=1)
+        two = lambda x2, t2: prior(x2, t2, audio_feat=af.repeat(2, 1, 1), seed=seed.repeat(2, 1, 1),
+                                   drop_context=torch.tensor([True, False]))
+        raw = audio_guidance(two, 1.15)(param.net_input(sched, x, t), t)
+        torch.testing.assert_close(gen.model_fn(af, seed)(x, t), param.to_eps(sched, raw, x, t),
+                                   rtol=1e-5, atol=1e-5)
+        out, info = gen.window(0, speech(AUDIO_WINDOW), seed)
+        x_T = torch.randn((1, WINDOW, 126), generator=gen.noise_generator(0))
+        t_T = torch.tensor([499])
+        x0_T = param.to_x0(sched, audio_guidance(two, 1.15)(param.net_input(sched, x_T, t_T), t_T), x_T, t_T)
+        torch.testing.assert_close(out, x0_T, rtol=1e-4, atol=1e-4)
 
 
 def test_composite_with_gs_zero_is_the_prior_path_through_the_personalized_model():

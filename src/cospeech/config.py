@@ -48,8 +48,22 @@ class DiffusionConfig:
     beta_start: float = 1e-4
     beta_end: float = 0.02
     null_context_prob: float = 0.1  # whole context -> learned null, in training
+    #: what the denoiser outputs: "eps" (the paper), "x0" (MDM), "v" or "edm"
+    #: (preconditioned x0); see cospeech.diffusion.parameterization.
+    prediction: str = "eps"
+    #: σ_d of "edm": ≈ the std of model-space windows (0.35 on the tiny world's prior split)
+    sigma_data: float = 0.35
+    velocity_weight: float = 0.0  # λ of the x̂0 frame-difference loss term (0 = plain MSE)
     g_a: float = 1.15  # audio guidance
     g_s: float = 6.0  # style guidance
+
+    def __post_init__(self) -> None:
+        if self.prediction not in ("eps", "x0", "v", "edm"):
+            raise UserError(f"diffusion.prediction must be eps, x0, v or edm, got {self.prediction!r}")
+        if not self.sigma_data > 0:
+            raise UserError(f"diffusion.sigma_data must be > 0, got {self.sigma_data}")
+        if not self.velocity_weight >= 0:
+            raise UserError(f"diffusion.velocity_weight must be >= 0, got {self.velocity_weight}")
 
 
 @dataclass(frozen=True, kw_only=True)

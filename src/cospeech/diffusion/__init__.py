@@ -10,12 +10,16 @@
   ``branch_fn``: :func:`composite_guidance` (the paper's
   ``eps0 + g_a (eps1 - eps0) + g_s (eps2 - eps1)``), :func:`audio_guidance`,
   :func:`linear_combination_guidance`.
+* :mod:`.parameterization` -- what a network outputs (``"eps"``, ``"x0"``,
+  ``"v"``, ``"edm"``): :class:`Parameterization` converts to ε for the
+  samplers; :func:`diffusion_loss`.
 
 Nothing here knows about audio, style or skeletons.
 """
 
 from .guidance import (BranchFn, audio_guidance, classifier_free, composite_guidance,
                        composite_weights, linear_combination_guidance)
+from .parameterization import PREDICTIONS, Parameterization, as_eps_model, diffusion_loss
 from .samplers import (SAMPLERS, Callback, ddim_sample, ddpm_sample, dpm_solver_pp_sample,
                        sample, timestep_grid)
 from .schedule import EpsModel, NoiseSchedule, linear_schedule
@@ -26,4 +30,5 @@ __all__ = [
     "timestep_grid", "Callback",
     "BranchFn", "linear_combination_guidance", "composite_guidance", "composite_weights",
     "audio_guidance", "classifier_free",
+    "PREDICTIONS", "Parameterization", "as_eps_model", "diffusion_loss",
 ]

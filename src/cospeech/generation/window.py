@@ -180,6 +180,10 @@ class WindowGenerator:
     def branch_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> BranchFn:
         """``branch_fn(x (K, 34, 126), t (K,)) -> [ε0; ε1(; ε2)]`` for one window, K = :attr:`branches`.
 
+        Inputs and outputs are the network's own (see its ``parameterization``:
+        for ``"edm"`` x is c_in·x_t and the output a residual); :meth:`model_fn`
+        scales x_t and converts the guided combination to ε.
+
         ``audio_feat: (1, 34, audio_dim)`` from ``encode_audio``; ``seed: (1, 4, 126)``
         model space.  Row 0 gets the learned null context; with a style, rows
         0-1 the null style's modulation and row 2 the style's (precomputed once).
@@ -203,13 +207,20 @@ class WindowGenerator:
         exactly zero and the result is bit for bit the prior's.
         """
         fn, k, g_a, g_s = self.branch_fn(audio_feat, seed), self.branches, self.g_a, self.g_s
+        schedule, param = self.schedule, self.prior.parameterization
 
         def guided(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             b = x_t.shape[0]
-            eps = fn(torch.cat([x_t] * k), torch.cat([torch.as_tensor(t, device=x_t.device).expand(b)] * k))
-            e = eps.reshape((k, b) + tuple(x_t.shape[1:]))
+            tb = torch.as_tensor(t, device=x_t.device).expand(b)
+            x_in = param.net_input(schedule, x_t, tb)
+            raw = fn(torch.cat([x_in] * k), torch.cat([tb] * k))
+            e = raw.reshape((k, b) + tuple(x_t.shape[1:]))
             out = e[0] + g_a * (e[1] - e[0])
-            return out + g_s * (e[2] - e[1]) if k == 3 else out
+            if k == 3:
+                out = out + g_s * (e[2] - e[1])
+            # the weights sum to one, so combining raw x̂0 (or v) outputs and then
+            # converting equals converting each branch: one conversion per step
+            return param.to_eps(schedule, out, x_t, tb)
 
         return guided
 

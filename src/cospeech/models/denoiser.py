@@ -38,6 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..config import AudioEncoderConfig, Config, DenoiserConfig
+from ..diffusion.parameterization import Parameterization
 from ..skeleton import DIM
 from ..timebase import SEED_FRAMES, WINDOW
 from .audio_encoder import AudioEncoder
@@ -133,13 +134,20 @@ class Denoiser(nn.Module):
         n_frames: frames per window (34); the positional embedding covers this many.
         pose_dim: floats per frame (126 = 42 direction vectors).
         seed_frames: prefix frames placed at the start of the context (4).
+        parameterization: what the input x_t and the output mean -- ε
+            (``"eps"``, the paper) or another
+            :class:`~cospeech.diffusion.Parameterization`; the name ε_θ
+            below stands for whichever the output is.
     """
 
     def __init__(self, *, cfg: DenoiserConfig, audio_cfg: AudioEncoderConfig, n_frames: int = WINDOW,
-                 pose_dim: int = DIM, seed_frames: int = SEED_FRAMES) -> None:
+                 pose_dim: int = DIM, seed_frames: int = SEED_FRAMES,
+                 parameterization: Parameterization = Parameterization()) -> None:
         super().__init__()
         if not 0 <= seed_frames <= n_frames:
             raise ValueError(f"seed_frames must be in [0, {n_frames}], got {seed_frames}")
+        #: what :meth:`forward` takes and outputs (ε, x0, v or EDM); samplers go through its ``to_eps``.
+        self.parameterization = parameterization
         w = cfg.width
         self.cfg, self.audio_cfg = cfg, audio_cfg
         self.width, self.depth = w, cfg.depth
@@ -228,5 +236,11 @@ class Denoiser(nn.Module):
 
 
 def build_denoiser(cfg: Config) -> Denoiser:
-    """The prior ε_θ with ``cfg.denoiser`` and ``cfg.audio`` sizes (34 frames, 126-D poses, 4 seed frames)."""
-    return Denoiser(cfg=cfg.denoiser, audio_cfg=cfg.audio)
+    """The prior ε_θ with ``cfg.denoiser`` and ``cfg.audio`` sizes (34 frames, 126-D poses, 4 seed frames)
+    and the parameterization ``cfg.diffusion.prediction`` (σ_d = ``cfg.diffusion.sigma_data``)."""
+    return Denoiser(cfg=cfg.denoiser, audio_cfg=cfg.audio, parameterization=parameterization_of(cfg))
+
+
+def parameterization_of(cfg: Config) -> Parameterization:
+    """The :class:`~cospeech.diffusion.Parameterization` of ``cfg.diffusion``."""
+    return Parameterization(cfg.diffusion.prediction, cfg.diffusion.sigma_data)

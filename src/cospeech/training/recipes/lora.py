@@ -5,7 +5,7 @@ every block's attention (``attn.qkv``, ``attn.out``) and MLP (``ff.fc1``,
 ``ff.fc2``) Linear layers get a rank-r update ``W x + (α/r)·B A x``
 (:func:`~cospeech.models.lora.apply_lora`; B = 0 at start, so the model is
 exactly the prior at step 0), and only the factors A, B train, with the
-prior's own diffusion loss (:func:`~.prior.prior_loss`: noise prediction,
+prior's own diffusion loss (:func:`~.prior.prior_loss`: ε or x0 prediction,
 the window's 4 seed frames, 10 % null context).  The base network keeps
 its dropout in training mode (standard fine-tuning; it regularises the
 tiny per-user set).
@@ -41,7 +41,7 @@ from ...errors import UserError
 from ...models.lora import DEFAULT_TARGETS, apply_lora
 from ...skeleton import MEAN_DIR_VEC
 from ..loop import Recipe, TrainResult, train
-from .prior import prior_loss, schedule_from_config
+from .prior import prior_loss_from_config
 from .refine import with_prior_sections
 
 NAME = "lora"
@@ -106,7 +106,7 @@ def lora_recipe(cfg: Config, corpus, *, prior, speaker: str, split: str | None =
     alpha = lc.alpha if lc.alpha > 0 else None
     model = apply_lora(prior_model, lc.rank, alpha=alpha, dropout=lc.dropout, targets=DEFAULT_TARGETS)
     trainable = [k for k, _ in model.named_parameters() if k.endswith((".lora_a", ".lora_b"))]
-    loss_fn = prior_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob)
+    loss_fn = prior_loss_from_config(cfg)
     extra = {"rank": lc.rank, "alpha": alpha, "dropout": lc.dropout, "targets": list(DEFAULT_TARGETS),
              "speaker": speaker, "frames": lc.frames, "windows": len(dataset), "split": split,
              "prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,

@@ -6,12 +6,21 @@ in model space (dirvec − mean), its first 4 frames as the seed/prefix
 ``(B, 4, 126)`` -- DiffGesture conditions on the first 4 frames of the
 target window itself -- and the window's 16 kHz audio ``(B, 36267)``.
 
-Loss (noise prediction, :meth:`NoiseSchedule.noise_loss`): t ~ U{0..T−1},
+Loss (:func:`~cospeech.diffusion.diffusion_loss`): t ~ U{0..T−1},
 ε ~ N(0, I), x_t = q_sample(x0, t, ε), with probability
 ``cfg.diffusion.null_context_prob`` (0.1) an example's *whole* context
 (seed, flag and audio) is replaced by the learned null context;
-loss = mean ‖ε − ε_θ(x_t, t, context)‖².  t, ε and the drop mask are drawn
-in that order from the loop's generator.
+loss = mean ‖target − f_θ(x_t, t, context)‖² where the target is ε for
+``cfg.diffusion.prediction = "eps"`` (the paper's noise prediction) and x0
+for ``"x0"``, plus ``velocity_weight`` × the x̂0 frame-difference error.
+t, ε and the drop mask are drawn in that order from the loop's generator.
+
+Why the ``tiny`` preset predicts x0 (measured on the tiny world, width 128,
+batch 128, 2 CPU threads): after 400 steps an ε-model's DDPM-500 samples are
+noise (per-frame speed 14× real, the same for speech and silence), because
+at t = 499 x̂0 = (x_t − 0.997 ε̂)/0.082 amplifies every ε error 12-fold.
+The same network and budget predicting x0 gives samples with the real
+amplitude (std 0.40 vs 0.38) that move 4× more for speech than for silence.
 """
 
 from __future__ import annotations
@@ -21,9 +30,9 @@ from torch import nn
 
 from ...config import Config
 from ...data.windows import WindowDataset
-from ...diffusion import NoiseSchedule, linear_schedule
+from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss, linear_schedule
 from ...errors import UserError
-from ...models.denoiser import build_denoiser
+from ...models.denoiser import build_denoiser, parameterization_of
 from ..loop import LossFn, Recipe
 from ..state import seed_everything
 
@@ -37,7 +46,8 @@ def schedule_from_config(cfg: Config) -> NoiseSchedule:
     return linear_schedule(d.steps, d.beta_start, d.beta_end)
 
 
-def prior_loss(schedule: NoiseSchedule, *, null_context_prob: float) -> LossFn:
+def prior_loss(schedule: NoiseSchedule, *, null_context_prob: float,
+               param: Parameterization = Parameterization(), velocity_weight: float = 0.0) -> LossFn:
     """``loss_fn(denoiser, batch, generator)`` for batches of :class:`WindowDataset` items.
 
     ``batch``: ``motion (B, 34, 126)``, ``seed (B, 4, 126)``, ``audio (B, 36267)``.
@@ -54,13 +64,20 @@ def prior_loss(schedule: NoiseSchedule, *, null_context_prob: float) -> LossFn:
         noise = torch.randn(x0.shape, generator=generator, device=generator.device, dtype=x0.dtype).to(x0.device)
         drop = (torch.rand(b, generator=generator, device=generator.device) < null_context_prob).to(x0.device)
 
-        def eps_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
+        def net_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
             return model(x_t, tt, audio=audio, seed=seed, drop_context=drop)
 
-        loss = schedule.noise_loss(eps_fn, x0, t, noise)
+        loss = diffusion_loss(schedule, net_fn, x0, t, noise, param=param, velocity_weight=velocity_weight)
         return loss, {"null_frac": drop.float().mean()}
 
     return loss_fn
+
+
+def prior_loss_from_config(cfg: Config) -> LossFn:
+    """:func:`prior_loss` with ``cfg.diffusion``'s schedule, null-context rate, prediction and velocity weight."""
+    d = cfg.diffusion
+    return prior_loss(schedule_from_config(cfg), null_context_prob=d.null_context_prob,
+                      param=parameterization_of(cfg), velocity_weight=d.velocity_weight)
 
 
 def prior_dataset(corpus, *, split: str = SPLIT) -> WindowDataset:
@@ -77,6 +94,6 @@ def prior_recipe(cfg: Config, corpus, *, split: str = SPLIT) -> Recipe:
     dataset = prior_dataset(corpus, split=split)
     seed_everything(cfg.train.seed)  # the initial weights depend on the seed only
     model = build_denoiser(cfg)
-    loss_fn = prior_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob)
+    loss_fn = prior_loss_from_config(cfg)
     return Recipe(name=NAME, kind="prior", model=model, loss_fn=loss_fn, dataset=dataset,
                   extra={"split": split, "corpus": str(dataset.corpus.path), "windows": len(dataset)})

@@ -19,6 +19,8 @@ with the whole audio/seed context a replaced by the learned null context on
 ``cfg.diffusion.null_context_prob`` of the examples and s by the learned
 null style s∅ on ``cfg.adapter.null_style_prob`` (independent draws; t, ε,
 context drop and style drop come from the loop's generator in that order).
+The target is the prior's own: ε above, x0 for a prior trained with
+``diffusion.prediction = "x0"`` (:func:`~cospeech.diffusion.diffusion_loss`).
 
 **Reference windows.**  s must *not* be computed from the target window
 itself: E_φ would learn to pass the target motion through to the adapter
@@ -52,8 +54,9 @@ from torch.utils.data import Dataset
 from ... import checkpoint as ckpt
 from ...config import Config
 from ...data.windows import WindowDataset
-from ...diffusion import NoiseSchedule
+from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss
 from ...errors import UserError
+from ...models.denoiser import parameterization_of
 from ...personalize import PersonalizedModel, build_personalized
 from ...skeleton import MEAN_DIR_VEC
 from ...timebase import motion_windows
@@ -75,11 +78,14 @@ def _load_kind(path, kind: str, role: str):
 
 
 def with_prior_sections(cfg: Config, prior_cfg: Config) -> Config:
-    """``cfg`` with the prior's architecture (``audio``, ``denoiser``) and noise schedule
-    (``diffusion.steps``, ``beta_start``, ``beta_end``); guidance and drop rates stay ``cfg``'s."""
+    """``cfg`` with the prior's architecture (``audio``, ``denoiser``), noise schedule
+    (``diffusion.steps``, ``beta_start``, ``beta_end``) and objective (``prediction``,
+    ``sigma_data``, ``velocity_weight``); guidance and drop rates stay ``cfg``'s."""
     d = prior_cfg.diffusion
     return replace(cfg, audio=prior_cfg.audio, denoiser=prior_cfg.denoiser,
-                   diffusion=replace(cfg.diffusion, steps=d.steps, beta_start=d.beta_start, beta_end=d.beta_end))
+                   diffusion=replace(cfg.diffusion, steps=d.steps, beta_start=d.beta_start, beta_end=d.beta_end,
+                                     prediction=d.prediction, sigma_data=d.sigma_data,
+                                     velocity_weight=d.velocity_weight))
 
 
 def refine_config(cfg: Config, *, prior, encoder=SCRATCH, kind: str | None = None,
@@ -185,7 +191,8 @@ class ReferenceWindowDataset(Dataset):
 
 
 def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style_prob: float,
-                kl_weight: float = 0.0, freeze_encoder: bool = False) -> LossFn:
+                kl_weight: float = 0.0, freeze_encoder: bool = False,
+                param: Parameterization = Parameterization(), velocity_weight: float = 0.0) -> LossFn:
     """``loss_fn(personalized_model, batch, generator)`` (see the module doc).
 
     ``batch``: ``motion (B, 34, 126)``, ``seed (B, 4, 126)``, ``audio (B, 36267)``,
@@ -214,11 +221,11 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
         drop_ctx = (torch.rand(b, generator=generator, device=generator.device) < null_context_prob).to(x0.device)
         drop_style = (torch.rand(b, generator=generator, device=generator.device) < null_style_prob).to(x0.device)
 
-        def eps_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
+        def net_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
             return model.denoiser(x_t, tt, style=s, audio=audio, seed=seed, drop_context=drop_ctx,
                                   drop_style=drop_style)
 
-        diff = schedule.noise_loss(eps_fn, x0, t, noise)
+        diff = diffusion_loss(schedule, net_fn, x0, t, noise, param=param, velocity_weight=velocity_weight)
         scalars = {"diff": diff.detach(), "null_frac": drop_ctx.float().mean(),
                    "null_style_frac": drop_style.float().mean()}
         loss = diff
@@ -274,7 +281,8 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
                  if k.startswith("denoiser.adapter.") or (k.startswith("encoder.") and not freeze_encoder)]
     loss_fn = refine_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob,
                           null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
-                          freeze_encoder=freeze_encoder)
+                          freeze_encoder=freeze_encoder, param=parameterization_of(cfg),
+                          velocity_weight=cfg.diffusion.velocity_weight)
     extra = {"prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,
              "encoder": SCRATCH if scratch else str(einfo.path),
              "encoder_fingerprint": None if scratch else einfo.fingerprint,
