@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -300,3 +301,34 @@ def test_paper_preset_sizes():
     assert (p.denoiser.width, p.denoiser.depth, p.denoiser.heads) == (512, 8, 8)
     assert (p.style.hidden, p.style.mid, p.style.heads, p.style.embed_dim) == (512, 128, 4, 256)
     assert p.adapter.hidden == 128 and p.audio.out_dim == 32
+
+
+def test_paper_prior_trains_one_step_and_samples_one_step(paper_prior):
+    """The paper-size prior (512-D, 8 blocks): one optimiser step of its own loss lowers that batch's loss,
+    and one DDIM step of guided generation gives a finite window."""
+    from cospeech.diffusion import linear_schedule
+    from cospeech.generate import WindowGenerator
+    from cospeech.training.recipes.prior import prior_loss_from_config
+
+    cfg = preset("paper")
+    d = paper_prior
+    loss_fn = prior_loss_from_config(cfg)
+    g = torch.Generator().manual_seed(0)
+    batch = {"motion": 0.3 * torch.randn(2, 34, 126, generator=g), "seed": torch.zeros(2, 4, 126),
+             "audio": 0.1 * torch.randn(2, AUDIO_WINDOW, generator=g)}
+    d.eval()  # dropout off, so the loss before and after the step is the same function
+    opt = torch.optim.Adam(d.parameters(), lr=1e-4)
+    before = {k: v.clone() for k, v in d.state_dict().items()}
+    loss, _ = loss_fn(d, batch, torch.Generator().manual_seed(1))
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    assert torch.isfinite(loss) and any(not torch.equal(before[k], v) for k, v in d.state_dict().items())
+    with torch.no_grad():
+        after, _ = loss_fn(d, batch, torch.Generator().manual_seed(1))
+    assert after < loss
+    gen = WindowGenerator(d, sampler="ddim", steps=1, schedule=linear_schedule())
+    x0, info = gen.window(0, 0.1 * np.random.default_rng(0).normal(size=AUDIO_WINDOW).astype(np.float32),
+                          gen.initial_seed())
+    assert x0.shape == (1, 34, 126) and bool(torch.isfinite(x0).all()) and info.forwards == 1
+    d.load_state_dict(before)  # the fixture is shared by other tests

@@ -172,6 +172,31 @@ def test_refine_keeps_prior_identical_starts_at_prior_and_learns(corpus, prior_r
     assert any(not torch.equal(v, model.encoder.state_dict()[k]) for k, v in enc_before.items())
 
 
+def test_shared_references_equal_first_of_clip_references(corpus, prior_run, encoder_run):
+    """share_refs: each target clip's windows use the first one's reference; the loss is exactly the
+    unshared loss on a batch whose references were replaced that way, with fewer encoder windows."""
+    cfg = refine_config(build_config(preset_name="tiny", overrides=TINY), prior=prior_run, encoder=encoder_run)
+    recipe = refine_recipe(cfg, corpus, prior=prior_run, encoder=encoder_run)
+    assert cfg.refine.share_refs
+    torch.manual_seed(0)
+    batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(0, len(recipe.dataset), 3)])
+    first, rep = {}, []
+    for i, (c, rc) in enumerate(zip(batch["clip"], batch["ref_clip"])):
+        rep.append(first.setdefault(c, i) if rc != c else i)
+    assert len(set(rep)) < len(rep)  # the batch has several windows of some clip
+    replaced = dict(batch, ref=batch["ref"][torch.tensor(rep)])
+    kw = dict(null_context_prob=0.1, null_style_prob=0.1)
+    from cospeech.training.recipes.prior import schedule_from_config
+    from cospeech.training.recipes.refine import refine_loss
+    sched = schedule_from_config(cfg)
+    model = recipe.model.eval()
+    with torch.no_grad():
+        a, sa = refine_loss(sched, share_refs=True, **kw)(model, batch, torch.Generator().manual_seed(2))
+        b, sb = refine_loss(sched, share_refs=False, **kw)(model, replaced, torch.Generator().manual_seed(2))
+    torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert sa["ref_sets"].item() == len(set(rep)) and sb["ref_sets"].item() == len(rep)
+
+
 def test_refine_ablations_frozen_encoder_and_scratch_vae(corpus, prior_run, encoder_run, tmp_path):
     run = tmp_path / "frozen"
     assert cospeech.cli.main(["train", "refine", "--prior", str(prior_run), "--encoder", str(encoder_run),

@@ -124,6 +124,7 @@ class RefineConfig:
     epochs: int = 20
     ref_windows: int = 12
     kl_weight: float = 1e-3
+    share_refs: bool = True  # one reference segment per target clip in a batch (see refine_loss)
 
 
 @dataclass(frozen=True, kw_only=True)

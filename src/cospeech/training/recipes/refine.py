@@ -192,12 +192,20 @@ class ReferenceWindowDataset(Dataset):
 
 def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style_prob: float,
                 kl_weight: float = 0.0, freeze_encoder: bool = False,
-                param: Parameterization = Parameterization(), velocity_weight: float = 0.0) -> LossFn:
+                param: Parameterization = Parameterization(), velocity_weight: float = 0.0,
+                share_refs: bool = False) -> LossFn:
     """``loss_fn(personalized_model, batch, generator)`` (see the module doc).
 
     ``batch``: ``motion (B, 34, 126)``, ``seed (B, 4, 126)``, ``audio (B, 36267)``,
-    ``ref (B, r, 34, 126)``.  Scalars: ``diff`` (the diffusion MSE),
-    ``null_frac``, ``null_style_frac`` and, for a trainable VAE encoder, ``kl``.
+    ``ref (B, r, 34, 126)`` (and ``clip``, ``ref_clip`` lists).  Scalars: ``diff``
+    (the diffusion MSE), ``null_frac``, ``null_style_frac``, ``ref_sets`` (reference
+    segments encoded) and, for a trainable VAE encoder, ``kl``.
+
+    ``share_refs``: target windows of the same clip whose references come from
+    another clip (the usual case) all use the first one's reference -- the same
+    distribution, one draw -- so E_φ runs on one 12-window segment per target
+    clip in the batch instead of one per window (16× less encoder work for
+    the tiny world at batch 128).
     """
     for name, p in (("diffusion.null_context_prob", null_context_prob), ("adapter.null_style_prob", null_style_prob)):
         if not 0.0 <= p <= 1.0:
@@ -208,14 +216,26 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
     def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
         x0, seed, audio, ref = batch["motion"], batch["seed"], batch["audio"], batch["ref"]
         b, r = ref.shape[:2]
-        flat = ref.reshape(b * r, *ref.shape[2:])
+        inverse = None
+        if share_refs:
+            first: dict[str, int] = {}
+            rep = [first.setdefault(c, i) if rc != c else i
+                   for i, (c, rc) in enumerate(zip(batch["clip"], batch["ref_clip"]))]
+            uniq = sorted(set(rep))
+            pos = {k: j for j, k in enumerate(uniq)}
+            inverse = torch.tensor([pos[k] for k in rep], device=ref.device)
+            ref = ref[torch.tensor(uniq, device=ref.device)]
+        n_sets = ref.shape[0]
+        flat = ref.reshape(n_sets * r, *ref.shape[2:])
         if freeze_encoder:
             model.encoder.eval()
             with torch.no_grad():
                 enc = model.encoder.encode(flat)
         else:
             enc = model.encoder.encode(flat)
-        s = enc.s.reshape(b, r, -1).mean(dim=1)  # (B, 256): mean over the reference windows, as at enrollment
+        s = enc.s.reshape(n_sets, r, -1).mean(dim=1)  # mean over the reference windows, as at enrollment
+        if inverse is not None:
+            s = s[inverse]  # (B, 256)
         t = schedule.sample_timesteps(b, generator, device=x0.device)
         noise = torch.randn(x0.shape, generator=generator, device=generator.device, dtype=x0.dtype).to(x0.device)
         drop_ctx = (torch.rand(b, generator=generator, device=generator.device) < null_context_prob).to(x0.device)
@@ -227,7 +247,7 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
 
         diff = diffusion_loss(schedule, net_fn, x0, t, noise, param=param, velocity_weight=velocity_weight)
         scalars = {"diff": diff.detach(), "null_frac": drop_ctx.float().mean(),
-                   "null_style_frac": drop_style.float().mean()}
+                   "null_style_frac": drop_style.float().mean(), "ref_sets": torch.tensor(float(n_sets))}
         loss = diff
         if enc.logvar is not None and not freeze_encoder:
             kl = enc.kl.mean()
@@ -282,7 +302,7 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
     loss_fn = refine_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob,
                           null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
                           freeze_encoder=freeze_encoder, param=parameterization_of(cfg),
-                          velocity_weight=cfg.diffusion.velocity_weight)
+                          velocity_weight=cfg.diffusion.velocity_weight, share_refs=cfg.refine.share_refs)
     extra = {"prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,
              "encoder": SCRATCH if scratch else str(einfo.path),
              "encoder_fingerprint": None if scratch else einfo.fingerprint,
