@@ -242,12 +242,15 @@ def test_window_model_fn_matches_paper_guidance_wrappers():
         gen = WindowGenerator(pers, style=STYLE, g_a=1.15, g_s=6.0, **FAST)
         ref_fn = pers.branch_fn(style=torch.from_numpy(STYLE), audio_feat=af, seed=seed)
         assert torch.equal(gen.branch_fn(af, seed)(torch.cat([x] * 3), t.repeat(3)), ref_fn(torch.cat([x] * 3), t))
-        torch.testing.assert_close(gen.model_fn(af, seed)(x, t), composite_guidance(ref_fn, 1.15, 6.0)(x, t),
+        param, sched = prior.parameterization, linear_schedule()
+        assert param.kind == CFG.diffusion.prediction and param.net_input(sched, x, t) is x
+        to_eps = lambda out: param.to_eps(sched, out, x, t)  # noqa: E731  the raw guided output -> ε
+        torch.testing.assert_close(gen.model_fn(af, seed)(x, t), to_eps(composite_guidance(ref_fn, 1.15, 6.0)(x, t)),
                                    rtol=1e-5, atol=1e-5)
         gp = WindowGenerator(prior, g_a=1.15, **FAST)
         two = lambda x2, t2: prior(x2, t2, audio_feat=af.repeat(2, 1, 1), seed=seed.repeat(2, 1, 1),
                                    drop_context=torch.tensor([True, False]))
-        torch.testing.assert_close(gp.model_fn(af, seed)(x, t), audio_guidance(two, 1.15)(x, t),
+        torch.testing.assert_close(gp.model_fn(af, seed)(x, t), to_eps(audio_guidance(two, 1.15)(x, t)),
                                    rtol=1e-5, atol=1e-5)
 
 

@@ -163,7 +163,9 @@ class Config:
 
 
 PRESETS: dict[str, Config] = {
-    "tiny": Config(preset="tiny"),
+    # x0-prediction: a CPU-sized prior trained for minutes cannot place ε precisely enough at high noise
+    # (see cospeech.diffusion.parameterization and the prior recipe); the paper preset keeps ε.
+    "tiny": Config(preset="tiny", diffusion=DiffusionConfig(prediction="x0")),
     "paper": Config(
         preset="paper",
         audio=AudioEncoderConfig(channels=64, out_dim=32),

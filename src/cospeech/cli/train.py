@@ -90,7 +90,8 @@ def run_recipe(args, recipe, cfg, *, on_step=None):
 def _register_prior(sub) -> None:
     p = sub.add_parser("prior", help="the audio-conditioned diffusion prior",
                        description="Train the diffusion prior on the 'prior' split of a corpus "
-                                   "(noise prediction, 4 seed frames, 10% null context).")
+                                   "(ε-prediction as in the paper, or x0 for the tiny preset: diffusion.prediction; "
+                                   "4 seed frames, 10% null context).")
     p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
     p.add_argument("--split", default="prior", help="corpus split to train on (default: prior)")
     add_run_args(p)

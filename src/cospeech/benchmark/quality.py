@@ -1,0 +1,169 @@
+"""Quality of fast samplers against the 500-step DDPM reference, on trained models (paper §V metrics).
+
+Needs trained runs: a personalized model (ours), an FGD autoencoder and a
+human-space SRA judge, in the layout of ``cospeech evaluate --models-dir``
+(``DIR/model``, ``DIR/fgd``, ``DIR/judge``: what ``cospeech demo`` writes),
+and a corpus with unseen test speakers.  The test set and the condition
+are the evaluation's "ours" on the ``mocap`` test speakers
+(:mod:`cospeech.eval.runner`): each speaker's enrollment (144 frames) gives
+s_i, their evaluation speech (capped at ``seconds`` per speaker) is
+generated with s_i and the model's guidance (g_a, g_s), and the windows
+are scored.  Every sampler setting generates for the same speech with the
+same seeds (common random numbers), DDPM-500 first.
+
+Row per setting: ``sampler, steps``, ``fgd`` (against the real evaluation
+windows; latent units, lower is better), ``fgd_to_ddpm`` (Fréchet distance
+between this setting's and DDPM-500's generated windows: how far the fast
+sampler drifts from the reference), ``sra`` (fraction of generated windows
+the judge assigns to their own speaker; chance = 1/|C|), ``speed`` (mean
+‖Δx‖ per frame of the dirvecs), ``beat`` (beat consistency in [0, 1]),
+``s_per_window``, ``seeds``, ``windows`` (scored windows per seed); all
+means over seeds.  :func:`real_reference` gives the same statistics for
+the real motion (SRA = the judge's ceiling).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UserError
+from ..timebase import STRIDE
+
+
+def resolve_models(path: Path):
+    """:class:`~cospeech.eval.protocol.EvalModels` for ``--model PATH``.
+
+    ``PATH`` is a models directory (has ``model/``) or a personalized run
+    whose FGD and judge runs sit beside it (``PATH/../fgd``, ``PATH/../judge``).
+    """
+    from ..eval.protocol import EvalModels
+
+    path = Path(path)
+    if (path / "model").is_dir():
+        models = EvalModels.from_dir(path)
+    elif (path / "model.safetensors").is_file():
+        models = EvalModels.from_dir(path.parent)
+        models.model = path
+    else:
+        raise UserError(f"--model {path}: neither a models directory (with model/, fgd/, judge/ runs, as "
+                        "cospeech demo writes) nor a run directory (model.safetensors)")
+    missing = [n for n in ("model", "fgd", "judge") if getattr(models, n) is None]
+    if missing:
+        raise UserError(f"--model {path}: no {', '.join(f'{n}/' for n in missing)} run found; the quality "
+                        "section needs a personalized model, an FGD autoencoder and a human-space judge")
+    return models
+
+
+@dataclass
+class QualityContext:
+    """Loaded inputs of the quality section: network, scorers, test set, styles, real latents."""
+
+    net: object
+    fgd: object
+    space: object
+    test_set: object
+    styles: np.ndarray
+    real_latents: np.ndarray
+    g_a: float
+    g_s: float
+    seconds: float
+    train_steps: int = 500
+
+
+def prepare(model: Path, data: Path, *, seconds: float) -> QualityContext:
+    """Load and check everything the quality section needs (fast; before any measurement)."""
+    from ..data.corpus import Corpus
+    from ..eval.conditions import Space, enroll_styles, load_net
+    from ..eval.protocol import build_test_set
+    from ..eval.scorers import FGDScorer, Judge
+
+    models = resolve_models(model)
+    corpus = Corpus(data)
+    n = len(corpus.speakers(split="test", domain="mocap"))
+    if n < 2:
+        raise UserError(f"--data {data}: {n} mocap speaker(s) in split 'test'; SRA needs at least 2")
+    ts = build_test_set(corpus, "mocap", split="test", max_eval_seconds=seconds)
+    net = load_net(models.model, ("personalized",), "--model")
+    fgd = FGDScorer(models.fgd)
+    judge = Judge(models.judge, space="human")
+    diff = net.info.config.diffusion if net.info is not None else None
+    real = np.concatenate([p.eval_windows(STRIDE) for p in ts.people])
+    return QualityContext(net=net, fgd=fgd, space=Space(judge, ts, stride=STRIDE), test_set=ts,
+                          styles=enroll_styles(net, ts), real_latents=fgd.latents(real),
+                          g_a=diff.g_a if diff else 1.15, g_s=diff.g_s if diff else 6.0, seconds=float(seconds),
+                          train_steps=diff.steps if diff else 500)
+
+
+def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int):
+    """Per person: generated sequences for their evaluation speech; and (seconds, windows) of generation."""
+    from ..eval.conditions import generate_for
+    from ..eval.protocol import EvalConfig
+
+    cfg = EvalConfig(seeds=(seed,), sampler=sampler, steps=steps, max_eval_seconds=ctx.seconds)
+    seqs, secs, wins = [], 0.0, 0
+    for i, p in enumerate(ctx.test_set.people):
+        s, dt, nw = generate_for(ctx.net, p.eval_audio, style=ctx.styles[i], g_a=ctx.g_a, g_s=ctx.g_s, cfg=cfg,
+                                 seed=seed)
+        seqs.append(s)
+        secs, wins = secs + dt, wins + nw
+    return seqs, secs, wins
+
+
+def _motion_stats(seqs_per_person, audios_per_person) -> tuple[float, float]:
+    from ..eval.metrics import beat_consistency, mean_speed
+
+    speed, beat = [], []
+    for seqs, auds in zip(seqs_per_person, audios_per_person):
+        for x, a in zip(seqs, auds):
+            speed.append(mean_speed(x))
+            beat.append(beat_consistency(x, a))
+    return float(np.mean(speed)), float(np.mean(beat))
+
+
+def real_reference(ctx: QualityContext) -> dict:
+    """``{"sra": ceiling, "speed", "beat", "speakers", "chance"}`` of the real evaluation motion."""
+    people = ctx.test_set.people
+    speed, beat = _motion_stats([p.eval_motion for p in people], [p.eval_audio for p in people])
+    return {"sra": ctx.space.ceiling(), "speed": speed, "beat": beat, "speakers": len(people),
+            "chance": ctx.test_set.chance}
+
+
+def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None]], *, seeds: int,
+                    say: Callable[[str], None]) -> list[dict]:
+    """One row per setting (see the module doc), DDPM-500 first, every setting on the same seeds."""
+    from ..eval.metrics import frechet_distance_of
+    from ..eval.protocol import windows_of
+
+    order = [("ddpm", None)] + [s for s in settings if s[0] != "ddpm"]
+    audios = [p.eval_audio for p in ctx.test_set.people]
+    ref_latents: dict[int, np.ndarray] = {}
+    rows = []
+    for sampler, steps in order:
+        acc: dict[str, list[float]] = {k: [] for k in ("fgd", "fgd_to_ddpm", "sra", "speed", "beat")}
+        secs = wins = 0
+        for seed in range(seeds):
+            seqs, dt, nw = _generate(ctx, sampler, steps, seed)
+            secs, wins = secs + dt, wins + nw
+            w = np.concatenate([windows_of(s, STRIDE) for s in seqs])
+            lat = ctx.fgd.latents(w)
+            acc["fgd"].append(frechet_distance_of(ctx.real_latents, lat))
+            if sampler == "ddpm":
+                ref_latents[seed] = lat
+            else:
+                acc["fgd_to_ddpm"].append(frechet_distance_of(ref_latents[seed], lat))
+            acc["sra"].append(ctx.space.score(ctx.space.embed_sequences(seqs))["sra"])
+            sp, bc = _motion_stats(seqs, audios)
+            acc["speed"].append(sp)
+            acc["beat"].append(bc)
+        row = {"sampler": sampler, "steps": ctx.train_steps if steps is None else int(steps),
+               **{k: (float(np.mean(v)) if v else None) for k, v in acc.items()},
+               "s_per_window": secs / max(wins, 1), "seeds": seeds, "windows": int(len(w)),
+               "reference": sampler == "ddpm"}
+        say(f"quality {sampler:13s} {row['steps']:3d} steps: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
+            f"speed {row['speed']:.4f}, beat {row['beat']:.3f}")
+        rows.append(row)
+    return rows

@@ -1,0 +1,82 @@
+"""The benchmark's outputs: the readable table (:func:`format_table`) and the JSON file (:func:`write_json`).
+
+JSON (see :func:`cospeech.benchmark.run_benchmark` for every key): floats
+at full precision (so ``rtf == 2.0 / median_s`` holds exactly), NaN / inf
+as null, written atomically (a temporary file renamed into place: a
+failure never leaves a partial file, and an existing file is replaced only
+by a complete one).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..eval.report import jsonable
+from ..io import atomic_write
+
+
+def write_json(path: str | Path, result: dict) -> Path:
+    """Write ``result`` (made JSON-safe) to ``path`` atomically; returns the path."""
+    path = Path(path)
+    with atomic_write(path, "w") as f:
+        json.dump(jsonable(result), f, indent=2)
+        f.write("\n")
+    return path
+
+
+def _num(v, fmt: str) -> str:
+    return "—" if v is None else format(v, fmt)
+
+
+def _table(header: list[str], rows: list[list[str]], right: set[int]) -> list[str]:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+
+    def line(cells):
+        return "  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
+    return [line(header), line(["-" * w for w in widths]), *(line(r) for r in rows)]
+
+
+def format_table(result: dict) -> str:
+    """The readable report of a :func:`~cospeech.benchmark.run_benchmark` result (plain text)."""
+    m = result["machine"]
+    out = [f"cospeech bench: {m['cpu']}, {m['cores']} cores, {m['threads']} torch thread(s), torch {m['torch']}, "
+           f"Python {m['python']}" + (f", load {m['load_avg']}" if m.get("load_avg") is not None else ""), ""]
+    gen = result.get("generate") or []
+    if gen:
+        adv = result.get("window_advance_s", 2.0)
+        out.append(f"Generation, one window (34 frames, advances {adv:.1f} s; {gen[0]['branches']} guidance branches "
+                   "in one batched forward per step; RTF = advance / time)")
+        rows = [[g["size"], g["sampler"], str(g["steps"]), f"{1000 * g['median_s']:.1f}", f"{g['rtf']:.2f}",
+                 "yes" if g["rtf"] >= 1 else "no", str(g["repeats"])] for g in gen]
+        out += _table(["size", "sampler", "steps", "ms/window", "RTF", "real time", "windows"], rows, {2, 3, 4, 6})
+        out.append("")
+    if result.get("retarget_ms") is not None:
+        out.append(f"Retargeting one 34-frame window to NAO's 8 arm joints: {result['retarget_ms']:.2f} ms")
+    by_size = result.get("enroll_ms_by_size") or {}
+    if by_size:
+        out.append("Enrollment (144 frames -> 12 windows -> style encoder -> mean): "
+                   + ", ".join(f"{k} {v:.2f} ms" for k, v in by_size.items()))
+    out.append("")
+    train = result.get("train") or []
+    if train:
+        out.append(f"Training throughput ({train[0]['size']} preset; forward + backward + Adam step, random batches)")
+        rows = [[t["recipe"], str(t["batch"]), f"{t['windows_per_s']:.1f}", f"{1000 * t['step_s']:.0f}"] for t in train]
+        out += _table(["recipe", "batch", "windows/s", "ms/step"], rows, {1, 2, 3})
+        out.append("")
+    quality = result.get("quality") or []
+    if quality:
+        real = result.get("quality_real") or {}
+        out.append(f"Quality on the mocap test speakers (ours; same speech and seeds; DDPM-500 = reference; "
+                   f"chance SRA {_num(real.get('chance'), '.1%')})")
+        rows = [[q["sampler"], str(q["steps"]), _num(q["fgd"], ".3g"), _num(q["fgd_to_ddpm"], ".3g"),
+                 _num(q["sra"], ".1%"), _num(q["speed"], ".4f"), _num(q["beat"], ".3f")] for q in quality]
+        if real:
+            rows.append(["real motion", "", "—", "", _num(real.get("sra"), ".1%"), _num(real.get("speed"), ".4f"),
+                         _num(real.get("beat"), ".3f")])
+        out += _table(["sampler", "steps", "FGD", "FGD to DDPM", "SRA", "speed", "beat"], rows, {1, 2, 3, 4, 5, 6})
+        out.append("")
+    for note in result.get("notes") or []:
+        out.append(f"note: {note}")
+    return "\n".join(out).rstrip() + "\n"
