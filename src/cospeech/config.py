@@ -241,6 +241,18 @@ def _merge(obj: Any, updates: dict, prefix: str = "") -> Any:
     return replace(obj, **changes)
 
 
+def parse_number_list(text: str, flag: str, kind: type = float) -> tuple:
+    """``"5,10,20"`` -> ``(5, 10, 20)`` of ``kind`` (int or float); UserError when empty or not numbers."""
+    what = "integers" if kind is int else "numbers"
+    try:
+        vals = tuple(kind(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise UserError(f"{flag}: expected comma-separated {what}, got {text!r}") from None
+    if not vals:
+        raise UserError(f"{flag}: no values")
+    return vals
+
+
 def parse_override(text: str) -> dict:
     """``"denoiser.width=256"`` -> ``{"denoiser": {"width": "256"}}``."""
     if "=" not in text:

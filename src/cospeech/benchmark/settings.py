@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..config import parse_number_list
 from ..errors import UserError
 
 #: Model sizes (config presets) in default measurement order.
@@ -125,13 +126,7 @@ def parse_names(text: str) -> tuple[str, ...]:
 
 def parse_ints(text: str, flag: str) -> tuple[int, ...]:
     """``"5,10,20"`` -> ``(5, 10, 20)``; UserError for anything but integers."""
-    try:
-        vals = tuple(int(s) for s in text.split(",") if s.strip())
-    except ValueError:
-        raise UserError(f"{flag}: expected comma-separated integers, got {text!r}") from None
-    if not vals:
-        raise UserError(f"{flag}: no values")
-    return vals
+    return parse_number_list(text, flag, int)
 
 
 def cpu_name() -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..config import parse_number_list
 from ..errors import UserError
 
 
@@ -28,16 +29,6 @@ def _mapping(values: list[str] | None, flag: str) -> dict[str, str]:
             raise UserError(f"{flag} {name}: no such run or checkpoint: {path}")
         out[name] = path
     return out
-
-
-def _floats(text: str, flag: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise UserError(f"{flag}: expected comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise UserError(f"{flag}: no values")
-    return vals
 
 
 def register(sub) -> None:
@@ -109,7 +100,7 @@ def run(args) -> int:
     resolve_sections(args.only, models)  # reject unknown sections before any work
     domains = tuple(dict.fromkeys(("mocap", "quest", args.primary)))
     cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=args.sampler, steps=args.steps, g_a=args.ga, g_s=args.gs,
-                     sweep=_floats(args.sweep, "--sweep"), split=args.split, domains=domains, primary=args.primary,
+                     sweep=parse_number_list(args.sweep, "--sweep"), split=args.split, domains=domains, primary=args.primary,
                      max_eval_seconds=args.max_eval_seconds, tts_sentences=args.tts_sentences, device=args.device)
     metrics = run_evaluation(models, args.data, only=args.only, config=cfg, progress=not args.quiet)
     write_report(metrics, out)

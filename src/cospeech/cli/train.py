@@ -150,13 +150,15 @@ def _last_step(run_dir) -> int:
 def _register_refine(sub) -> None:
     p = sub.add_parser("refine", help="joint refinement of style encoder + adapter (prior frozen)",
                        description="Train the style encoder and the zero-initialised style adapter with the "
-                                   "diffusion loss on the 'prior' split while every prior weight stays frozen; "
+                                   "diffusion loss on the identities of the 'prior' and 'encoder' splits while "
+                                   "every prior weight stays frozen; "
                                    "each window's style comes from another recording of the same speaker.")
     p.add_argument("--prior", required=True, metavar="PRIOR_RUN", help="prior run directory or checkpoint")
     p.add_argument("--encoder", required=True, metavar="ENCODER_RUN",
                    help="CE warm-up run (cospeech train encoder), or 'scratch' for a random encoder")
     p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
-    p.add_argument("--split", default="prior", help="corpus split to train on (default: prior)")
+    p.add_argument("--split", default="prior,encoder", metavar="SPLIT[,SPLIT]",
+                   help="corpus split(s) to train on (default: prior,encoder)")
     p.add_argument("--freeze-encoder", action="store_true",
                    help="train the adapter only (the 'frozen CE encoder' ablation)")
     _add_encoder_choice(p)

@@ -84,7 +84,7 @@ def prior_dataset(corpus, *, split: str = SPLIT) -> WindowDataset:
     """Windows of ``split`` with audio; UserError when the split has none."""
     ds = WindowDataset(corpus, split=split, with_audio=True)
     if len(ds) == 0:
-        raise UserError(f"{ds.corpus.path}: no 34-frame windows in split {split!r} "
+        raise UserError(f"{ds.corpus.path}: no 34-frame windows in split {split if isinstance(split, str) else ', '.join(split)!s} "
                         f"(splits: {', '.join(sorted({e['split'] for e in ds.corpus.entries})) or 'none'})")
     return ds
 

@@ -9,7 +9,16 @@ scratch" / "joint VAE, scratch").  E_φ and the adapter train together
 (``freeze_encoder``: only the adapter, the "frozen CE encoder" ablation,
 with E_φ kept in eval mode).
 
-Loss, per target window ``x0: (B, 34, 126)`` of the ``prior`` split::
+Data: the windows of :data:`SPLITS` -- the prior speakers *and* the
+encoder's identities.  The adapter has to map style embeddings of people it
+never saw; learned from the 8 prior speakers of the tiny world alone it
+maps unseen embeddings many-to-one (the 7 unseen mocap speakers' styles
+landed on 4 judge identities, two of them swapped: SRA 28.6 %, and the
+wrong-embedding control 43 % *target* rate because the swaps lined up with
+the derangement).  With the 48 identities of both splits the same test gave
+42.9 % SRA, 0 % wrong-target and 42.9 % owner rate (quest: 50 %, 5.3 %, 50 %).
+
+Loss, per target window ``x0: (B, 34, 126)``::
 
     s   = mean_r E_φ(R_r)                  R: (B, r, 34, 126) reference windows
     t ~ U{0..T−1}, ε ~ N(0, I), x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε
@@ -62,10 +71,12 @@ from ...skeleton import MEAN_DIR_VEC
 from ...timebase import motion_windows
 from ..loop import LossFn, Recipe
 from ..state import seed_everything
+from .fgd import parse_splits
 from .prior import prior_dataset, schedule_from_config
 
 NAME = "refine"
-SPLIT = "prior"
+#: the splits whose identities the adapter learns from: the prior speakers and the encoder's identities
+SPLITS = ("prior", "encoder")
 #: ``--encoder`` value for a randomly initialised E_φ.
 SCRATCH = "scratch"
 
@@ -265,8 +276,10 @@ def _check_same(cfg: Config, other: Config, sections: tuple[str, ...], what: str
 
 
 def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder: bool = False,
-                  split: str = SPLIT) -> Recipe:
+                  split: str | tuple[str, ...] = SPLITS) -> Recipe:
     """The refinement recipe for ``cfg`` (from :func:`refine_config`) on ``split`` of ``corpus``.
+
+    ``split``: a split name, a comma list or a tuple (default :data:`SPLITS`).
 
     ``prior``: a ``prior`` checkpoint or run; ``encoder``: an ``encoder``
     checkpoint or run, or ``"scratch"``; ``freeze_encoder``: train the adapter
@@ -283,9 +296,10 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
     scratch = str(encoder) == SCRATCH
     if scratch and freeze_encoder:
         raise UserError("--freeze-encoder needs a trained --encoder (a frozen random encoder carries no style)")
+    split = parse_splits(split)
     dataset = ReferenceWindowDataset(prior_dataset(corpus, split=split), ref_windows=cfg.refine.ref_windows)
     if len(dataset) == 0:
-        raise UserError(f"{dataset.base.corpus.path}: no window of split {split!r} has a same-speaker reference "
+        raise UserError(f"{dataset.base.corpus.path}: no window of split(s) {', '.join(split)} has a same-speaker reference "
                         f"of {dataset.ref_frames} frames")
     seed_everything(cfg.train.seed)
     model: PersonalizedModel = build_personalized(cfg)
@@ -307,7 +321,7 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
              "encoder": SCRATCH if scratch else str(einfo.path),
              "encoder_fingerprint": None if scratch else einfo.fingerprint,
              "freeze_encoder": bool(freeze_encoder), "variational": bool(cfg.style.variational),
-             "ref_windows": dataset.ref_windows, "split": split, "corpus": str(dataset.base.corpus.path),
+             "ref_windows": dataset.ref_windows, "split": list(split), "corpus": str(dataset.base.corpus.path),
              "windows": len(dataset), "dropped_windows": dataset.dropped}
     return Recipe(name=NAME, kind="personalized", model=model, loss_fn=loss_fn, dataset=dataset,
                   trainable=trainable, extra=extra)
