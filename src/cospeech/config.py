@@ -43,7 +43,7 @@ class DenoiserConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class DiffusionConfig:
-    """Linear beta schedule, noise prediction, classifier-free guidance."""
+    """Linear beta schedule, what the denoiser predicts (ε in the paper), classifier-free guidance."""
     steps: int = 500
     beta_start: float = 1e-4
     beta_end: float = 0.02

@@ -33,7 +33,7 @@ QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encod
 
 FULL = DemoSettings(
     name="full", world="tiny", model_overrides=(),
-    epochs={"prior": 40, "encoder": 30, "refine": 16, "fgd": 30, "judge": 30, "judge_robot": 30},
+    epochs={"prior": 40, "encoder": 30, "refine": 20, "fgd": 30, "judge": 30, "judge_robot": 30},
     seeds=5, sampler="ddim", steps=10, max_eval_seconds=12.0)
 
 QUICK = DemoSettings(
