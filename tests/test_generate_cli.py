@@ -182,3 +182,16 @@ def test_api_checks_the_style_and_accepts_raw_embeddings(env):
     net, _ = checkpoint.load(env / "other")
     with pytest.raises(UserError, match="another model"):  # in memory: the weights are hashed
         generate_personalized(net, audio, s, sampler="ddim", steps=2)
+
+
+def test_default_sampler_is_ddim_10():
+    """The fast default chosen from the sampler-quality benchmark (see cli/generate.DEFAULT_SAMPLER)."""
+    from cospeech.cli import build_parser
+    from cospeech.cli.generate import DEFAULT_STEPS
+
+    args = build_parser().parse_args(["generate", "--audio", "a.wav", "--style", "s.npz", "--model", "m",
+                                      "--out", "o.npz"])
+    assert args.sampler == "ddim" and args.steps is None and DEFAULT_STEPS["ddim"] == 10
+    robot = build_parser().parse_args(["robot", "play", "--url", "tcp://127.0.0.1:9559", "--model", "m",
+                                       "--text", "hi"])
+    assert robot.sampler == "ddim" and robot.steps == 10

@@ -33,8 +33,12 @@ from .common import output_path
 SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
 #: Checkpoint kinds that generate: personalized (with a style), the prior and the per-user LoRA baseline.
 MODEL_KINDS = ("personalized", "prior", "lora")
+#: The default sampler: on the tiny benchmark (``cospeech bench --model``, mocap test speakers) DDIM-10
+#: matched DDPM-500's SRA (42.9 %) with a lower FGD (70.4 vs 80.8) and real-like speed (0.96x real;
+#: DDPM-500 0.32x) at 1/50 of the forwards.  DDPM-500 stays available (``--sampler ddpm``).
+DEFAULT_SAMPLER = "ddim"
 #: ``--steps`` when not given: ddpm runs the whole training schedule.
-DEFAULT_STEPS = {"ddpm": None, "ddim": 50, "dpm_solver_pp": 20}
+DEFAULT_STEPS = {"ddpm": None, "ddim": 10, "dpm_solver_pp": 10}
 DEFAULT_VOICE = "en-us"
 DESCRIPTION = ("Generate co-speech gestures for a speech file or text (offline TTS) in the style of an "
                "enrolled person: writes a motion .npz and optionally a stick-figure video and a BVH.")
@@ -54,10 +58,10 @@ def register(subparsers) -> None:
     p.add_argument("--bvh", metavar="OUT.bvh", help="also export a BVH")
     p.add_argument("--gs", type=float, default=None, help="style guidance g_s (default: the model's, paper 6)")
     p.add_argument("--ga", type=float, default=None, help="audio guidance g_a (default: the model's, paper 1.15)")
-    p.add_argument("--sampler", choices=SAMPLERS, default="ddpm",
-                   help="ddpm (all training steps, the paper's), ddim or dpm_solver_pp (default ddpm)")
+    p.add_argument("--sampler", choices=SAMPLERS, default=DEFAULT_SAMPLER,
+                   help="ddpm (all training steps, the paper's), ddim or dpm_solver_pp (default ddim)")
     p.add_argument("--steps", type=int, default=None,
-                   help="denoising steps per window for ddim / dpm_solver_pp (default 50 / 20)")
+                   help="denoising steps per window for ddim / dpm_solver_pp (default 10 / 10)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0; same inputs, same output)")
     p.add_argument("--prior-only", action="store_true",
                    help="ignore any style: the null style s∅ (equals --gs 0)")

@@ -122,7 +122,7 @@ def _add_generation_args(p) -> None:
     p.add_argument("--style", default=None, metavar="NAME.style.npz",
                    help="style file (cospeech enroll) of the --model's personalized checkpoint")
     p.add_argument("--sampler", default="ddim", help="ddpm (500 steps), ddim or dpm_solver_pp (default ddim)")
-    p.add_argument("--steps", type=int, default=50, help="denoising steps per window (not for ddpm)")
+    p.add_argument("--steps", type=int, default=10, help="denoising steps per window (not for ddpm; default 10)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--g-a", type=float, default=None, help="audio guidance scale (default: the model's config)")
     p.add_argument("--g-s", type=float, default=None, help="style guidance scale (default: the model's config)")
