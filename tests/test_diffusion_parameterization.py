@@ -168,3 +168,11 @@ def test_denoiser_carries_its_parameterization():
     assert build_denoiser(paper).parameterization == Parameterization("eps", paper.diffusion.sigma_data)
     den = build_denoiser(build_config(overrides=["diffusion.prediction=edm", "diffusion.sigma_data=0.5"]))
     assert den.parameterization == Parameterization("edm", 0.5)
+
+
+def test_config_accepts_exactly_the_parameterizations():
+    """config.py keeps its own list (it must not import torch); it has to stay equal to PREDICTIONS."""
+    for kind in PREDICTIONS:
+        assert build_config(overrides=[f"diffusion.prediction={kind}"]).diffusion.prediction == kind
+    with pytest.raises(UserError):
+        build_config(overrides=["diffusion.prediction=eps2"])
