@@ -100,14 +100,21 @@ def test_quick_fills_only_unset_settings():
     args = build_parser().parse_args(["bench", "--quick", "--steps", "3", "--samplers", "ddim", "--repeats", "7"])
     s = settings_from_args(args)
     assert s.sizes == ("tiny",) and s.steps == (3,) and s.repeats == 7 and s.train_batch == 16
-    assert s.settings == [("ddim", 3)]
+    assert s.settings == [("ddim", 3, "fp32")]
     full = settings_from_args(build_parser().parse_args(["bench", "--recipes", "none"]))
     assert full.sizes == ("paper", "tiny") and full.repeats == 20 and full.ddpm_repeats == 3 and full.recipes == ()
-    assert full.settings[0] == ("ddpm", None) and len(full.settings) == 1 + 2 * 4
+    # ddpm once (the fp32 reference); ddim and dpm_solver_pp at 4 step counts in each precision
+    assert full.settings[0] == ("ddpm", None, "fp32") and len(full.settings) == 1 + 2 * 4 * len(full.precisions)
+    from cospeech.generation import bf16_supported
+    assert full.precisions == (("fp32", "bf16") if bf16_supported() else ("fp32",))
+    one = settings_from_args(build_parser().parse_args(["bench", "--precisions", "bf16", "--samplers", "ddpm,ddim",
+                                                        "--steps", "5"]))
+    assert one.settings == [("ddpm", None, "bf16"), ("ddim", 5, "bf16")]
 
 
 @pytest.mark.parametrize("extra, message", [
     (["--samplers", "euler"], "unknown sampler 'euler'"),
+    (["--precisions", "fp16"], "unknown precision 'fp16'"),
     (["--steps", "0"], "--steps must be between 1 and 500"),
     (["--steps", "5,x"], "comma-separated integers"),
     (["--sizes", "huge"], "unknown size 'huge'"),

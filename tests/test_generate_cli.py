@@ -195,3 +195,18 @@ def test_default_sampler_is_ddim_10():
     robot = build_parser().parse_args(["robot", "play", "--url", "tcp://127.0.0.1:9559", "--model", "m",
                                        "--text", "hi"])
     assert robot.sampler == "ddim" and robot.steps == 10
+    assert args.precision == "fp32" and robot.precision == "fp32"
+
+
+def test_precision_bf16_is_recorded_and_matches_the_api(env, tmp_path):
+    out = tmp_path / "b.npz"
+    assert cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"),
+                "--model", str(env / "run"), "--out", str(out), "--precision", "bf16", "--seed", "1", *FAST]) == 0
+    m = load_motion(out)
+    assert json.loads(str(m.extra["generation"]))["precision"] == "bf16"
+    audio = load_audio(env / "talk.wav")
+    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=1,
+                                precision="bf16")
+    assert np.array_equal(api, m.dirvec)
+    fp32 = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=1)
+    assert 0 < np.abs(api - fp32).max() < 0.1

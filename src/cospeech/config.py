@@ -125,6 +125,7 @@ class RefineConfig:
     ref_windows: int = 12
     kl_weight: float = 1e-3
     share_refs: bool = True  # one reference segment per target clip in a batch (see refine_loss)
+    style_noise: float = 0.0  # Gaussian noise on s, relative to its RMS (see refine_loss)
 
 
 @dataclass(frozen=True, kw_only=True)

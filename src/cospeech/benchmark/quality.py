@@ -11,7 +11,7 @@ generated with s_i and the model's guidance (g_a, g_s), and the windows
 are scored.  Every sampler setting generates for the same speech with the
 same seeds (common random numbers), DDPM-500 first.
 
-Row per setting: ``sampler, steps``, ``fgd`` (against the real evaluation
+Row per setting: ``sampler, steps, precision``, ``fgd`` (against the real evaluation
 windows; latent units, lower is better), ``fgd_to_ddpm`` (Fréchet distance
 between this setting's and DDPM-500's generated windows: how far the fast
 sampler drifts from the reference), ``sra`` (fraction of generated windows
@@ -98,12 +98,12 @@ def prepare(model: Path, data: Path, *, seconds: float) -> QualityContext:
                           train_steps=diff.steps if diff else 500)
 
 
-def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int):
+def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, precision: str = "fp32"):
     """Per person: generated sequences for their evaluation speech; and (seconds, windows) of generation."""
     from ..eval.conditions import generate_for
     from ..eval.protocol import EvalConfig
 
-    cfg = EvalConfig(seeds=(seed,), sampler=sampler, steps=steps, max_eval_seconds=ctx.seconds)
+    cfg = EvalConfig(seeds=(seed,), sampler=sampler, steps=steps, max_eval_seconds=ctx.seconds, precision=precision)
     seqs, secs, wins = [], 0.0, 0
     for i, p in enumerate(ctx.test_set.people):
         s, dt, nw = generate_for(ctx.net, p.eval_audio, style=ctx.styles[i], g_a=ctx.g_a, g_s=ctx.g_s, cfg=cfg,
@@ -132,21 +132,22 @@ def real_reference(ctx: QualityContext) -> dict:
             "chance": ctx.test_set.chance}
 
 
-def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None]], *, seeds: int,
+def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, str]], *, seeds: int,
                     say: Callable[[str], None]) -> list[dict]:
-    """One row per setting (see the module doc), DDPM-500 first, every setting on the same seeds."""
+    """One row per (sampler, steps, precision) (see the module doc), DDPM-500 fp32 first, every
+    setting on the same seeds."""
     from ..eval.metrics import frechet_distance_of
     from ..eval.protocol import windows_of
 
-    order = [("ddpm", None)] + [s for s in settings if s[0] != "ddpm"]
+    order = [("ddpm", None, "fp32")] + [s for s in settings if s[0] != "ddpm"]
     audios = [p.eval_audio for p in ctx.test_set.people]
     ref_latents: dict[int, np.ndarray] = {}
     rows = []
-    for sampler, steps in order:
+    for sampler, steps, precision in order:
         acc: dict[str, list[float]] = {k: [] for k in ("fgd", "fgd_to_ddpm", "sra", "speed", "beat")}
         secs = wins = 0
         for seed in range(seeds):
-            seqs, dt, nw = _generate(ctx, sampler, steps, seed)
+            seqs, dt, nw = _generate(ctx, sampler, steps, seed, precision)
             secs, wins = secs + dt, wins + nw
             w = np.concatenate([windows_of(s, STRIDE) for s in seqs])
             lat = ctx.fgd.latents(w)
@@ -159,11 +160,11 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None]],
             sp, bc = _motion_stats(seqs, audios)
             acc["speed"].append(sp)
             acc["beat"].append(bc)
-        row = {"sampler": sampler, "steps": ctx.train_steps if steps is None else int(steps),
+        row = {"sampler": sampler, "steps": ctx.train_steps if steps is None else int(steps), "precision": precision,
                **{k: (float(np.mean(v)) if v else None) for k, v in acc.items()},
                "s_per_window": secs / max(wins, 1), "seeds": seeds, "windows": int(len(w)),
                "reference": sampler == "ddpm"}
-        say(f"quality {sampler:13s} {row['steps']:3d} steps: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
+        say(f"quality {sampler:13s} {row['steps']:3d} steps {precision}: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
             f"speed {row['speed']:.4f}, beat {row['beat']:.3f}")
         rows.append(row)
     return rows

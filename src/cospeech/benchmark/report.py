@@ -48,9 +48,10 @@ def format_table(result: dict) -> str:
         adv = result.get("window_advance_s", 2.0)
         out.append(f"Generation, one window (34 frames, advances {adv:.1f} s; {gen[0]['branches']} guidance branches "
                    "in one batched forward per step; RTF = advance / time)")
-        rows = [[g["size"], g["sampler"], str(g["steps"]), f"{1000 * g['median_s']:.1f}", f"{g['rtf']:.2f}",
-                 "yes" if g["rtf"] >= 1 else "no", str(g["repeats"])] for g in gen]
-        out += _table(["size", "sampler", "steps", "ms/window", "RTF", "real time", "windows"], rows, {2, 3, 4, 6})
+        rows = [[g["size"], g["sampler"], str(g["steps"]), g.get("precision", "fp32"), f"{1000 * g['median_s']:.1f}",
+                 f"{g['rtf']:.2f}", "yes" if g["rtf"] >= 1 else "no", str(g["repeats"])] for g in gen]
+        out += _table(["size", "sampler", "steps", "precision", "ms/window", "RTF", "real time", "windows"], rows,
+                      {2, 4, 5, 7})
         out.append("")
     if result.get("retarget_ms") is not None:
         out.append(f"Retargeting one 34-frame window to NAO's 8 arm joints: {result['retarget_ms']:.2f} ms")
@@ -70,12 +71,14 @@ def format_table(result: dict) -> str:
         real = result.get("quality_real") or {}
         out.append(f"Quality on the mocap test speakers (ours; same speech and seeds; DDPM-500 = reference; "
                    f"chance SRA {_num(real.get('chance'), '.1%')})")
-        rows = [[q["sampler"], str(q["steps"]), _num(q["fgd"], ".3g"), _num(q["fgd_to_ddpm"], ".3g"),
-                 _num(q["sra"], ".1%"), _num(q["speed"], ".4f"), _num(q["beat"], ".3f")] for q in quality]
+        rows = [[q["sampler"], str(q["steps"]), q.get("precision", "fp32"), _num(q["fgd"], ".3g"),
+                 _num(q["fgd_to_ddpm"], ".3g"), _num(q["sra"], ".1%"), _num(q["speed"], ".4f"), _num(q["beat"], ".3f")]
+                for q in quality]
         if real:
-            rows.append(["real motion", "", "—", "", _num(real.get("sra"), ".1%"), _num(real.get("speed"), ".4f"),
+            rows.append(["real motion", "", "", "—", "", _num(real.get("sra"), ".1%"), _num(real.get("speed"), ".4f"),
                          _num(real.get("beat"), ".3f")])
-        out += _table(["sampler", "steps", "FGD", "FGD to DDPM", "SRA", "speed", "beat"], rows, {1, 2, 3, 4, 5, 6})
+        out += _table(["sampler", "steps", "precision", "FGD", "FGD to DDPM", "SRA", "speed", "beat"], rows,
+                      {1, 3, 4, 5, 6, 7})
         out.append("")
     for note in result.get("notes") or []:
         out.append(f"note: {note}")

@@ -26,11 +26,13 @@ SIZES = ("paper", "tiny")
 SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
 #: Sampler steps measured for ddim / dpm_solver_pp by default.
 STEPS = (5, 10, 20, 50)
+#: Denoiser arithmetic measured (``bf16`` only where the CPU has bfloat16 units, unless asked for).
+PRECISIONS = ("fp32", "bf16")
 #: Training recipes whose throughput is measured.
 RECIPES = ("prior", "encoder", "refine", "lora", "fgd", "judge", "judge_robot")
 
 #: Values of ``--quick`` for every setting not given explicitly.
-QUICK = {"sizes": ("tiny",), "steps": (5, 10), "repeats": 3, "ddpm_repeats": 1, "warmup": 1,
+QUICK = {"sizes": ("tiny",), "steps": (5, 10), "precisions": ("fp32",), "repeats": 3, "ddpm_repeats": 1, "warmup": 1,
          "train_batch": 16, "train_steps": 2, "quality_seconds": 4.0}
 
 
@@ -59,6 +61,7 @@ class BenchSettings:
     sizes: tuple[str, ...] = SIZES
     samplers: tuple[str, ...] = SAMPLERS
     steps: tuple[int, ...] = STEPS
+    precisions: tuple[str, ...] | None = None
     repeats: int = 20
     ddpm_repeats: int = 3
     warmup: int = 2
@@ -80,6 +83,10 @@ class BenchSettings:
         _check_names(self.samplers, tuple(KNOWN), "--samplers", "sampler")
         if self.recipes:
             _check_names(self.recipes, RECIPES, "--recipes", "recipe")
+        if self.precisions is None:
+            from ..generation import bf16_supported
+            object.__setattr__(self, "precisions", PRECISIONS if bf16_supported() else ("fp32",))
+        _check_names(self.precisions, PRECISIONS, "--precisions", "precision")
         most = min(PRESETS[s].diffusion.steps for s in self.sizes)  # training steps of the schedule
         if not self.steps or any(not 1 <= s <= most for s in self.steps):
             raise UserError(f"--steps must be between 1 and {most}, got {','.join(map(str, self.steps)) or 'none'}")
@@ -102,11 +109,15 @@ class BenchSettings:
             object.__setattr__(self, "threads", _default_threads())
 
     @property
-    def settings(self) -> list[tuple[str, int | None]]:
-        """(sampler, steps) pairs measured per size: ddpm once (steps None), the others at each ``steps``."""
-        out: list[tuple[str, int | None]] = []
+    def settings(self) -> list[tuple[str, int | None, str]]:
+        """(sampler, steps, precision) measured per size: ddpm once (steps None, fp32 or the first
+        precision asked for), the others at each ``steps`` and each precision."""
+        out: list[tuple[str, int | None, str]] = []
         for s in self.samplers:
-            out += [(s, None)] if s == "ddpm" else [(s, n) for n in self.steps]
+            if s == "ddpm":
+                out.append((s, None, "fp32" if "fp32" in self.precisions else self.precisions[0]))
+            else:
+                out += [(s, n, p) for p in self.precisions for n in self.steps]
         return out
 
 

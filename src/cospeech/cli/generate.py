@@ -31,6 +31,8 @@ from ..errors import UserError
 from .common import output_path
 
 SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
+#: ``--precision`` choices (a torch-free copy of :data:`cospeech.generation.PRECISIONS`: the CLI starts without torch).
+PRECISIONS = ("fp32", "bf16")
 #: Checkpoint kinds that generate: personalized (with a style), the prior and the per-user LoRA baseline.
 MODEL_KINDS = ("personalized", "prior", "lora")
 #: The default sampler: on the tiny benchmark (``cospeech bench --model``, mocap test speakers) DDIM-10
@@ -62,6 +64,9 @@ def register(subparsers) -> None:
                    help="ddpm (all training steps, the paper's), ddim or dpm_solver_pp (default ddim)")
     p.add_argument("--steps", type=int, default=None,
                    help="denoising steps per window for ddim / dpm_solver_pp (default 10 / 10)")
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32",
+                   help="fp32, or bf16: the denoiser on a bfloat16 copy, about 2x faster on CPUs with "
+                        "AVX512-BF16/AMX (default fp32)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0; same inputs, same output)")
     p.add_argument("--prior-only", action="store_true",
                    help="ignore any style: the null style s∅ (equals --gs 0)")
@@ -142,13 +147,15 @@ def run(args) -> int:
     t0 = time.perf_counter()
     motion, ginfo = generate_personalized(args.model, audio, style, g_a=args.ga, g_s=args.gs,
                                           sampler=args.sampler, steps=steps, seed=args.seed,
-                                          device=args.device, progress=not args.quiet, return_info=True)
+                                          device=args.device, progress=not args.quiet, return_info=True,
+                                          precision=args.precision)
     secs = time.perf_counter() - t0
     record = {"cospeech_version": __version__, "model": str(info.path), "model_kind": info.kind,
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "sampler": args.sampler, "steps": ginfo["steps"], "seed": args.seed, **speech}
+              "sampler": args.sampler, "steps": ginfo["steps"], "precision": args.precision, "seed": args.seed,
+              **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (
         style.speaker or style.path.name.split(".")[0])
     _write_all(outs, motion, audio, record, label=label, progress=not args.quiet)

@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import UserError
 from .common import output_path
+from .generate import PRECISIONS
 
 DESCRIPTION = ("NAO robot: play trajectories with speech over NAOqi (qi), serve a validating virtual NAO, "
                "render NAO's arms beside the human motion, run the text -> speech -> gestures -> robot loop.")
@@ -123,6 +124,8 @@ def _add_generation_args(p) -> None:
                    help="style file (cospeech enroll) of the --model's personalized checkpoint")
     p.add_argument("--sampler", default="ddim", help="ddpm (500 steps), ddim or dpm_solver_pp (default ddim)")
     p.add_argument("--steps", type=int, default=10, help="denoising steps per window (not for ddpm; default 10)")
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32",
+                   help="fp32, or bf16 (the denoiser on a bfloat16 copy; about 2x faster on AVX512-BF16/AMX CPUs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--g-a", type=float, default=None, help="audio guidance scale (default: the model's config)")
     p.add_argument("--g-s", type=float, default=None, help="style guidance scale (default: the model's config)")
@@ -230,7 +233,7 @@ def _source_factory(args):
 
     def factory():
         return WindowStream(denoiser, style=s, sampler=args.sampler, steps=steps, g_a=g_a, g_s=g_s,
-                            seed=args.seed, device=args.device, schedule=schedule)
+                            seed=args.seed, device=args.device, schedule=schedule, precision=args.precision)
     factory()  # validate the options before anything moves
     return factory
 

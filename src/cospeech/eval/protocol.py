@@ -72,7 +72,9 @@ class EvalConfig:
     trade-off plot.  ``primary``: the test set (domain) of the TTS, robot,
     stats, ablation and encoder-selection headline numbers.  ``tts_*``:
     the TTS condition's voices and text (``SentenceGenerator(tts_text_seed)
-    .paragraph(tts_sentences)``, the same text for every voice).
+    .paragraph(tts_sentences)``, the same text for every voice).  ``precision``:
+    the denoiser's arithmetic (``fp32``, or ``bf16``: see
+    :class:`~cospeech.generation.WindowGenerator`).
     """
 
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -91,6 +93,7 @@ class EvalConfig:
     tts_text_seed: int = 0
     derangement_seed: int = 0
     device: str = "cpu"
+    precision: str = "fp32"
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -99,6 +102,8 @@ class EvalConfig:
             raise UserError(f"unknown sampler {self.sampler!r} (ddpm, ddim, dpm_solver_pp)")
         if self.steps is not None and self.steps < 1:
             raise UserError(f"steps must be >= 1, got {self.steps}")
+        if self.precision not in ("fp32", "bf16"):
+            raise UserError(f"unknown precision {self.precision!r} (fp32, bf16)")
         if self.primary not in self.domains:
             raise UserError(f"primary test set {self.primary!r} is not among the domains {list(self.domains)}")
         if self.stride < 1 or not self.sweep or not self.tts_voices or self.tts_sentences < 1:

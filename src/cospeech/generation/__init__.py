@@ -47,6 +47,7 @@ and the guidance set-up; :class:`WindowInfo`) and :mod:`.stream`
 """
 
 from .stream import WindowStream, generate
-from .window import HOP, WindowGenerator, WindowInfo, n_frames_for, n_windows_for
+from .window import PRECISIONS, HOP, WindowGenerator, WindowInfo, bf16_supported, n_frames_for, n_windows_for
 
-__all__ = ["HOP", "WindowInfo", "WindowGenerator", "WindowStream", "generate", "n_frames_for", "n_windows_for"]
+__all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "WindowStream", "bf16_supported", "generate",
+           "n_frames_for", "n_windows_for"]

@@ -45,11 +45,11 @@ class WindowStream:
     def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
                  steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0,
                  prefix: Any = None, device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
-                 sampler_options: Mapping[str, Any] | None = None,
+                 sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
                  callback: Callable[[WindowInfo], None] | None = None) -> None:
         self.generator = WindowGenerator(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
                                          seed=seed, device=device, schedule=schedule,
-                                         sampler_options=sampler_options)
+                                         sampler_options=sampler_options, precision=precision)
         self.callback = callback
         self._seed = self.generator.initial_seed(prefix)
         self._tail: np.ndarray | None = None  # last window's raw last 4 frames (model space)
@@ -101,7 +101,7 @@ class WindowStream:
         secs = [w.seconds for w in self._log]
         audio_s = self.samples_in / SAMPLE_RATE
         return {
-            "sampler": g.sampler, "steps": g.forwards_per_window, "branches": g.branches,
+            "sampler": g.sampler, "steps": g.forwards_per_window, "branches": g.branches, "precision": g.precision,
             "guidance": "composite" if g.styled else "audio", "g_a": g.g_a, "g_s": g.g_s,
             "device": str(g.device), "n_windows": len(self._log), "window_seconds": secs,
             "forwards": [w.forwards for w in self._log], "total_forwards": sum(w.forwards for w in self._log),
@@ -148,7 +148,8 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
              device: str | torch.device = "cpu", progress: bool = False,
              callback: Callable[[WindowInfo], None] | None = None, return_info: bool = False,
              schedule: NoiseSchedule | None = None,
-             sampler_options: Mapping[str, Any] | None = None) -> np.ndarray | tuple[np.ndarray, dict]:
+             sampler_options: Mapping[str, Any] | None = None,
+             precision: str = "fp32") -> np.ndarray | tuple[np.ndarray, dict]:
     """Co-speech gestures for ``audio: (N,) @ 16 kHz`` -> ``(T, 126)`` unit dirvecs @ 15 Hz.
 
     ``T = floor(N · 15 / 16000)`` (audio shorter than one frame, 1/15 s, is a
@@ -167,7 +168,9 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     ``return_info=True`` returns ``(motion, info)``, ``info`` as
     :attr:`WindowStream.info` (``window_seconds``, ``forwards`` per window, ...).
     ``schedule``: the training schedule (default 500-step linear);
-    ``sampler_options``: e.g. ``{"eta": 1.0}`` for DDIM.  ``device``: the model
+    ``sampler_options``: e.g. ``{"eta": 1.0}`` for DDIM.  ``precision``:
+    ``"fp32"`` or ``"bf16"`` (the denoiser's forwards on a bfloat16 copy,
+    see :class:`WindowGenerator`).  ``device``: the model
     is moved there and put in eval mode.  See :mod:`cospeech.generation` for
     windows, seeds and blending.
     """
@@ -186,7 +189,7 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     try:
         stream = WindowStream(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s, seed=seed,
                               prefix=prefix, device=device, schedule=schedule, sampler_options=sampler_options,
-                              callback=on_window)
+                              precision=precision, callback=on_window)
         motion = np.concatenate([stream.push(audio), stream.flush()])
     finally:
         bar.close()

@@ -9,6 +9,7 @@ its 36,267 audio samples and its 4-frame seed.  Window geometry:
 
 from __future__ import annotations
 
+import copy
 import inspect
 import math
 import time
@@ -27,7 +28,11 @@ from ..models import Denoiser, PersonalizedDenoiser
 from ..skeleton import DIM, normalize, normalize_vectors
 from ..timebase import SEED_FRAMES, WINDOW
 
-__all__ = ["HOP", "WindowInfo", "WindowGenerator", "n_frames_for", "n_windows_for"]
+__all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported", "n_frames_for", "n_windows_for"]
+
+#: arithmetic of the denoiser's forwards: ``fp32`` (the trained weights as they are) or ``bf16``
+#: (a bfloat16 copy of the prior's weights; the sampler's own arithmetic stays float32).
+PRECISIONS = ("fp32", "bf16")
 
 #: Frames a window advances over the previous one (34 − 4 = 30); the overlap is the seed.
 HOP = WINDOW - SEED_FRAMES
@@ -59,6 +64,14 @@ class WindowInfo:
     window: np.ndarray
     seconds: float
     forwards: int
+
+
+def bf16_supported() -> bool:
+    """Whether this CPU has native bfloat16 matrix units (AVX512-BF16 or AMX), where ``bf16`` pays."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a build without oneDNN
+        return False
 
 
 def _to_style(style: Any, dim: int) -> torch.Tensor:
@@ -108,12 +121,21 @@ class WindowGenerator:
             1e-4..0.02, the paper's).
         sampler_options: extra keyword arguments for the sampler (``eta``,
             ``spacing``, ``order``, ``clip_x0``, ``variance``).
+        precision: ``"fp32"`` or ``"bf16"`` (:data:`PRECISIONS`).  ``bf16``
+            runs the denoiser's forwards on a bfloat16 copy of the prior
+            (``model`` itself is left untouched); x_t, the guidance
+            combination and the sampler update stay float32.  About 2x
+            faster matrix products on CPUs with AVX512-BF16/AMX
+            (:func:`bf16_supported`); each forward differs from fp32 by
+            about 0.6 % (relative norm).
     """
 
     def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
                  steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
-                 sampler_options: Mapping[str, Any] | None = None) -> None:
+                 sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32") -> None:
+        if precision not in PRECISIONS:
+            raise UserError(f"unknown precision {precision!r} (choose from {', '.join(PRECISIONS)})")
         if isinstance(model, PersonalizedDenoiser):
             self.prior = model.prior
         elif isinstance(model, Denoiser):
@@ -165,6 +187,17 @@ class WindowGenerator:
                 self.style_mod = None
             self.drop_context = torch.zeros(self.branches, dtype=torch.bool, device=self.device)
             self.drop_context[0] = True
+        #: the network the sampler's forwards run on, in ``net_dtype``: the prior, or its bfloat16 copy.
+        self.precision = precision
+        self.net, self.net_dtype = self.prior, self.dtype
+        if precision == "bf16":
+            self.net_dtype = torch.bfloat16
+            self.net = copy.deepcopy(self.prior).to(dtype=torch.bfloat16).eval()
+            if self.style_mod is not None:
+                mod = self.style_mod
+                cast = (lambda v: None if v is None else v.to(torch.bfloat16))
+                self.style_mod = type(mod)(bias=cast(mod.bias), gammas=[cast(g) for g in mod.gammas],
+                                           betas=[cast(b) for b in mod.betas])
 
     # ------------------------------------------------------------------ conditions
     def initial_seed(self, prefix: Any = None) -> torch.Tensor:
@@ -180,7 +213,8 @@ class WindowGenerator:
     def branch_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> BranchFn:
         """``branch_fn(x (K, 34, 126), t (K,)) -> [ε0; ε1(; ε2)]`` for one window, K = :attr:`branches`.
 
-        Inputs and outputs are the network's own (see its ``parameterization``:
+        Inputs and outputs are float32 whatever :attr:`precision` (the cast to
+        bfloat16 happens inside).  They are the network's own (see its ``parameterization``:
         for ``"edm"`` x is c_in·x_t and the output a residual); :meth:`model_fn`
         scales x_t and converts the guided combination to ε.
 
@@ -188,11 +222,12 @@ class WindowGenerator:
         model space.  Row 0 gets the learned null context; with a style, rows
         0-1 the null style's modulation and row 2 the style's (precomputed once).
         """
-        k = self.branches
-        af, sd = audio_feat.expand(k, -1, -1), seed.expand(k, -1, -1)
+        k, dt, net = self.branches, self.net_dtype, self.net
+        af, sd = audio_feat.to(dt).expand(k, -1, -1), seed.to(dt).expand(k, -1, -1)
 
         def fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.prior(x, t, audio_feat=af, seed=sd, drop_context=self.drop_context, style_mod=self.style_mod)
+            out = net(x.to(dt), t, audio_feat=af, seed=sd, drop_context=self.drop_context, style_mod=self.style_mod)
+            return out.to(x.dtype)
 
         return fn
 

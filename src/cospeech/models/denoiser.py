@@ -192,7 +192,8 @@ class Denoiser(nn.Module):
             t = t.expand(b)
         if t.shape != (b,):
             raise ValueError(f"t must be a scalar or ({b},), got {tuple(t.shape)}")
-        return self.time_mlp(timestep_embedding(t, self.width))
+        # the MLP's own dtype: a bfloat16 copy of the network (fast CPU inference) takes bfloat16
+        return self.time_mlp(timestep_embedding(t, self.width).to(self.pos_emb.dtype))
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor | int | float, *, audio: torch.Tensor | None = None,
                 audio_feat: torch.Tensor | None = None, seed: torch.Tensor | None = None,

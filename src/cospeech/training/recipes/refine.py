@@ -204,7 +204,7 @@ class ReferenceWindowDataset(Dataset):
 def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style_prob: float,
                 kl_weight: float = 0.0, freeze_encoder: bool = False,
                 param: Parameterization = Parameterization(), velocity_weight: float = 0.0,
-                share_refs: bool = False) -> LossFn:
+                share_refs: bool = False, style_noise: float = 0.0) -> LossFn:
     """``loss_fn(personalized_model, batch, generator)`` (see the module doc).
 
     ``batch``: ``motion (B, 34, 126)``, ``seed (B, 4, 126)``, ``audio (B, 36267)``,
@@ -217,10 +217,18 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
     distribution, one draw -- so E_φ runs on one 12-window segment per target
     clip in the batch instead of one per window (16× less encoder work for
     the tiny world at batch 128).
+
+    ``style_noise``: σ of Gaussian noise added to each s, in units of that
+    s's RMS over its D dimensions (drawn after the context/style drops, from
+    the same generator).  An identity with few recordings yields nearly one
+    s, so without it the adapter sees a few dozen isolated points and has
+    to extrapolate between them for a new person.
     """
     for name, p in (("diffusion.null_context_prob", null_context_prob), ("adapter.null_style_prob", null_style_prob)):
         if not 0.0 <= p <= 1.0:
             raise UserError(f"{name} must be in [0, 1], got {p}")
+    if style_noise < 0 or not math.isfinite(style_noise):
+        raise UserError(f"refine.style_noise must be a finite number >= 0, got {style_noise}")
     if kl_weight < 0 or not math.isfinite(kl_weight):
         raise UserError(f"refine.kl_weight must be a finite number >= 0, got {kl_weight}")
 
@@ -251,6 +259,9 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
         noise = torch.randn(x0.shape, generator=generator, device=generator.device, dtype=x0.dtype).to(x0.device)
         drop_ctx = (torch.rand(b, generator=generator, device=generator.device) < null_context_prob).to(x0.device)
         drop_style = (torch.rand(b, generator=generator, device=generator.device) < null_style_prob).to(x0.device)
+        if style_noise > 0:
+            z = torch.randn(s.shape, generator=generator, device=generator.device, dtype=s.dtype).to(s.device)
+            s = s + style_noise * s.detach().pow(2).mean(dim=-1, keepdim=True).sqrt() * z
 
         def net_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
             return model.denoiser(x_t, tt, style=s, audio=audio, seed=seed, drop_context=drop_ctx,
@@ -316,7 +327,8 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
     loss_fn = refine_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob,
                           null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
                           freeze_encoder=freeze_encoder, param=parameterization_of(cfg),
-                          velocity_weight=cfg.diffusion.velocity_weight, share_refs=cfg.refine.share_refs)
+                          velocity_weight=cfg.diffusion.velocity_weight, share_refs=cfg.refine.share_refs,
+                          style_noise=cfg.refine.style_noise)
     extra = {"prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,
              "encoder": SCRATCH if scratch else str(einfo.path),
              "encoder_fingerprint": None if scratch else einfo.fingerprint,

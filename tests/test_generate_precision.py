@@ -1,0 +1,55 @@
+"""``precision="bf16"``: the denoiser's forwards on a bfloat16 copy, the sampler in float32."""
+
+import numpy as np
+import pytest
+import torch
+
+from cospeech.cli.generate import PRECISIONS as CLI_PRECISIONS
+from cospeech.errors import UserError
+from cospeech.generation import PRECISIONS, WindowGenerator, generate
+
+from test_generate import FAST, STYLE, TWO_AND_HALF, make_personalized, make_prior, speech
+
+
+def test_precision_choices_and_bad_value():
+    assert PRECISIONS == CLI_PRECISIONS == ("fp32", "bf16")
+    with pytest.raises(UserError, match="unknown precision 'fp16'"):
+        WindowGenerator(make_prior(), precision="fp16", **FAST)
+
+
+def test_bf16_leaves_the_model_in_float32_and_unchanged():
+    model = make_personalized()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    generate(model, speech(TWO_AND_HALF), style=STYLE, precision="bf16", **FAST)
+    after = model.state_dict()
+    assert all(v.dtype == torch.float32 for v in after.values())
+    assert all(torch.equal(before[k], after[k]) for k in before)
+
+
+def test_bf16_follows_fp32_closely_and_is_deterministic():
+    model, audio = make_personalized(), speech(TWO_AND_HALF)
+    ref = generate(model, audio, style=STYLE, seed=3, **FAST)
+    a = generate(model, audio, style=STYLE, seed=3, precision="bf16", **FAST)
+    b = generate(model, audio, style=STYLE, seed=3, precision="bf16", **FAST)
+    assert a.dtype == np.float32 and a.shape == ref.shape
+    np.testing.assert_array_equal(a, b)
+    # unit vectors: a bfloat16 forward (8-bit mantissa) moves them by ~1e-2, not by a different motion
+    assert 0 < np.abs(a - ref).max() < 0.1
+    assert np.abs(a - ref).mean() < 0.01
+    other_seed = generate(model, audio, style=STYLE, seed=4, **FAST)
+    assert np.abs(other_seed - ref).mean() > 5 * np.abs(a - ref).mean()
+
+
+def test_bf16_window_info_and_stream_record_the_precision():
+    _, info = generate(make_prior(), speech(TWO_AND_HALF), precision="bf16", return_info=True, **FAST)
+    assert info["precision"] == "bf16"
+    _, info = generate(make_prior(), speech(TWO_AND_HALF), return_info=True, **FAST)
+    assert info["precision"] == "fp32"
+
+
+def test_bf16_zero_init_adapter_style_term_is_exactly_zero():
+    """ε2 = ε1 for a zero-initialised adapter also in bfloat16: g_s changes nothing, bit for bit."""
+    model, audio = make_personalized(zero_adapter=True), speech(TWO_AND_HALF)
+    g6 = generate(model, audio, style=STYLE, g_s=6.0, seed=2, precision="bf16", **FAST)
+    g_neg = generate(model, audio, style=STYLE * 3, g_s=-3.0, seed=2, precision="bf16", **FAST)
+    np.testing.assert_array_equal(g6, g_neg)
