@@ -228,6 +228,45 @@ def test_quality_section_compares_samplers_with_ddpm(quality_inputs, tmp_path):
     assert "FGD to DDPM" in table and "real motion" in table
 
 
+def test_report_dir_has_tables_and_figures_for_both_precisions(quality_inputs, tmp_path):
+    from PIL import Image
+
+    models, world = quality_inputs
+    rep = tmp_path / "rep"
+    rc, table, err = _run(["bench", "--quick", "--threads", "1", "--quiet", "--samplers", "ddpm,ddim", "--steps",
+                           "2,3", "--precisions", "fp32,bf16", "--recipes", "none", "--model", str(models),
+                           "--data", str(world), "--quality-seconds", "3", "--report", str(rep)])
+    assert rc == 0, err
+    assert sorted(p.name for p in rep.iterdir()) == ["bench.json", "bench.md", "figures"]
+    r = json.loads((rep / "bench.json").read_text())
+    assert [(q["sampler"], q["steps"], q["precision"]) for q in r["quality"]] == [
+        ("ddpm", 500, "fp32"), ("ddim", 2, "fp32"), ("ddim", 3, "fp32"), ("ddim", 2, "bf16"), ("ddim", 3, "bf16")]
+    assert {(g["sampler"], g["steps"], g["precision"]) for g in r["generate"]} == {
+        ("ddpm", 500, "fp32"), ("ddim", 2, "fp32"), ("ddim", 3, "fp32"), ("ddim", 2, "bf16"), ("ddim", 3, "bf16")}
+    md = (rep / "bench.md").read_text()
+    assert "## Quality vs sampler steps" in md and "figures/quality.png" in md and "figures/latency.png" in md
+    assert md.count("| ddim | 3 | bf16 |") == 2  # a latency row and a quality row
+    for name in ("latency.png", "quality.png"):
+        with Image.open(rep / "figures" / name) as im:
+            assert im.size[0] > 400 and im.size[1] > 200
+    # a second run into the same directory replaces the artefacts and keeps other files
+    (rep / "keep.txt").write_text("x")
+    rc, _, err = _run(["bench", "--quick", "--threads", "1", "--quiet", "--samplers", "ddim", "--steps", "2",
+                       "--recipes", "none", "--report", str(rep)])
+    assert rc == 0, err
+    assert (rep / "keep.txt").exists() and not (rep / "figures" / "quality.png").exists()
+    assert json.loads((rep / "bench.json").read_text())["quality"] == []
+
+
+def test_report_into_a_file_is_one_line_exit_2(tmp_path):
+    f = tmp_path / "f"
+    f.write_text("x")
+    rc, out, err = _run(["bench", "--quick", "--report", str(f)])
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1 and "--report" in err
+    rc, _, err = _run(["bench", "--quick", "--report", str(tmp_path / "no" / "dir")])
+    assert rc == 2 and "--report" in err
+
+
 def test_quality_run_dir_finds_its_scorers_beside_it(quality_inputs, tmp_path):
     import shutil
 

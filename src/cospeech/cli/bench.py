@@ -3,6 +3,7 @@
     cospeech bench --json bench.json               # everything (minutes on a laptop CPU)
     cospeech bench --quick                         # tiny model, few repeats: seconds
     cospeech bench --model demo_out --data demo_out/world   # + quality of each sampler vs DDPM-500
+    cospeech bench --report bench_out              # + bench.md and figures (latency, quality vs steps)
 
 Prints a table on stdout and, with ``--json``, writes every number
 atomically (see :mod:`cospeech.benchmark`).  Progress goes to stderr, one
@@ -26,6 +27,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="benchmarks: latency, real-time factor, throughput, sampler quality",
                               description=DESCRIPTION)
     p.add_argument("--json", metavar="FILE", default=None, help="also write the results as JSON (atomically)")
+    p.add_argument("--report", metavar="DIR", default=None,
+                   help="also write DIR/bench.md, DIR/bench.json and DIR/figures/ (latency and quality vs steps)")
     p.add_argument("--sizes", default=None, metavar="LIST", help="model presets (default paper,tiny)")
     p.add_argument("--samplers", default=None, metavar="LIST",
                    help="samplers (default ddpm,ddim,dpm_solver_pp; ddpm always runs all 500 steps)")
@@ -94,6 +97,9 @@ def run(args) -> int:
     out = output_path(args.json) if args.json is not None else None
     if out is not None and out.is_dir():
         raise UserError(f"--json {out} is a directory")
+    report = Path(args.report) if args.report is not None else None
+    if report is not None and (report.exists() and not report.is_dir() or not report.absolute().parent.is_dir()):
+        raise UserError(f"--report {report}: not a directory, or its parent does not exist")
     settings = settings_from_args(args)
     result = run_benchmark(settings, say=None if args.quiet else stderr_say)
     print(format_table(result), end="")
@@ -101,4 +107,10 @@ def run(args) -> int:
         write_json(out, result)
         if not args.quiet:
             stderr_say(f"wrote {out}")
+    if report is not None:
+        from ..benchmark.figures import write_bench_report
+
+        write_bench_report(result, report)
+        if not args.quiet:
+            stderr_say(f"wrote {report / 'bench.md'} and {report / 'figures'}")
     return 0

@@ -1,0 +1,187 @@
+"""The benchmark report: ``cospeech bench --report DIR`` (:func:`write_bench_report`).
+
+::
+
+    DIR/bench.json              every number (as ``--json``)
+    DIR/bench.md                the tables (markdown) with the figures linked
+    DIR/figures/latency.png     ms per window vs sampler steps, per size / sampler / precision;
+                                dashed: real time (2.0 s per window)
+    DIR/figures/quality.png     FGD, SRA, mean speed and FGD to DDPM-500 vs steps (with --model/--data);
+                                dashed: DDPM-500, dotted: real motion
+
+Written atomically: everything is assembled in a temporary directory next
+to DIR and renamed into place (an existing DIR keeps its other files).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from ..errors import UserError
+from ..eval.report import jsonable
+
+#: What :func:`write_bench_report` puts in DIR (bench.json last: its presence marks a complete report).
+ARTEFACTS = ("figures", "bench.md", "bench.json")
+
+
+def _series(rows: list[dict], keys: tuple[str, ...]) -> dict[tuple, list[dict]]:
+    out: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r["sampler"] != "ddpm":
+            out.setdefault(tuple(r.get(k, "fp32") for k in keys), []).append(r)
+    return {k: sorted(v, key=lambda r: r["steps"]) for k, v in out.items()}
+
+
+def latency_figure(result: dict, path: Path) -> bool:
+    """ms per window vs steps (log-log); DDPM-500 as a marker at 500; False if nothing was measured."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    gen = result.get("generate") or []
+    if not gen:
+        return False
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for (size, sampler, prec), rows in _series(gen, ("size", "sampler", "precision")).items():
+        ax.plot([r["steps"] for r in rows], [1000 * r["median_s"] for r in rows], marker="o",
+                ls="-" if prec == "fp32" else "--", label=f"{size} {sampler} {prec}")
+    for r in gen:
+        if r["sampler"] == "ddpm":
+            ax.plot([r["steps"]], [1000 * r["median_s"]], marker="s", ls="none", color="k")
+            ax.annotate(f"{r['size']} DDPM", (r["steps"], 1000 * r["median_s"]), fontsize=7,
+                        textcoords="offset points", xytext=(-60, 4))
+    ax.axhline(1000 * result.get("window_advance_s", 2.0), color="k", ls=":", lw=1)
+    ax.text(1.05, 1000 * result.get("window_advance_s", 2.0) * 1.08, "real time", fontsize=7)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("denoising steps per window")
+    ax.set_ylabel("ms per window (median)")
+    m = result.get("machine") or {}
+    ax.set_title(f"Latency, {m.get('cores', '?')} cores, {m.get('threads', '?')} thread(s)", fontsize=9)
+    ax.legend(fontsize=6, ncol=2, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def quality_figure(result: dict, path: Path) -> bool:
+    """FGD / SRA / speed / FGD-to-DDPM vs steps; False without a quality section."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result.get("quality") or []
+    if not rows:
+        return False
+    ref = next((r for r in rows if r["sampler"] == "ddpm"), None)
+    real = result.get("quality_real") or {}
+    panels = [("fgd", "FGD (lower is better)", 1.0), ("sra", "SRA (%)", 100.0), ("speed", "mean speed", 1.0),
+              ("fgd_to_ddpm", "FGD to DDPM-500", 1.0)]
+    fig, axes = plt.subplots(1, 4, figsize=(13.0, 3.4))
+    series = _series(rows, ("sampler", "precision"))
+    for ax, (key, label, scale) in zip(axes, panels):
+        for (sampler, prec), rs in series.items():
+            pts = [(r["steps"], scale * r[key]) for r in rs if r.get(key) is not None]
+            if pts:
+                ax.plot(*zip(*pts), marker="o", ls="-" if prec == "fp32" else "--", label=f"{sampler} {prec}")
+        if ref is not None and ref.get(key) is not None:
+            ax.axhline(scale * ref[key], color="k", ls="--", lw=1, label="DDPM-500")
+        if key in ("sra", "speed") and real.get(key) is not None:
+            ax.axhline(scale * real[key], color="g", ls=":", lw=1, label="real motion")
+        ax.set_xscale("log")
+        ax.set_xlabel("steps")
+        ax.set_title(label, fontsize=9)
+    axes[0].legend(fontsize=6, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def bench_markdown(result: dict, figures: list[tuple[str, str]]) -> str:
+    """The report text: machine, latency table, other timings, quality table, figures, notes."""
+    from .report import _num
+
+    m = result["machine"]
+    out = ["# cospeech bench", "", f"{m['cpu']}, {m['cores']} cores, {m['threads']} torch thread(s), torch "
+           f"{m['torch']}, Python {m['python']}, load {m.get('load_avg')}", ""]
+    gen = result.get("generate") or []
+    if gen:
+        out += ["## Generation latency per window", "",
+                f"34 frames, advancing {result.get('window_advance_s', 2.0):.1f} s; 3 guidance branches in one "
+                "batched forward per step; RTF = advance / median time.", ""]
+        out += _md_table(["size", "sampler", "steps", "precision", "ms/window", "RTF"],
+                         [[g["size"], g["sampler"], str(g["steps"]), g.get("precision", "fp32"),
+                           f"{1000 * g['median_s']:.1f}", f"{g['rtf']:.2f}"] for g in gen])
+        out.append("")
+    if result.get("retarget_ms") is not None:
+        out.append(f"Retargeting one window to NAO's 8 arm joints: **{result['retarget_ms']:.2f} ms**.  ")
+    if result.get("enroll_ms_by_size"):
+        out.append("Enrollment (144 frames): " + ", ".join(f"{k} **{v:.2f} ms**"
+                                                           for k, v in result["enroll_ms_by_size"].items()) + ".")
+    out.append("")
+    train = result.get("train") or []
+    if train:
+        out += ["## Training throughput", ""]
+        out += _md_table(["recipe", "batch", "windows/s", "ms/step"],
+                         [[t["recipe"], str(t["batch"]), f"{t['windows_per_s']:.1f}", f"{1000 * t['step_s']:.0f}"]
+                          for t in train])
+        out.append("")
+    quality = result.get("quality") or []
+    if quality:
+        real = result.get("quality_real") or {}
+        out += ["## Quality vs sampler steps", "",
+                "Ours on the mocap test speakers, same speech and seeds for every setting; DDPM-500 (fp32) is "
+                f"the reference.  Real motion: SRA {_num(real.get('sra'), '.1%')} (the judge's ceiling), speed "
+                f"{_num(real.get('speed'), '.4f')}; chance SRA {_num(real.get('chance'), '.1%')}.", ""]
+        out += _md_table(["sampler", "steps", "precision", "FGD", "FGD to DDPM", "SRA", "speed", "beat"],
+                         [[q["sampler"], str(q["steps"]), q.get("precision", "fp32"), _num(q["fgd"], ".3g"),
+                           _num(q["fgd_to_ddpm"], ".3g"), _num(q["sra"], ".1%"), _num(q["speed"], ".4f"),
+                           _num(q["beat"], ".3f")] for q in quality])
+        out.append("")
+    for name, caption in figures:
+        out += [f"![{caption}](figures/{name})", "", f"*{caption}*", ""]
+    for note in result.get("notes") or []:
+        out.append(f"- {note}")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def write_bench_report(result: dict, out_dir: str | os.PathLike) -> Path:
+    """Write bench.json, bench.md and figures/ into ``out_dir`` atomically (see the module doc)."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--report {out} exists and is not a directory")
+    if not out.parent.is_dir():
+        raise UserError(f"--report: output directory does not exist: {out.parent}")
+    clean = jsonable(result)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        (tmp / "figures").mkdir()
+        figs = []
+        if latency_figure(clean, tmp / "figures" / "latency.png"):
+            figs.append(("latency.png", "Milliseconds per window vs sampler steps (dotted: real time)."))
+        if quality_figure(clean, tmp / "figures" / "quality.png"):
+            figs.append(("quality.png", "Quality vs steps: FGD, SRA, mean speed and FGD to DDPM-500 "
+                                        "(dashed: DDPM-500; dotted: real motion)."))
+        (tmp / "bench.md").write_text(bench_markdown(clean, figs), encoding="utf-8")
+        (tmp / "bench.json").write_text(json.dumps(clean, indent=2) + "\n", encoding="utf-8")
+        if not out.exists():
+            os.rename(tmp, out)
+            return out
+        for name in ARTEFACTS:
+            dst = out / name
+            if dst.is_dir():
+                shutil.rmtree(dst)
+            os.replace(tmp / name, dst)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
