@@ -100,21 +100,23 @@ def test_quick_fills_only_unset_settings():
     args = build_parser().parse_args(["bench", "--quick", "--steps", "3", "--samplers", "ddim", "--repeats", "7"])
     s = settings_from_args(args)
     assert s.sizes == ("tiny",) and s.steps == (3,) and s.repeats == 7 and s.train_batch == 16
-    assert s.settings == [("ddim", 3, "fp32")]
+    assert s.settings == [("ddim", 3, "fp32", "eager")]
     full = settings_from_args(build_parser().parse_args(["bench", "--recipes", "none"]))
     assert full.sizes == ("paper", "tiny") and full.repeats == 20 and full.ddpm_repeats == 3 and full.recipes == ()
     # ddpm once (the fp32 reference); ddim and dpm_solver_pp at 4 step counts in each precision
-    assert full.settings[0] == ("ddpm", None, "fp32") and len(full.settings) == 1 + 2 * 4 * len(full.precisions)
+    assert full.settings[0] == ("ddpm", None, "fp32", "eager") and len(full.settings) == 1 + 2 * 4 * len(full.precisions)
     from cospeech.generation import bf16_supported
     assert full.precisions == (("fp32", "bf16") if bf16_supported() else ("fp32",))
     one = settings_from_args(build_parser().parse_args(["bench", "--precisions", "bf16", "--samplers", "ddpm,ddim",
                                                         "--steps", "5"]))
-    assert one.settings == [("ddpm", None, "bf16"), ("ddim", 5, "bf16")]
+    assert one.settings == [("ddpm", None, "bf16", "eager"), ("ddim", 5, "bf16", "eager")]
 
 
 @pytest.mark.parametrize("extra, message", [
     (["--samplers", "euler"], "unknown sampler 'euler'"),
     (["--precisions", "fp16"], "unknown precision 'fp16'"),
+    (["--backends", "jit"], "unknown backend 'jit'"),
+    (["--backends", "compile", "--warmup", "0"], "needs --warmup >= 1"),
     (["--steps", "0"], "--steps must be between 1 and 500"),
     (["--steps", "5,x"], "comma-separated integers"),
     (["--sizes", "huge"], "unknown size 'huge'"),
@@ -256,6 +258,16 @@ def test_report_dir_has_tables_and_figures_for_both_precisions(quality_inputs, t
     assert rc == 0, err
     assert (rep / "keep.txt").exists() and not (rep / "figures" / "quality.png").exists()
     assert json.loads((rep / "bench.json").read_text())["quality"] == []
+
+
+def test_compile_backend_rows(tmp_path):
+    out = tmp_path / "c.json"
+    rc, table, err = _run(["bench", "--quick", "--threads", "1", "--quiet", "--samplers", "ddim", "--steps", "2",
+                           "--backends", "eager,compile", "--recipes", "none", "--json", str(out)])
+    assert rc == 0, err
+    rows = json.loads(out.read_text())["generate"]
+    assert [(g["steps"], g["backend"]) for g in rows] == [(2, "eager"), (2, "compile")]
+    assert all(_positive(g["median_s"]) for g in rows) and "compile" in table
 
 
 def test_report_into_a_file_is_one_line_exit_2(tmp_path):

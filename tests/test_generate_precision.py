@@ -53,3 +53,26 @@ def test_bf16_zero_init_adapter_style_term_is_exactly_zero():
     g6 = generate(model, audio, style=STYLE, g_s=6.0, seed=2, precision="bf16", **FAST)
     g_neg = generate(model, audio, style=STYLE * 3, g_s=-3.0, seed=2, precision="bf16", **FAST)
     np.testing.assert_array_equal(g6, g_neg)
+
+
+def test_bf16_copy_is_reused_until_the_prior_weights_change():
+    prior = make_prior()
+    a = WindowGenerator(prior, precision="bf16", **FAST)
+    b = WindowGenerator(prior, precision="bf16", **FAST)
+    assert a.net is b.net and a.net is not prior
+    assert WindowGenerator(prior, **FAST).net is prior  # fp32 eager: the model itself
+    audio = speech(TWO_AND_HALF)
+    before = generate(prior, audio, precision="bf16", **FAST)
+    with torch.no_grad():
+        prior.out_proj.bias.add_(0.5)  # an in-place update must not be served from the stale copy
+    c = WindowGenerator(prior, precision="bf16", **FAST)
+    assert c.net is not a.net
+    assert not np.allclose(generate(prior, audio, precision="bf16", **FAST), before, atol=1e-3)
+
+
+def test_compiled_forwards_equal_eager_ones():
+    model, audio = make_personalized(), speech(TWO_AND_HALF)
+    eager = generate(model, audio, style=STYLE, seed=1, **FAST)
+    compiled, info = generate(model, audio, style=STYLE, seed=1, compile=True, return_info=True, **FAST)
+    assert info["compiled"] is True
+    np.testing.assert_allclose(compiled, eager, atol=1e-5, rtol=0)

@@ -334,7 +334,7 @@ def test_play_with_a_model_generates_while_it_plays(robot, fast_moves, tmp_path,
 
     save_style(tmp_path / "me.style.npz", Style(np.zeros(256, np.float32), "sha256:" + "0" * 64, {}))
     args = argparse.Namespace(model=str(ckpt), style=str(tmp_path / "me.style.npz"), sampler="ddim", steps=4,
-                              precision="fp32",
+                              precision="fp32", compile=False,
                               g_a=None, g_s=None, seed=0, device="cpu")
     with pytest.raises(UserError, match="a style needs a personalized model"):
         _source_factory(args)
@@ -358,7 +358,7 @@ def test_personalized_checkpoint_streams_with_its_own_style_only(tmp_path):
     save_style(tmp_path / "me.style.npz", Style(s, model_fingerprint(model), {"kind": "enrollment"}))
     save_style(tmp_path / "other.style.npz", Style(s, "sha256:" + "1" * 64, {}))
     args = argparse.Namespace(model=str(ckpt), style=str(tmp_path / "me.style.npz"), sampler="ddim", steps=2,
-                              precision="fp32",
+                              precision="fp32", compile=False,
                               g_a=None, g_s=None, seed=0, device="cpu")
     stream = _source_factory(args)()
     assert stream.generator.styled and stream.generator.g_s == 6.0  # the config's g_s, composite guidance

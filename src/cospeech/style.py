@@ -321,7 +321,7 @@ def generate_personalized(model: Any, audio: Any, style: Any = None, *, g_a: flo
                           g_s: float | None = None, sampler: str = "ddpm", steps: int | None = None,
                           seed: int = 0, prefix: Any = None, device: str = "cpu", progress: bool = False,
                           callback=None, return_info: bool = False, schedule=None, info=None,
-                          precision: str = "fp32"):
+                          precision: str = "fp32", compile: bool = False):
     """Gestures in a person's style: ``audio: (N,) @ 16 kHz`` -> ``(T, 126)`` unit dirvecs @ 15 Hz.
 
     ``model``: a run/checkpoint path (kind ``personalized``; or ``prior`` /
@@ -335,7 +335,7 @@ def generate_personalized(model: Any, audio: Any, style: Any = None, *, g_a: flo
     model's config, the paper's 1.15 and 6); g_s = 0 drops the style
     branch, giving exactly the ``style=None`` output.  ``sampler``,
     ``steps``, ``seed``, ``prefix``, ``progress`` (tqdm bar per window),
-    ``callback``, ``return_info``, ``precision``: as :func:`cospeech.generation.generate`;
+    ``callback``, ``return_info``, ``precision``, ``compile``: as :func:`cospeech.generation.generate`;
     ``schedule``: default the training schedule of the model's config when
     that is known (a path, or ``info``), else the paper's 500-step linear one.  ``info``: the checkpoint info of an
     in-memory model (as :func:`enroll_style`).  T = floor(N·15/16000), any length.
@@ -375,4 +375,5 @@ def generate_personalized(model: Any, audio: Any, style: Any = None, *, g_a: flo
         s = None  # ε̂ = ε0 + g_a(ε1 − ε0) + 0·(ε2 − ε1): the style branch contributes nothing
     return generate(denoiser, audio, style=s, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s, seed=seed,
                     prefix=prefix, device=device, progress=progress, callback=callback,
-                    return_info=return_info, schedule=schedule, precision=precision)
+                    return_info=return_info, schedule=schedule, precision=precision,
+                    compile=compile)

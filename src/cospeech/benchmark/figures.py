@@ -28,11 +28,14 @@ from ..eval.report import jsonable
 ARTEFACTS = ("figures", "bench.md", "bench.json")
 
 
+_DEFAULTS = {"precision": "fp32", "backend": "eager"}
+
+
 def _series(rows: list[dict], keys: tuple[str, ...]) -> dict[tuple, list[dict]]:
     out: dict[tuple, list[dict]] = {}
     for r in rows:
         if r["sampler"] != "ddpm":
-            out.setdefault(tuple(r.get(k, "fp32") for k in keys), []).append(r)
+            out.setdefault(tuple(r.get(k, _DEFAULTS.get(k)) for k in keys), []).append(r)
     return {k: sorted(v, key=lambda r: r["steps"]) for k, v in out.items()}
 
 
@@ -46,9 +49,9 @@ def latency_figure(result: dict, path: Path) -> bool:
     if not gen:
         return False
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for (size, sampler, prec), rows in _series(gen, ("size", "sampler", "precision")).items():
-        ax.plot([r["steps"] for r in rows], [1000 * r["median_s"] for r in rows], marker="o",
-                ls="-" if prec == "fp32" else "--", label=f"{size} {sampler} {prec}")
+    for (size, sampler, prec, backend), rows in _series(gen, ("size", "sampler", "precision", "backend")).items():
+        ax.plot([r["steps"] for r in rows], [1000 * r["median_s"] for r in rows], marker="o" if backend == "eager"
+                else "^", ls="-" if prec == "fp32" else "--", label=f"{size} {sampler} {prec} {backend}")
     for r in gen:
         if r["sampler"] == "ddpm":
             ax.plot([r["steps"]], [1000 * r["median_s"]], marker="s", ls="none", color="k")
@@ -119,9 +122,9 @@ def bench_markdown(result: dict, figures: list[tuple[str, str]]) -> str:
         out += ["## Generation latency per window", "",
                 f"34 frames, advancing {result.get('window_advance_s', 2.0):.1f} s; 3 guidance branches in one "
                 "batched forward per step; RTF = advance / median time.", ""]
-        out += _md_table(["size", "sampler", "steps", "precision", "ms/window", "RTF"],
+        out += _md_table(["size", "sampler", "steps", "precision", "backend", "ms/window", "RTF"],
                          [[g["size"], g["sampler"], str(g["steps"]), g.get("precision", "fp32"),
-                           f"{1000 * g['median_s']:.1f}", f"{g['rtf']:.2f}"] for g in gen])
+                           g.get("backend", "eager"), f"{1000 * g['median_s']:.1f}", f"{g['rtf']:.2f}"] for g in gen])
         out.append("")
     if result.get("retarget_ms") is not None:
         out.append(f"Retargeting one window to NAO's 8 arm joints: **{result['retarget_ms']:.2f} ms**.  ")

@@ -50,12 +50,12 @@ def build_models(size: str, *, seed: int = 0):
     return build_personalized(cfg).eval(), cfg
 
 
-def generation_latency(size: str, settings: list[tuple[str, int | None, str]], *, repeats: int, ddpm_repeats: int,
+def generation_latency(size: str, settings: list[tuple[str, int | None, str, str]], *, repeats: int, ddpm_repeats: int,
                        warmup: int, say: Callable[[str], None]) -> list[dict]:
-    """One row per (sampler, steps, precision) of ``settings`` for preset ``size`` (see the module doc).
+    """One row per (sampler, steps, precision, backend) of ``settings`` for preset ``size`` (module doc).
 
     Row: ``size, sampler, steps`` (batched denoiser calls per window; ddpm:
-    the schedule's 500), ``precision``, ``branches`` (3), ``median_s``,
+    the schedule's 500), ``precision``, ``backend``, ``branches`` (3), ``median_s``,
     ``min_s`` (s per window), ``rtf`` (2.0 / median_s), ``repeats``,
     ``warmup`` (windows not timed), ``params`` (denoiser parameters).
     """
@@ -65,18 +65,19 @@ def generation_latency(size: str, settings: list[tuple[str, int | None, str]], *
     style = np.random.default_rng(1).standard_normal(cfg.style.embed_dim).astype(np.float32)
     audio = synthetic_audio(AUDIO_WINDOW)
     rows = []
-    for sampler, steps, precision in settings:
+    for sampler, steps, precision, backend in settings:
         gen = WindowGenerator(model.denoiser, style=style, sampler=sampler, steps=steps, g_a=d.g_a, g_s=d.g_s,
-                              seed=0, schedule=schedule, precision=precision)
+                              seed=0, schedule=schedule, precision=precision, compile=backend == "compile")
         seed = gen.initial_seed()
         ddpm = sampler == "ddpm"
         n, w = (ddpm_repeats, min(warmup, 1)) if ddpm else (repeats, warmup)
         t = measure(lambda i: gen.window(i, audio, seed), repeats=n, warmup=w)
         row = {"size": size, "sampler": sampler, "steps": gen.forwards_per_window, "precision": precision,
-               "branches": gen.branches,
+               "backend": backend, "branches": gen.branches,
                "median_s": t.median_s, "min_s": t.min_s, "rtf": WINDOW_ADVANCE_S / t.median_s,
                "repeats": t.repeats, "warmup": w, "params": _params(model.denoiser)}
-        say(f"generate {size:5s} {sampler:13s} {row['steps']:3d} steps {precision}: {1000 * t.median_s:9.1f} ms/window, "
+        say(f"generate {size:5s} {sampler:13s} {row['steps']:3d} steps {precision} {backend}: "
+            f"{1000 * t.median_s:9.1f} ms/window, "
             f"RTF {row['rtf']:7.2f} ({t.repeats} windows)")
         rows.append(row)
     return rows

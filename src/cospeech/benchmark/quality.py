@@ -132,14 +132,15 @@ def real_reference(ctx: QualityContext) -> dict:
             "chance": ctx.test_set.chance}
 
 
-def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, str]], *, seeds: int,
+def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, str, str]], *, seeds: int,
                     say: Callable[[str], None]) -> list[dict]:
     """One row per (sampler, steps, precision) (see the module doc), DDPM-500 fp32 first, every
-    setting on the same seeds."""
+    setting on the same seeds.  The backend does not change the numbers (compiled = eager up to
+    float rounding), so each (sampler, steps, precision) is scored once, eagerly."""
     from ..eval.metrics import frechet_distance_of
     from ..eval.protocol import windows_of
 
-    order = [("ddpm", None, "fp32")] + [s for s in settings if s[0] != "ddpm"]
+    order = [("ddpm", None, "fp32")] + list(dict.fromkeys(s[:3] for s in settings if s[0] != "ddpm"))
     audios = [p.eval_audio for p in ctx.test_set.people]
     ref_latents: dict[int, np.ndarray] = {}
     rows = []

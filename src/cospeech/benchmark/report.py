@@ -48,10 +48,11 @@ def format_table(result: dict) -> str:
         adv = result.get("window_advance_s", 2.0)
         out.append(f"Generation, one window (34 frames, advances {adv:.1f} s; {gen[0]['branches']} guidance branches "
                    "in one batched forward per step; RTF = advance / time)")
-        rows = [[g["size"], g["sampler"], str(g["steps"]), g.get("precision", "fp32"), f"{1000 * g['median_s']:.1f}",
-                 f"{g['rtf']:.2f}", "yes" if g["rtf"] >= 1 else "no", str(g["repeats"])] for g in gen]
-        out += _table(["size", "sampler", "steps", "precision", "ms/window", "RTF", "real time", "windows"], rows,
-                      {2, 4, 5, 7})
+        rows = [[g["size"], g["sampler"], str(g["steps"]), g.get("precision", "fp32"), g.get("backend", "eager"),
+                 f"{1000 * g['median_s']:.1f}", f"{g['rtf']:.2f}", "yes" if g["rtf"] >= 1 else "no",
+                 str(g["repeats"])] for g in gen]
+        out += _table(["size", "sampler", "steps", "precision", "backend", "ms/window", "RTF", "real time",
+                       "windows"], rows, {2, 5, 6, 8})
         out.append("")
     if result.get("retarget_ms") is not None:
         out.append(f"Retargeting one 34-frame window to NAO's 8 arm joints: {result['retarget_ms']:.2f} ms")

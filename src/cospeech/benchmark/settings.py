@@ -28,6 +28,8 @@ SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
 STEPS = (5, 10, 20, 50)
 #: Denoiser arithmetic measured (``bf16`` only where the CPU has bfloat16 units, unless asked for).
 PRECISIONS = ("fp32", "bf16")
+#: How the denoiser runs: eager PyTorch, or through ``torch.compile`` (compilation in the warm-up windows).
+BACKENDS = ("eager", "compile")
 #: Training recipes whose throughput is measured.
 RECIPES = ("prior", "encoder", "refine", "lora", "fgd", "judge", "judge_robot")
 
@@ -62,6 +64,7 @@ class BenchSettings:
     samplers: tuple[str, ...] = SAMPLERS
     steps: tuple[int, ...] = STEPS
     precisions: tuple[str, ...] | None = None
+    backends: tuple[str, ...] = ("eager",)
     repeats: int = 20
     ddpm_repeats: int = 3
     warmup: int = 2
@@ -87,6 +90,9 @@ class BenchSettings:
             from ..generation import bf16_supported
             object.__setattr__(self, "precisions", PRECISIONS if bf16_supported() else ("fp32",))
         _check_names(self.precisions, PRECISIONS, "--precisions", "precision")
+        _check_names(self.backends, BACKENDS, "--backends", "backend")
+        if "compile" in self.backends and self.warmup < 1:
+            raise UserError("--backends compile needs --warmup >= 1 (the first window compiles)")
         most = min(PRESETS[s].diffusion.steps for s in self.sizes)  # training steps of the schedule
         if not self.steps or any(not 1 <= s <= most for s in self.steps):
             raise UserError(f"--steps must be between 1 and {most}, got {','.join(map(str, self.steps)) or 'none'}")
@@ -109,15 +115,17 @@ class BenchSettings:
             object.__setattr__(self, "threads", _default_threads())
 
     @property
-    def settings(self) -> list[tuple[str, int | None, str]]:
-        """(sampler, steps, precision) measured per size: ddpm once (steps None, fp32 or the first
-        precision asked for), the others at each ``steps`` and each precision."""
-        out: list[tuple[str, int | None, str]] = []
+    def settings(self) -> list[tuple[str, int | None, str, str]]:
+        """(sampler, steps, precision, backend) measured per size: ddpm once (steps None, fp32 or the
+        first precision asked for, eager or the first backend), the others at each ``steps``,
+        precision and backend."""
+        out: list[tuple[str, int | None, str, str]] = []
         for s in self.samplers:
             if s == "ddpm":
-                out.append((s, None, "fp32" if "fp32" in self.precisions else self.precisions[0]))
+                out.append((s, None, "fp32" if "fp32" in self.precisions else self.precisions[0],
+                            "eager" if "eager" in self.backends else self.backends[0]))
             else:
-                out += [(s, n, p) for p in self.precisions for n in self.steps]
+                out += [(s, n, p, b) for b in self.backends for p in self.precisions for n in self.steps]
         return out
 
 

@@ -36,6 +36,8 @@ def register(subparsers) -> None:
                    help="steps of ddim / dpm_solver_pp (default 5,10,20,50)")
     p.add_argument("--precisions", default=None, metavar="LIST",
                    help="denoiser arithmetic: fp32,bf16 (default: both where the CPU has bfloat16 units, else fp32)")
+    p.add_argument("--backends", default=None, metavar="LIST",
+                   help="eager and/or compile (torch.compile; compiles in the warm-up) (default eager)")
     p.add_argument("--repeats", type=int, default=None, metavar="N", help="timed windows per setting (default 20)")
     p.add_argument("--ddpm-repeats", type=int, default=None, metavar="N",
                    help="timed windows for ddpm (default 3)")
@@ -75,6 +77,8 @@ def settings_from_args(args):
         given["samplers"] = parse_names(args.samplers)
     if args.precisions is not None:
         given["precisions"] = parse_names(args.precisions)
+    if args.backends is not None:
+        given["backends"] = parse_names(args.backends)
     if args.recipes is not None:
         given["recipes"] = () if args.recipes.strip() == "none" else parse_names(args.recipes)
     if args.steps is not None:

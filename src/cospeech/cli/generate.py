@@ -67,6 +67,8 @@ def register(subparsers) -> None:
     p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="fp32, or bf16: the denoiser on a bfloat16 copy, about 2x faster on CPUs with "
                         "AVX512-BF16/AMX (default fp32)")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the denoiser (the first window waits for the compiler; pays with bf16)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0; same inputs, same output)")
     p.add_argument("--prior-only", action="store_true",
                    help="ignore any style: the null style s∅ (equals --gs 0)")
@@ -148,7 +150,7 @@ def run(args) -> int:
     motion, ginfo = generate_personalized(args.model, audio, style, g_a=args.ga, g_s=args.gs,
                                           sampler=args.sampler, steps=steps, seed=args.seed,
                                           device=args.device, progress=not args.quiet, return_info=True,
-                                          precision=args.precision)
+                                          precision=args.precision, compile=args.compile)
     secs = time.perf_counter() - t0
     record = {"cospeech_version": __version__, "model": str(info.path), "model_kind": info.kind,
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,

@@ -126,6 +126,8 @@ def _add_generation_args(p) -> None:
     p.add_argument("--steps", type=int, default=10, help="denoising steps per window (not for ddpm; default 10)")
     p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="fp32, or bf16 (the denoiser on a bfloat16 copy; about 2x faster on AVX512-BF16/AMX CPUs)")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the denoiser: the first window waits for the compiler, later ones are faster")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--g-a", type=float, default=None, help="audio guidance scale (default: the model's config)")
     p.add_argument("--g-s", type=float, default=None, help="style guidance scale (default: the model's config)")
@@ -233,7 +235,8 @@ def _source_factory(args):
 
     def factory():
         return WindowStream(denoiser, style=s, sampler=args.sampler, steps=steps, g_a=g_a, g_s=g_s,
-                            seed=args.seed, device=args.device, schedule=schedule, precision=args.precision)
+                            seed=args.seed, device=args.device, schedule=schedule, precision=args.precision,
+                            compile=args.compile)
     factory()  # validate the options before anything moves
     return factory
 

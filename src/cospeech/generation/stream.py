@@ -46,10 +46,11 @@ class WindowStream:
                  steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0,
                  prefix: Any = None, device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
-                 callback: Callable[[WindowInfo], None] | None = None) -> None:
+                 compile: bool = False, callback: Callable[[WindowInfo], None] | None = None) -> None:
         self.generator = WindowGenerator(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
                                          seed=seed, device=device, schedule=schedule,
-                                         sampler_options=sampler_options, precision=precision)
+                                         sampler_options=sampler_options, precision=precision,
+                                         compile=compile)
         self.callback = callback
         self._seed = self.generator.initial_seed(prefix)
         self._tail: np.ndarray | None = None  # last window's raw last 4 frames (model space)
@@ -102,6 +103,7 @@ class WindowStream:
         audio_s = self.samples_in / SAMPLE_RATE
         return {
             "sampler": g.sampler, "steps": g.forwards_per_window, "branches": g.branches, "precision": g.precision,
+            "compiled": g.compiled,
             "guidance": "composite" if g.styled else "audio", "g_a": g.g_a, "g_s": g.g_s,
             "device": str(g.device), "n_windows": len(self._log), "window_seconds": secs,
             "forwards": [w.forwards for w in self._log], "total_forwards": sum(w.forwards for w in self._log),
@@ -149,7 +151,7 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
              callback: Callable[[WindowInfo], None] | None = None, return_info: bool = False,
              schedule: NoiseSchedule | None = None,
              sampler_options: Mapping[str, Any] | None = None,
-             precision: str = "fp32") -> np.ndarray | tuple[np.ndarray, dict]:
+             precision: str = "fp32", compile: bool = False) -> np.ndarray | tuple[np.ndarray, dict]:
     """Co-speech gestures for ``audio: (N,) @ 16 kHz`` -> ``(T, 126)`` unit dirvecs @ 15 Hz.
 
     ``T = floor(N · 15 / 16000)`` (audio shorter than one frame, 1/15 s, is a
@@ -170,7 +172,8 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     ``schedule``: the training schedule (default 500-step linear);
     ``sampler_options``: e.g. ``{"eta": 1.0}`` for DDIM.  ``precision``:
     ``"fp32"`` or ``"bf16"`` (the denoiser's forwards on a bfloat16 copy,
-    see :class:`WindowGenerator`).  ``device``: the model
+    see :class:`WindowGenerator`); ``compile``: ``torch.compile`` the
+    forwards (first window slow).  ``device``: the model
     is moved there and put in eval mode.  See :mod:`cospeech.generation` for
     windows, seeds and blending.
     """
@@ -189,7 +192,7 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     try:
         stream = WindowStream(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s, seed=seed,
                               prefix=prefix, device=device, schedule=schedule, sampler_options=sampler_options,
-                              precision=precision, callback=on_window)
+                              precision=precision, compile=compile, callback=on_window)
         motion = np.concatenate([stream.push(audio), stream.flush()])
     finally:
         bar.close()

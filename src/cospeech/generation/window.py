@@ -13,6 +13,7 @@ import copy
 import inspect
 import math
 import time
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -74,6 +75,31 @@ def bf16_supported() -> bool:
         return False
 
 
+#: prior -> {(precision, compiled): (weights version, network)}; entries die with their prior.
+_NETS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _weights_version(module: torch.nn.Module) -> tuple:
+    # in-place updates (an optimizer step, load_state_dict) bump a tensor's _version
+    return tuple(p._version for p in module.parameters()) + tuple(b._version for b in module.buffers())
+
+
+def _inference_net(prior: Denoiser, precision: str, compiled: bool) -> torch.nn.Module:
+    """The prior itself (fp32, eager), or its bfloat16 copy and/or ``torch.compile`` wrapper, reused
+    while the prior's weights are unchanged."""
+    if precision == "fp32" and not compiled:
+        return prior
+    key, version = (precision, compiled, str(prior.pos_emb.device)), _weights_version(prior)
+    cached = _NETS.setdefault(prior, {}).get(key)
+    if cached is not None and cached[0] == version:
+        return cached[1]
+    net = copy.deepcopy(prior).to(dtype=torch.bfloat16).eval() if precision == "bf16" else prior
+    if compiled:
+        net = torch.compile(net, dynamic=False)  # fixed shapes per call (K branches x 34 frames): one graph
+    _NETS[prior][key] = (version, net)
+    return net
+
+
 def _to_style(style: Any, dim: int) -> torch.Tensor:
     if isinstance(style, torch.Tensor):
         s = style.detach().to("cpu", torch.float32)
@@ -128,12 +154,18 @@ class WindowGenerator:
             faster matrix products on CPUs with AVX512-BF16/AMX
             (:func:`bf16_supported`); each forward differs from fp32 by
             about 0.6 % (relative norm).
+        compile: run the forwards through ``torch.compile`` (Inductor, needs
+            a C++ compiler).  The first window pays the compilation (tens of
+            seconds for the paper size), so it suits long sessions (robot
+            play); it pays most with ``bf16`` (paper size, 1 thread: 35 ->
+            21 ms per forward; fp32 73 -> 70 ms).
     """
 
     def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
                  steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
-                 sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32") -> None:
+                 sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
+                 compile: bool = False) -> None:
         if precision not in PRECISIONS:
             raise UserError(f"unknown precision {precision!r} (choose from {', '.join(PRECISIONS)})")
         if isinstance(model, PersonalizedDenoiser):
@@ -187,17 +219,16 @@ class WindowGenerator:
                 self.style_mod = None
             self.drop_context = torch.zeros(self.branches, dtype=torch.bool, device=self.device)
             self.drop_context[0] = True
-        #: the network the sampler's forwards run on, in ``net_dtype``: the prior, or its bfloat16 copy.
-        self.precision = precision
-        self.net, self.net_dtype = self.prior, self.dtype
-        if precision == "bf16":
-            self.net_dtype = torch.bfloat16
-            self.net = copy.deepcopy(self.prior).to(dtype=torch.bfloat16).eval()
-            if self.style_mod is not None:
-                mod = self.style_mod
-                cast = (lambda v: None if v is None else v.to(torch.bfloat16))
-                self.style_mod = type(mod)(bias=cast(mod.bias), gammas=[cast(g) for g in mod.gammas],
-                                           betas=[cast(b) for b in mod.betas])
+        #: the network the sampler's forwards run on, in ``net_dtype``: the prior, or its bfloat16 and/or
+        #: compiled version (cached per prior, so a robot session compiles once, not once per utterance).
+        self.precision, self.compiled = precision, bool(compile)
+        self.net_dtype = torch.bfloat16 if precision == "bf16" else self.dtype
+        self.net = _inference_net(self.prior, precision, self.compiled)
+        if precision == "bf16" and self.style_mod is not None:
+            mod = self.style_mod
+            cast = (lambda v: None if v is None else v.to(torch.bfloat16))
+            self.style_mod = type(mod)(bias=cast(mod.bias), gammas=[cast(g) for g in mod.gammas],
+                                       betas=[cast(b) for b in mod.betas])
 
     # ------------------------------------------------------------------ conditions
     def initial_seed(self, prefix: Any = None) -> torch.Tensor:
