@@ -197,6 +197,34 @@ def test_shared_references_equal_first_of_clip_references(corpus, prior_run, enc
     assert sa["ref_sets"].item() == len(set(rep)) and sb["ref_sets"].item() == len(rep)
 
 
+def test_style_noise_is_relative_to_each_embedding_and_changes_the_loss(corpus, prior_run, encoder_run):
+    from cospeech.errors import UserError
+    from cospeech.training.recipes.prior import schedule_from_config
+    from cospeech.training.recipes.refine import perturb_style, refine_loss
+
+    s = torch.randn(64, 256) * torch.logspace(-2, 2, 64)[:, None]
+    noisy = perturb_style(s, 0.3, torch.Generator().manual_seed(0))
+    rel = (noisy - s).pow(2).mean(dim=1).sqrt() / s.pow(2).mean(dim=1).sqrt()
+    assert torch.allclose(rel, torch.full_like(rel, 0.3), rtol=0.15)  # the same relative size at every scale
+    cfg = refine_config(build_config(preset_name="tiny", overrides=TINY), prior=prior_run, encoder=encoder_run)
+    assert cfg.refine.style_noise == 0.0
+    recipe = refine_recipe(cfg, corpus, prior=prior_run, encoder=encoder_run)
+    model = recipe.model.eval()
+    with torch.no_grad():
+        for p in model.denoiser.adapter.parameters():  # a zero adapter ignores s altogether
+            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(3)))
+    torch.manual_seed(0)
+    batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(8)])
+    sched, kw = schedule_from_config(cfg), dict(null_context_prob=0.0, null_style_prob=0.0)
+    with torch.no_grad():
+        base, _ = refine_loss(sched, **kw)(model, batch, torch.Generator().manual_seed(2))
+        zero, _ = refine_loss(sched, style_noise=0.0, **kw)(model, batch, torch.Generator().manual_seed(2))
+        noisy, _ = refine_loss(sched, style_noise=0.5, **kw)(model, batch, torch.Generator().manual_seed(2))
+    assert torch.equal(base, zero) and not torch.equal(base, noisy)
+    with pytest.raises(UserError, match="refine.style_noise"):
+        refine_loss(sched, style_noise=-1.0, **kw)
+
+
 def test_refine_ablations_frozen_encoder_and_scratch_vae(corpus, prior_run, encoder_run, tmp_path):
     run = tmp_path / "frozen"
     assert cospeech.cli.main(["train", "refine", "--prior", str(prior_run), "--encoder", str(encoder_run),

@@ -201,6 +201,12 @@ class ReferenceWindowDataset(Dataset):
         return item
 
 
+def perturb_style(s: torch.Tensor, sigma: float, generator: torch.Generator) -> torch.Tensor:
+    """``s: (B, D)`` plus Gaussian noise of std ``sigma`` × RMS of each row (gradients flow through s)."""
+    z = torch.randn(s.shape, generator=generator, device=generator.device, dtype=s.dtype).to(s.device)
+    return s + sigma * s.detach().pow(2).mean(dim=-1, keepdim=True).sqrt() * z
+
+
 def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style_prob: float,
                 kl_weight: float = 0.0, freeze_encoder: bool = False,
                 param: Parameterization = Parameterization(), velocity_weight: float = 0.0,
@@ -260,8 +266,7 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
         drop_ctx = (torch.rand(b, generator=generator, device=generator.device) < null_context_prob).to(x0.device)
         drop_style = (torch.rand(b, generator=generator, device=generator.device) < null_style_prob).to(x0.device)
         if style_noise > 0:
-            z = torch.randn(s.shape, generator=generator, device=generator.device, dtype=s.dtype).to(s.device)
-            s = s + style_noise * s.detach().pow(2).mean(dim=-1, keepdim=True).sqrt() * z
+            s = perturb_style(s, style_noise, generator)
 
         def net_fn(x_t: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
             return model.denoiser(x_t, tt, style=s, audio=audio, seed=seed, drop_context=drop_ctx,
