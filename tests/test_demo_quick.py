@@ -48,3 +48,16 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
     train_models(out, world, key, QUICK, quiet=True)
     err = capsys.readouterr().err
     assert "reusing the world" in err and err.count(": cached") == 6
+    # --ablations: the same cached models plus the encoder-selection and ablation runs and tables
+    assert main(["demo", "--quick", "--quiet", "--ablations", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert err.count(": cached") == 6 and "[2b/5]" in err
+    for run in ("encoders/tcn", "encoders/gru", "ablation/frozen_ce", "ablation/det_scratch", "ablation/vae_scratch"):
+        assert (out / run / "model.safetensors").is_file(), run
+    assert len(list((out / "ablation" / "lora").glob("*/model.safetensors"))) == 3  # one per mocap test speaker
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["encoders"]) == {"tcn", "gru", "attention"}
+    assert set(m["ablation"]) == {"frozen_ce", "vae_scratch", "det_scratch", "ours", "lora"}
+    assert m["demo"]["ablations"] is True and m["demo"]["ablation_training_s"] > 0
+    report = (out / "report.md").read_text()
+    assert "Per-user LoRA" in report and "main" in m

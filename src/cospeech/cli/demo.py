@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true",
                    help="small settings for CI (a few minutes); every stage still runs")
     p.add_argument("--seed", type=int, default=0, help="world seed (the method must work for any)")
+    p.add_argument("--ablations", action="store_true",
+                   help="also train the encoder-selection and ablation runs and add those tables to the report")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -26,7 +28,8 @@ def run(args) -> int:
     from ..pipeline.demo import run_demo
     from ..pipeline.settings import FULL, QUICK
 
-    metrics = run_demo(args.out, QUICK if args.quick else FULL, seed=args.seed, quiet=args.quiet)
+    metrics = run_demo(args.out, QUICK if args.quick else FULL, seed=args.seed, quiet=args.quiet,
+                       ablations=args.ablations)
     main = metrics.get("main", {})
 
     def mean(d, *keys):

@@ -13,6 +13,10 @@ Stages (each reported as it runs):
 5. evaluation — the paper's protocol (main table, TTS, g_s sweep, robot),
    written as ``metrics.json``, ``report.md``, ``report.html``, ``figures/``.
 
+With ``ablations=True`` (``cospeech demo --ablations``) stage 2 also trains
+the runs of the encoder-selection and ablation tables (``encoders/``,
+``ablation/``: :func:`train_ablation_runs`) and stage 5 adds both tables.
+
 ``OUT/model`` is the personalized run, usable as ``--model`` by
 ``enroll``, ``generate`` and ``robot play``.
 """
@@ -54,6 +58,7 @@ def cached_run(out: Path, name: str, key: str, argv: list[str], *, quiet: bool) 
         return run
     if run.exists():
         shutil.rmtree(run)
+    run.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     rc = main(["train", *argv, "--out", str(run), *(["--quiet"] if quiet else [])])
     if rc != 0:
@@ -107,6 +112,39 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
                                      ["judge", *data, *jsets, "--space", "robot", "--epochs",
                                       str(ep["judge_robot"])], quiet=quiet)
     return runs
+
+
+def train_ablation_runs(out: Path, world: Path, wkey: str, runs: dict[str, Path], s: DemoSettings, *,
+                        quiet: bool) -> None:
+    """The runs of the encoder-selection and ablation tables (``--ablations``), cached like the others.
+
+    ``encoders/{tcn,gru}``: CE warm-ups with the other two architectures
+    (attention is ``encoder``); ``ablation/frozen_ce``: refinement with E_φ
+    frozen; ``ablation/{det,vae}_scratch``: joint refinement from a random
+    (deterministic / VAE) E_φ; ``ablation/lora/<speaker>``: per-user LoRA on
+    each primary (mocap) test speaker's enrollment motion.  "ours" is ``model``.
+    """
+    from ..data.corpus import Corpus
+
+    say("[2b/5] training the encoder-selection and ablation runs (--ablations)")
+    sets = [a for o in s.model_overrides for a in ("--set", o)]
+    data = ["--data", str(world)]
+    ep = s.epochs
+    for kind in ("tcn", "gru"):
+        cached_run(out, f"encoders/{kind}", _key(wkey, "encoder", kind, sets, ep["encoder"]),
+                   ["encoder", *data, *sets, "--kind", kind, "--epochs", str(ep["encoder"])], quiet=quiet)
+    base = ["refine", "--prior", str(runs["prior"]), *data, *sets, "--epochs", str(ep["refine"])]
+    k_prior, k_enc = (json.loads((runs[n] / KEY_FILE).read_text())["key"] for n in ("prior", "encoder"))
+    variants = {"frozen_ce": ["--encoder", str(runs["encoder"]), "--freeze-encoder"],
+                "det_scratch": ["--encoder", "scratch"],
+                "vae_scratch": ["--encoder", "scratch", "--variational"]}
+    for name, extra in variants.items():
+        cached_run(out, f"ablation/{name}", _key(k_prior, k_enc, "refine", name, ep["refine"]), [*base, *extra],
+                   quiet=quiet)
+    for spk in Corpus(world).speakers(split="test", domain="mocap"):
+        cached_run(out, f"ablation/lora/{spk}", _key(k_prior, "lora", spk, sets, ep["lora"]),
+                   ["lora", "--prior", str(runs["prior"]), *data, *sets, "--speaker", spk, "--split", "test",
+                    "--epochs", str(ep["lora"])], quiet=quiet)
 
 
 def enroll_speakers(out: Path, world: Path, model: Path) -> dict[str, Path]:
@@ -171,7 +209,10 @@ def make_videos(out: Path, world: Path, runs: dict[str, Path], styles: dict[str,
     return {"grid": str(grid), "robot": str(robot), "speaker": target, "wrong_style": other}
 
 
-def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = False) -> dict:
+def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = False,
+             ablations: bool = False) -> dict:
+    """Every stage into ``out`` (see the module doc); ``ablations``: also train the encoder-selection
+    and ablation runs and add those two tables to the evaluation.  Returns the metrics."""
     from ..data.corpus import Corpus
     from ..eval.protocol import EvalConfig, EvalModels
     from ..eval.report import write_report
@@ -182,14 +223,20 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
     t0 = time.time()
     world, wkey = build_world(out, s, seed, quiet=quiet)
     runs = train_models(out, world, wkey, s, quiet=quiet)
+    sections, ablation_s = s.sections, None
+    if ablations:
+        t_abl = time.time()
+        train_ablation_runs(out, world, wkey, runs, s, quiet=quiet)
+        sections, ablation_s = sections + ",encoders,ablation", round(time.time() - t_abl, 1)
     styles = enroll_speakers(out, world, runs["model"])
     videos = make_videos(out, world, runs, styles, s, quiet=quiet)
-    say(f"[5/5] evaluating ({s.sections}; {s.seeds} seeds, {s.sampler}-{s.steps})")
+    say(f"[5/5] evaluating ({sections}; {s.seeds} seeds, {s.sampler}-{s.steps})")
     cfg = EvalConfig(seeds=tuple(range(s.seeds)), sampler=s.sampler, steps=s.steps,
                      max_eval_seconds=s.max_eval_seconds)
-    metrics = run_evaluation(EvalModels.from_dir(out), Corpus(world), seeds=cfg.seeds, only=s.sections,
+    metrics = run_evaluation(EvalModels.from_dir(out), Corpus(world), seeds=cfg.seeds, only=sections,
                              sampler=s.sampler, steps=s.steps, config=cfg, progress=not quiet, log=say)
     metrics["demo"] = {"settings": s.name, "seed": seed, "videos": videos,
-                       "seconds": round(time.time() - t0, 1)}
+                       "seconds": round(time.time() - t0, 1), "ablations": ablations,
+                       "ablation_training_s": ablation_s}
     write_report(metrics, out)
     return metrics

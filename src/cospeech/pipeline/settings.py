@@ -33,12 +33,12 @@ QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encod
 
 FULL = DemoSettings(
     name="full", world="tiny", model_overrides=(),
-    epochs={"prior": 40, "encoder": 30, "refine": 20, "fgd": 30, "judge": 30, "judge_robot": 30},
+    epochs={"prior": 40, "encoder": 30, "refine": 20, "fgd": 30, "judge": 30, "judge_robot": 30, "lora": 60},
     seeds=5, sampler="ddim", steps=10, max_eval_seconds=12.0)
 
 QUICK = DemoSettings(
     name="quick", world=QUICK_WORLD,
     model_overrides=("denoiser.width=48", "denoiser.depth=2", "denoiser.heads=2",
                      "style.hidden=48", "style.mid=32", "style.heads=2", "audio.channels=8"),
-    epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2},
+    epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2, "lora": 2},
     seeds=2, sampler="ddim", steps=3, max_eval_seconds=6.0, video_seconds=4.0)
