@@ -36,6 +36,18 @@ def test_deterministic_and_worker_independent(tmp_path):
     assert not np.array_equal(ca[0].dirvec[:50], cc[0].dirvec[:50])
 
 
+def test_demo_world_is_tiny_plus_video_identities():
+    """The demo world keeps every tiny clip (same spec -> same synthesis) and only adds video identities."""
+    from cospeech.data.world.build import clip_specs
+
+    tiny, demo = WORLD_PRESETS["tiny"], WORLD_PRESETS["demo"]
+    a, b = {repr(c) for c in clip_specs(tiny, 0)}, {repr(c) for c in clip_specs(demo, 0)}
+    assert a < b
+    added = [c for c in clip_specs(demo, 0) if repr(c) not in a]
+    assert {c.split for c in added} == {"encoder"} and {c.domain for c in added} == {"video"}
+    assert len({c.style.speaker for c in added}) == demo.encoder_video - tiny.encoder_video == 120
+
+
 def test_speaker_does_not_change_when_population_grows(tmp_path):
     bigger = WorldPreset(**{**MINI.__dict__, "name": "mini2", "encoder_video": 3})
     make_world(tmp_path / "a", preset=MINI, seed=1, progress=False, workers=1)

@@ -11,7 +11,7 @@ def register(sub) -> None:
     wsub.required = True
     m = wsub.add_parser("make", help="synthesise a multi-speaker corpus with known identities")
     m.add_argument("--out", required=True, help="new corpus directory")
-    m.add_argument("--preset", default="tiny", help="tiny | small | paper (default tiny)")
+    m.add_argument("--preset", default="tiny", help="tiny | demo | small | paper (default tiny)")
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     m.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -31,9 +31,11 @@ QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encod
                           prior_speakers=4, prior_clips=2, prior_seconds=20.0,
                           test_mocap=3, test_quest=3, test_clips=2, test_seconds=16.0)
 
+#: The full demo: the ``demo`` world (tiny + 120 video identities: 3.5x the held-in motion of tiny, so
+#: the held-in recipes run fewer epochs for about the same number of steps as on tiny).
 FULL = DemoSettings(
-    name="full", world="tiny", model_overrides=(),
-    epochs={"prior": 40, "encoder": 30, "refine": 20, "fgd": 30, "judge": 30, "judge_robot": 30, "lora": 60},
+    name="full", world="demo", model_overrides=(),
+    epochs={"prior": 40, "encoder": 12, "refine": 8, "fgd": 10, "judge": 10, "judge_robot": 10, "lora": 60},
     seeds=5, sampler="ddim", steps=10, max_eval_seconds=12.0)
 
 QUICK = DemoSettings(

@@ -125,6 +125,8 @@ ARM_BONES: tuple[int, ...] = (sk.BONE["left_shoulder", "left_elbow"], sk.BONE["l
 FRAME_BONES: tuple[int, ...] = (sk.BONE["spine", "neck"], sk.BONE["neck", "left_shoulder"],
                                 sk.BONE["neck", "right_shoulder"], sk.BONE["neck", "nose"])
 _BONES = np.array(ARM_BONES + FRAME_BONES)
+#: the 126-float columns of those bones, in order (one take instead of reshape + gather)
+_COLUMNS = (3 * _BONES[:, None] + np.arange(3)).reshape(-1)
 _MEAN = sk.MEAN_DIR_VEC.reshape(sk.N_BONES, 3).astype(np.float64)
 _MEAN_UNIT = _MEAN / np.linalg.norm(_MEAN, axis=-1, keepdims=True)
 _TWO_PI = 2.0 * math.pi
@@ -165,9 +167,9 @@ def _used_bones(dirvec) -> np.ndarray:
     pose; then everything is renormalised.
     """
     a = _as_frames(dirvec)
-    v = a.reshape(len(a), sk.N_BONES, 3)[:, _BONES].astype(np.float64)
+    v = a.take(_COLUMNS, axis=1).astype(np.float64, copy=False).reshape(len(a), len(_BONES), 3)
     with np.errstate(invalid="ignore", over="ignore"):
-        n = np.sqrt(np.einsum("tbk,tbk->tb", v, v))
+        n = np.sqrt((v * v).sum(axis=-1))
     valid = np.isfinite(n) & (n > 1e-6)
     if valid.all():
         return v / n[..., None]

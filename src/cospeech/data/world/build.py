@@ -60,6 +60,11 @@ WORLD_PRESETS = {
     "tiny": WorldPreset(name="tiny", encoder_video=40, encoder_clips=2, encoder_seconds=10.0,
                         prior_speakers=8, prior_clips=4, prior_seconds=30.0,
                         test_clips=3, test_seconds=30.0),
+    # the demo's: tiny's speakers and clips (bit-identical) plus 120 more video identities for the style
+    # encoder, the adapter and the judges (an adapter learned from tiny's 48 identities caricatured new people)
+    "demo": WorldPreset(name="demo", encoder_video=160, encoder_clips=2, encoder_seconds=10.0,
+                        prior_speakers=8, prior_clips=4, prior_seconds=30.0,
+                        test_clips=3, test_seconds=30.0),
     "small": WorldPreset(name="small", encoder_video=200, encoder_clips=2, encoder_seconds=12.0,
                          prior_speakers=16, prior_clips=6, prior_seconds=40.0,
                          test_clips=4, test_seconds=40.0),
