@@ -39,6 +39,14 @@ def _series(rows: list[dict], keys: tuple[str, ...]) -> dict[tuple, list[dict]]:
     return {k: sorted(v, key=lambda r: r["steps"]) for k, v in out.items()}
 
 
+def _step_axis(ax, steps: list[int]) -> None:
+    """Log x axis labelled at the measured step counts (plain numbers)."""
+    ax.set_xscale("log")
+    ticks = sorted(set(steps))
+    ax.set_xticks(ticks, [str(t) for t in ticks])
+    ax.minorticks_off()
+
+
 def latency_figure(result: dict, path: Path) -> bool:
     """ms per window vs steps (log-log); DDPM-500 as a marker at 500; False if nothing was measured."""
     import matplotlib
@@ -57,10 +65,11 @@ def latency_figure(result: dict, path: Path) -> bool:
             ax.plot([r["steps"]], [1000 * r["median_s"]], marker="s", ls="none", color="k")
             ax.annotate(f"{r['size']} DDPM", (r["steps"], 1000 * r["median_s"]), fontsize=7,
                         textcoords="offset points", xytext=(-60, 4))
-    ax.axhline(1000 * result.get("window_advance_s", 2.0), color="k", ls=":", lw=1)
-    ax.text(1.05, 1000 * result.get("window_advance_s", 2.0) * 1.08, "real time", fontsize=7)
-    ax.set_xscale("log")
+    real_time = 1000 * result.get("window_advance_s", 2.0)
+    ax.axhline(real_time, color="k", ls=":", lw=1)
+    ax.text(min(r["steps"] for r in gen), real_time * 1.1, "real time (2.0 s of motion per window)", fontsize=7)
     ax.set_yscale("log")
+    _step_axis(ax, [r["steps"] for r in gen])
     ax.set_xlabel("denoising steps per window")
     ax.set_ylabel("ms per window (median)")
     m = result.get("machine") or {}
@@ -96,7 +105,7 @@ def quality_figure(result: dict, path: Path) -> bool:
             ax.axhline(scale * ref[key], color="k", ls="--", lw=1, label="DDPM-500")
         if key in ("sra", "speed") and real.get(key) is not None:
             ax.axhline(scale * real[key], color="g", ls=":", lw=1, label="real motion")
-        ax.set_xscale("log")
+        _step_axis(ax, [r["steps"] for r in rows if r["sampler"] != "ddpm"])
         ax.set_xlabel("steps")
         ax.set_title(label, fontsize=9)
     axes[0].legend(fontsize=6, frameon=False)
