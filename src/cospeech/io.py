@@ -185,6 +185,15 @@ class Trajectory:
         if len(self.times) > 1 and np.any(np.diff(self.times) <= 0):
             raise UserError("trajectory times must increase strictly")
 
+    @classmethod
+    def trusted(cls, angles: np.ndarray, times: np.ndarray, fps: float = FPS,
+                joints: tuple[str, ...] = NAO_ARM_JOINTS) -> "Trajectory":
+        """A trajectory from values the caller guarantees valid (float64 (T, 8) finite angles, strictly
+        increasing times): no checks, for the per-window deployment path."""
+        t = cls.__new__(cls)
+        t.angles, t.times, t.fps, t.joints = angles, times, fps, joints
+        return t
+
     def to_json(self) -> dict:
         return {"joints": list(self.joints), "fps": self.fps,
                 "times": [round(float(t), 6) for t in self.times],

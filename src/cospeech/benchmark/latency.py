@@ -94,7 +94,8 @@ def retarget_latency(*, repeats: int, warmup: int, say: Callable[[str], None]) -
         traj = retarget_window(windows[i % len(windows)], prev=state["prev"])
         state["prev"] = traj.angles[-1]
 
-    t = measure(one, repeats=max(repeats, 10), warmup=max(warmup, 1))
+    # a window takes a fraction of a millisecond: many repeats cost nothing and steady the median
+    t = measure(one, repeats=max(10 * repeats, 200), warmup=max(10 * warmup, 20))
     ms = 1000 * t.median_s
     say(f"retarget one {WINDOW}-frame window -> 8 NAO joints: {ms:.2f} ms ({t.repeats} windows)")
     return ms

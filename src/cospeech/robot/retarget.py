@@ -153,7 +153,7 @@ def _as_frames(dirvec) -> np.ndarray:
         raise UserError(f"dirvec must be (T, {sk.DIM}), got shape {np.shape(dirvec)}")
     if len(a) == 0:
         raise UserError("dirvec has no frames")
-    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+    if a.dtype.kind not in "fiu":
         raise UserError(f"dirvec must be numeric, got {a.dtype}")
     return a
 
@@ -357,7 +357,7 @@ def clamp_angles(angles, *, prev=None, model: NaoArmModel = NAO) -> np.ndarray:
     lo, hi = model.lower, model.upper
     if ((a >= lo) & (a <= hi)).all():
         return a
-    out = np.clip(a, lo, hi)
+    out = np.minimum(np.maximum(a, lo), hi)
     wj = list(WRAPPED_JOINTS)
     x = _wrap(a[:, wj])
     lo_w, hi_w = lo[wj], hi[wj]
@@ -484,7 +484,7 @@ def retarget(dirvec, *, fps: float = FPS, smooth: bool = True, clamp: bool = Tru
         prev = np.asarray(prev, dtype=np.float64).reshape(-1)
         if prev.shape != (8,) or not np.all(np.isfinite(prev)):
             raise UserError("prev must be 8 finite joint angles")
-        prev = np.clip(prev, model.lower, model.upper)
+        prev = np.minimum(np.maximum(prev, model.lower), model.upper)
     a = arm_angles(dirvec, frame=frame, check=check, prev=prev, model=model)
     if clamp:
         a = clamp_angles(a, prev=prev, model=model)
@@ -494,10 +494,11 @@ def retarget(dirvec, *, fps: float = FPS, smooth: bool = True, clamp: bool = Tru
     if smooth:
         a = smooth_angles(a)
     if clamp:
-        a = np.clip(a, model.lower, model.upper)
+        a = np.minimum(np.maximum(a, model.lower), model.upper)  # np.clip's dispatch costs more here
     if limit_velocity:
         a = rate_limit(a, fps=fps, margin=velocity_margin, prev=prev, model=model)
     if not np.all(np.isfinite(a)):  # cannot happen for finite input; keep the promise anyway
         a = np.where(np.isfinite(a), a, model.stand)
     times = float(t0) + np.arange(len(a)) / fps
-    return Trajectory(angles=a, times=times, fps=fps, joints=NAO_ARM_JOINTS)
+    # finite angles and strictly increasing times by construction: skip the constructor's checks
+    return Trajectory.trusted(a, times, fps)
