@@ -94,6 +94,22 @@ def test_x0_loss_and_velocity_term(sched):
     assert with_vel - plain == pytest.approx(2.0 * 0.01)
 
 
+def test_feature_weight_scales_each_last_dim_error(sched):
+    x0, noise, t = _draw()
+    d = x0.shape[-1]
+    x0p = Parameterization("x0")
+    off = torch.zeros(d, dtype=x0.dtype)
+    off[0] = 0.1  # error only in feature 0
+    wrong = lambda x, tt: x0 + off  # noqa: E731
+    base = diffusion_loss(sched, wrong, x0, t, noise, param=x0p).item()
+    w = torch.ones(d)
+    w[0] = 3.0
+    assert diffusion_loss(sched, wrong, x0, t, noise, param=x0p, feature_weight=w).item() == pytest.approx(3 * base)
+    w[0], w[1] = 1.0, 50.0  # weight where there is no error changes nothing
+    assert diffusion_loss(sched, wrong, x0, t, noise, param=x0p, feature_weight=w).item() == pytest.approx(base)
+    assert diffusion_loss(sched, wrong, x0, t, noise, param=x0p, feature_weight=torch.ones(d)).item() == base
+
+
 def test_bad_prediction_and_shapes(sched):
     x0, noise, t = _draw()
     with pytest.raises(ValueError, match="prediction must be one of"):

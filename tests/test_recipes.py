@@ -225,6 +225,24 @@ def test_style_noise_is_relative_to_each_embedding_and_changes_the_loss(corpus, 
         refine_loss(sched, style_noise=-1.0, **kw)
 
 
+def test_arm_weight_puts_weight_on_the_four_arm_bones_only():
+    from cospeech.errors import UserError
+    from cospeech.skeleton import BONE
+    from cospeech.training.recipes.prior import schedule_from_config
+    from cospeech.training.recipes.refine import arm_feature_weight, refine_loss
+
+    w = arm_feature_weight(4.0)
+    assert w.shape == (126,) and w.mean().item() == pytest.approx(1.0)
+    arm = [BONE[p] for p in (("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+                             ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"))]
+    heavy = torch.nonzero(w > 1.5).flatten().tolist()
+    assert heavy == sorted(3 * b + k for b in arm for k in range(3))
+    assert torch.allclose(w[heavy], 4 * w[w < 1.5][0].expand(12))
+    with pytest.raises(UserError, match="refine.arm_weight"):
+        refine_loss(schedule_from_config(build_config(preset_name="tiny")), null_context_prob=0.1,
+                    null_style_prob=0.1, arm_weight=0.0)
+
+
 def test_refine_ablations_frozen_encoder_and_scratch_vae(corpus, prior_run, encoder_run, tmp_path):
     run = tmp_path / "frozen"
     assert cospeech.cli.main(["train", "refine", "--prior", str(prior_run), "--encoder", str(encoder_run),

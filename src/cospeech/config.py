@@ -126,6 +126,7 @@ class RefineConfig:
     kl_weight: float = 1e-3
     share_refs: bool = True  # one reference segment per target clip in a batch (see refine_loss)
     style_noise: float = 0.0  # Gaussian noise on s, relative to its RMS (see refine_loss)
+    arm_weight: float = 1.0  # loss weight of the 4 arm bones' 12 floats vs the rest (mean weight kept 1)
 
 
 @dataclass(frozen=True, kw_only=True)

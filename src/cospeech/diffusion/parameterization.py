@@ -133,14 +133,17 @@ def as_eps_model(net_fn: Callable[[Tensor, Tensor], Tensor], schedule: NoiseSche
 
 def diffusion_loss(schedule: NoiseSchedule, net_fn: Callable[[Tensor, Tensor], Tensor], x0: Tensor,
                    t: Tensor, noise: Tensor, *, param: Parameterization = Parameterization(),
-                   velocity_weight: float = 0.0, per_example: bool = False) -> Tensor:
+                   velocity_weight: float = 0.0, per_example: bool = False,
+                   feature_weight: Tensor | None = None) -> Tensor:
     """Mean squared error of the raw network output against its target (:meth:`Parameterization.target`).
 
     The default ``"eps"`` is exactly :meth:`NoiseSchedule.noise_loss` (the
     paper's ‖ε − ε_θ‖²).  ``velocity_weight`` λ adds λ·‖Δx̂0 − Δx0‖² on the
     frame-to-frame differences along dim 1 (MDM's velocity term).  ``x0``,
-    ``noise``: ``(B, N, ...)``; ``t``: integer ``(B,)``.  Returns a scalar, or
-    ``(B,)`` with ``per_example=True``.
+    ``noise``: ``(B, N, ...)``; ``t``: integer ``(B,)``.  ``feature_weight``:
+    weights of the last dimension (e.g. ``(126,)``, broadcast over batch and
+    frames) applied to both squared errors; None = all ones.  Returns a
+    scalar, or ``(B,)`` with ``per_example=True``.
     """
     if noise.shape != x0.shape:
         raise ValueError(f"noise shape {tuple(noise.shape)} != x0 shape {tuple(x0.shape)}")
@@ -150,9 +153,13 @@ def diffusion_loss(schedule: NoiseSchedule, net_fn: Callable[[Tensor, Tensor], T
         raise ValueError(f"net_fn returned shape {tuple(out.shape)}, expected {tuple(x0.shape)}")
     b = x0.shape[0]
     err = (out - param.target(schedule, x0, noise, t)).pow(2)
+    if feature_weight is not None:
+        err = err * feature_weight.to(err)
     loss = err.reshape(b, -1).mean(dim=1) if per_example else err.mean()
     if velocity_weight:
         x0_hat = param.to_x0(schedule, out, x_t, t)
         dv = ((x0_hat[:, 1:] - x0_hat[:, :-1]) - (x0[:, 1:] - x0[:, :-1])).pow(2)
+        if feature_weight is not None:
+            dv = dv * feature_weight.to(dv)
         loss = loss + velocity_weight * (dv.reshape(b, -1).mean(dim=1) if per_example else dv.mean())
     return loss

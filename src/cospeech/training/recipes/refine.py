@@ -67,7 +67,7 @@ from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss
 from ...errors import UserError
 from ...models.denoiser import parameterization_of
 from ...personalize import PersonalizedModel, build_personalized
-from ...skeleton import MEAN_DIR_VEC
+from ...skeleton import BONE, DIM, MEAN_DIR_VEC
 from ...timebase import motion_windows
 from ..loop import LossFn, Recipe
 from ..state import seed_everything
@@ -201,6 +201,17 @@ class ReferenceWindowDataset(Dataset):
         return item
 
 
+def arm_feature_weight(arm_weight: float) -> torch.Tensor:
+    """``(126,)`` loss weights: ``arm_weight`` on the upper-arm and forearm bones (4 bones, 12 floats:
+    all a NAO's arms can show), 1 elsewhere, scaled to mean 1 (the loss keeps its size)."""
+    w = torch.ones(DIM)
+    for side in ("left", "right"):
+        for pair in ((f"{side}_shoulder", f"{side}_elbow"), (f"{side}_elbow", f"{side}_wrist")):
+            b = BONE[pair]
+            w[3 * b:3 * b + 3] = arm_weight
+    return w / w.mean()
+
+
 def perturb_style(s: torch.Tensor, sigma: float, generator: torch.Generator) -> torch.Tensor:
     """``s: (B, D)`` plus Gaussian noise of std ``sigma`` × RMS of each row (gradients flow through s)."""
     z = torch.randn(s.shape, generator=generator, device=generator.device, dtype=s.dtype).to(s.device)
@@ -210,7 +221,7 @@ def perturb_style(s: torch.Tensor, sigma: float, generator: torch.Generator) -> 
 def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style_prob: float,
                 kl_weight: float = 0.0, freeze_encoder: bool = False,
                 param: Parameterization = Parameterization(), velocity_weight: float = 0.0,
-                share_refs: bool = False, style_noise: float = 0.0) -> LossFn:
+                share_refs: bool = False, style_noise: float = 0.0, arm_weight: float = 1.0) -> LossFn:
     """``loss_fn(personalized_model, batch, generator)`` (see the module doc).
 
     ``batch``: ``motion (B, 34, 126)``, ``seed (B, 4, 126)``, ``audio (B, 36267)``,
@@ -233,6 +244,9 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
     for name, p in (("diffusion.null_context_prob", null_context_prob), ("adapter.null_style_prob", null_style_prob)):
         if not 0.0 <= p <= 1.0:
             raise UserError(f"{name} must be in [0, 1], got {p}")
+    if arm_weight <= 0 or not math.isfinite(arm_weight):
+        raise UserError(f"refine.arm_weight must be a finite number > 0, got {arm_weight}")
+    weight = None if arm_weight == 1.0 else arm_feature_weight(arm_weight)
     if style_noise < 0 or not math.isfinite(style_noise):
         raise UserError(f"refine.style_noise must be a finite number >= 0, got {style_noise}")
     if kl_weight < 0 or not math.isfinite(kl_weight):
@@ -272,7 +286,8 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
             return model.denoiser(x_t, tt, style=s, audio=audio, seed=seed, drop_context=drop_ctx,
                                   drop_style=drop_style)
 
-        diff = diffusion_loss(schedule, net_fn, x0, t, noise, param=param, velocity_weight=velocity_weight)
+        diff = diffusion_loss(schedule, net_fn, x0, t, noise, param=param, velocity_weight=velocity_weight,
+                              feature_weight=weight)
         scalars = {"diff": diff.detach(), "null_frac": drop_ctx.float().mean(),
                    "null_style_frac": drop_style.float().mean(), "ref_sets": torch.tensor(float(n_sets))}
         loss = diff
@@ -333,7 +348,7 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
                           null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
                           freeze_encoder=freeze_encoder, param=parameterization_of(cfg),
                           velocity_weight=cfg.diffusion.velocity_weight, share_refs=cfg.refine.share_refs,
-                          style_noise=cfg.refine.style_noise)
+                          style_noise=cfg.refine.style_noise, arm_weight=cfg.refine.arm_weight)
     extra = {"prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,
              "encoder": SCRATCH if scratch else str(einfo.path),
              "encoder_fingerprint": None if scratch else einfo.fingerprint,
