@@ -75,7 +75,8 @@ def bf16_supported() -> bool:
         return False
 
 
-#: prior -> {(precision, compiled): (weights version, network)}; entries die with their prior.
+#: prior -> {(precision, compiled, device): (weights version, network)}.  bf16 entries die with their
+#: prior; a compiled fp32 wrapper references its prior, so that one lives as long as the process.
 _NETS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
