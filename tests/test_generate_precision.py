@@ -13,6 +13,10 @@ from test_generate import FAST, STYLE, TWO_AND_HALF, make_personalized, make_pri
 
 def test_precision_choices_and_bad_value():
     assert PRECISIONS == CLI_PRECISIONS == ("fp32", "bf16")
+    from cospeech.eval.protocol import EvalConfig  # keeps its own copy of the names: it must agree
+    assert all(EvalConfig(precision=p).precision == p for p in PRECISIONS)
+    with pytest.raises(UserError, match="unknown precision"):
+        EvalConfig(precision="fp16")
     with pytest.raises(UserError, match="unknown precision 'fp16'"):
         WindowGenerator(make_prior(), precision="fp16", **FAST)
 
