@@ -31,6 +31,14 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
         for cond in ("prior", "wrong", "ours"):
             assert len(main_d[cond]["sra"]) == 2 and all(0 <= v <= 1 for v in main_d[cond]["sra"])
     assert set(m["sweep"]["mocap"]) == {"4", "5", "6", "7"} and "ours" in m["robot"] and "tts" in m["main"]
+    # OUT/model is OUT/refined with g_s chosen on the identities refinement left out
+    from cospeech import checkpoint as ckpt
+    tuned, refined = ckpt.read_info(out / "model"), ckpt.read_info(out / "refined")
+    op = json.loads((out / "model" / "guidance.json").read_text())
+    assert tuned.fingerprint == refined.fingerprint and tuned.config.diffusion.g_s == op["g_s"] in (2.0, 6.0)
+    assert len(refined.extra["val_speakers"]) == 3 == len(op["speakers"])
+    assert set(op["curve"]["points"]) == {"2", "6"} and m["config"]["g_s"] == op["g_s"]
+    assert m["demo"]["operating_point"]["g_s"] == op["g_s"] and (out / "model" / "guidance.png").is_file()
     # OUT/model is a run that enroll and generate accept as is
     style = tmp_path / "x.style.npz"
     clip = out / "videos" / f"{summary['videos']['speaker']}_real.npz"
@@ -47,11 +55,11 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
     world, key = build_world(out, QUICK, 0, quiet=True)
     train_models(out, world, key, QUICK, quiet=True)
     err = capsys.readouterr().err
-    assert "reusing the world" in err and err.count(": cached") == 6
+    assert "reusing the world" in err and err.count(": cached") == 7
     # --ablations: the same cached models plus the encoder-selection and ablation runs and tables
     assert main(["demo", "--quick", "--quiet", "--ablations", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert err.count(": cached") == 6 and "[2b/5]" in err
+    assert err.count(": cached") == 7 and "[2b/5]" in err
     for run in ("encoders/tcn", "encoders/gru", "ablation/frozen_ce", "ablation/det_scratch", "ablation/vae_scratch"):
         assert (out / run / "model.safetensors").is_file(), run
     assert len(list((out / "ablation" / "lora").glob("*/model.safetensors"))) == 3  # one per mocap test speaker

@@ -127,6 +127,9 @@ class RefineConfig:
     share_refs: bool = True  # one reference segment per target clip in a batch (see refine_loss)
     style_noise: float = 0.0  # Gaussian noise on s, relative to its RMS (see refine_loss)
     arm_weight: float = 1.0  # loss weight of the 4 arm bones' 12 floats vs the rest (mean weight kept 1)
+    #: identities of the held-in splits left out of refinement, so that the operating point g_s can be
+    #: chosen on people the adapter never saw (``cospeech tune-guidance``); 0 = refine on all of them
+    val_speakers: int = 0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -167,7 +170,9 @@ class Config:
 PRESETS: dict[str, Config] = {
     # x0-prediction: a CPU-sized prior trained for minutes cannot place ε precisely enough at high noise
     # (see cospeech.diffusion.parameterization and the prior recipe); the paper preset keeps ε.
-    "tiny": Config(preset="tiny", diffusion=DiffusionConfig(prediction="x0")),
+    # arm_weight 4: the 30 finger bones are 71 % of the vector and drown the 4 arm bones that NAO plays;
+    # unweighted, the adapter leaves unseen people's arms near-static in joint space (robot SRA at chance)
+    "tiny": Config(preset="tiny", diffusion=DiffusionConfig(prediction="x0"), refine=RefineConfig(arm_weight=4.0)),
     "paper": Config(
         preset="paper",
         audio=AudioEncoderConfig(channels=64, out_dim=32),

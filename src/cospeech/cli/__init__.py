@@ -1,6 +1,6 @@
 """The ``cospeech`` command.
 
-Each subcommand lives in its own module exposing ``register(subparsers)``;
+Each subcommand lives in its own module (``-`` in a name becomes ``_``) exposing ``register(subparsers)``;
 :data:`COMMANDS` lists them.  A command that is not built is simply absent.
 
 Errors: a :class:`~cospeech.errors.UserError` (bad input) prints one line on
@@ -16,7 +16,7 @@ import sys
 from .. import __version__
 from ..errors import UserError
 
-COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget", "enroll", "generate", "style", "capture", "robot", "evaluate", "bench")
+COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget", "enroll", "generate", "style", "capture", "robot", "evaluate", "tune-guidance", "bench")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMANDS:
-        importlib.import_module(f".{name}", __name__).register(sub)
+        importlib.import_module(f".{name.replace('-', '_')}", __name__).register(sub)
     return p
 
 

@@ -4,9 +4,12 @@ Stages (each reported as it runs):
 
 1. world — synthesise (or reuse) the co-speech world;
 2. models — train the prior, the CE style encoder, the joint refinement
-   (encoder + adapter, prior frozen), the FGD autoencoder and the human and
-   robot SRA judges; each run is cached under ``OUT/<name>/`` with a content
-   key (world, recipe, settings, upstream runs), so a second demo reuses it;
+   (encoder + adapter, prior frozen; ``refined``, with ``refine.val_speakers``
+   held-in identities left out), the FGD autoencoder and the human and robot
+   SRA judges, then choose g_s on the left-out identities (``model``:
+   ``cospeech tune-guidance``); each run is cached under ``OUT/<name>/`` with
+   a content key (world, recipe, settings, upstream runs), so a second demo
+   reuses it;
 3. styles — enroll every unseen test speaker (one forward pass each);
 4. videos — for one unseen speaker: own-voice and TTS generation, a grid
    real / ours / wrong / prior, and the NAO robot video;
@@ -17,8 +20,8 @@ With ``ablations=True`` (``cospeech demo --ablations``) stage 2 also trains
 the runs of the encoder-selection and ablation tables (``encoders/``,
 ``ablation/``: :func:`train_ablation_runs`) and stage 5 adds both tables.
 
-``OUT/model`` is the personalized run, usable as ``--model`` by
-``enroll``, ``generate`` and ``robot play``.
+``OUT/model`` is the personalized run with its tuned g_s, usable as
+``--model`` by ``enroll``, ``generate`` and ``robot play``.
 """
 
 from __future__ import annotations
@@ -97,10 +100,11 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
     k_enc = _key(wkey, "encoder", sets, ep["encoder"])
     runs["encoder"] = cached_run(out, "encoder", k_enc, ["encoder", *data, *sets, "--epochs", str(ep["encoder"])],
                                  quiet=quiet)
-    k_model = _key(k_prior, k_enc, "refine", ep["refine"])
-    runs["model"] = cached_run(out, "model", k_model,
-                               ["refine", "--prior", str(runs["prior"]), "--encoder", str(runs["encoder"]),
-                                *data, *sets, "--epochs", str(ep["refine"])], quiet=quiet)
+    rsets = [*sets, *(a for o in s.refine_overrides for a in ("--set", o))]
+    k_refined = _key(k_prior, k_enc, "refine", rsets, ep["refine"])
+    runs["refined"] = cached_run(out, "refined", k_refined,
+                                 ["refine", "--prior", str(runs["prior"]), "--encoder", str(runs["encoder"]),
+                                  *data, *rsets, "--epochs", str(ep["refine"])], quiet=quiet)
     runs["fgd"] = cached_run(out, "fgd", _key(wkey, "fgd", sets, ep["fgd"]),
                              ["fgd", *data, *sets, "--epochs", str(ep["fgd"])], quiet=quiet)
     # judges get their own seed, so their weights are independent of the style encoder's
@@ -111,7 +115,32 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
     runs["judge_robot"] = cached_run(out, "judge_robot", _key(wkey, "judge_robot", jsets, ep["judge_robot"]),
                                      ["judge", *data, *jsets, "--space", "robot", "--epochs",
                                       str(ep["judge_robot"])], quiet=quiet)
+    runs["model"] = tune_guidance(out, world, runs, _key(k_refined, *(
+        json.loads((runs[n] / KEY_FILE).read_text())["key"] for n in ("fgd", "judge", "judge_robot")),
+        "tune", s.tune_args), s, quiet=quiet)
     return runs
+
+
+def tune_guidance(out: Path, world: Path, runs: dict[str, Path], key: str, s: DemoSettings, *,
+                  quiet: bool) -> Path:
+    """``OUT/model``: ``refined`` with g_s chosen on its held-out identities (``cospeech tune-guidance``)."""
+    from ..cli import main
+
+    run = out / "model"
+    stamp = run / KEY_FILE
+    if stamp.is_file() and json.loads(stamp.read_text()).get("key") == key and (run / "model.safetensors").is_file():
+        say(f"      model (g_s tuned): cached ({key})")
+        return run
+    t0 = time.time()
+    argv = ["tune-guidance", "--model", str(runs["refined"]), "--data", str(world), "--fgd", str(runs["fgd"]),
+            "--judge", str(runs["judge"]), "--robot-judge", str(runs["judge_robot"]), "--out", str(run),
+            *s.tune_args, *(["--quiet"] if quiet else [])]
+    rc = main(argv)
+    if rc != 0:
+        raise UserError(f"tuning g_s failed (exit {rc})")
+    stamp.write_text(json.dumps({"key": key, "argv": argv[1:], "seconds": round(time.time() - t0, 1)}))
+    say(f"      model (g_s tuned): {time.time() - t0:.0f} s")
+    return run
 
 
 def train_ablation_runs(out: Path, world: Path, wkey: str, runs: dict[str, Path], s: DemoSettings, *,
@@ -133,13 +162,14 @@ def train_ablation_runs(out: Path, world: Path, wkey: str, runs: dict[str, Path]
     for kind in ("tcn", "gru"):
         cached_run(out, f"encoders/{kind}", _key(wkey, "encoder", kind, sets, ep["encoder"]),
                    ["encoder", *data, *sets, "--kind", kind, "--epochs", str(ep["encoder"])], quiet=quiet)
-    base = ["refine", "--prior", str(runs["prior"]), *data, *sets, "--epochs", str(ep["refine"])]
+    rsets = [*sets, *(a for o in s.refine_overrides for a in ("--set", o))]
+    base = ["refine", "--prior", str(runs["prior"]), *data, *rsets, "--epochs", str(ep["refine"])]
     k_prior, k_enc = (json.loads((runs[n] / KEY_FILE).read_text())["key"] for n in ("prior", "encoder"))
     variants = {"frozen_ce": ["--encoder", str(runs["encoder"]), "--freeze-encoder"],
                 "det_scratch": ["--encoder", "scratch"],
                 "vae_scratch": ["--encoder", "scratch", "--variational"]}
     for name, extra in variants.items():
-        cached_run(out, f"ablation/{name}", _key(k_prior, k_enc, "refine", name, ep["refine"]), [*base, *extra],
+        cached_run(out, f"ablation/{name}", _key(k_prior, k_enc, "refine", name, rsets, ep["refine"]), [*base, *extra],
                    quiet=quiet)
     for spk in Corpus(world).speakers(split="test", domain="mocap"):
         cached_run(out, f"ablation/lora/{spk}", _key(k_prior, "lora", spk, sets, ep["lora"]),
@@ -235,7 +265,9 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
                      max_eval_seconds=s.max_eval_seconds)
     metrics = run_evaluation(EvalModels.from_dir(out), Corpus(world), seeds=cfg.seeds, only=sections,
                              sampler=s.sampler, steps=s.steps, config=cfg, progress=not quiet, log=say)
+    op = json.loads((runs["model"] / "guidance.json").read_text())
     metrics["demo"] = {"settings": s.name, "seed": seed, "videos": videos,
+                       "operating_point": {k: op[k] for k in ("g_s", "previous_g_s", "speakers", "curve")},
                        "seconds": round(time.time() - t0, 1), "ablations": ablations,
                        "ablation_training_s": ablation_s}
     write_report(metrics, out)

@@ -24,10 +24,14 @@ class DemoSettings:
     steps: int = 10
     max_eval_seconds: float = 12.0
     sections: str = "main,tts,sweep,robot"
+    #: ``--set`` overrides of the refinement runs only (the held-out identities for choosing g_s)
+    refine_overrides: tuple[str, ...] = ("refine.val_speakers=12",)
+    #: ``cospeech tune-guidance`` options
+    tune_args: tuple[str, ...] = ("--grid", "1,2,3,4,5,6,7", "--seeds", "2", "--sampler", "ddim", "--steps", "10")
     video_seconds: float = 10.0
 
 
-QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encoder_seconds=8.0,
+QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encoder_seconds=10.0,
                           prior_speakers=4, prior_clips=2, prior_seconds=20.0,
                           test_mocap=3, test_quest=3, test_clips=2, test_seconds=16.0)
 
@@ -43,4 +47,6 @@ QUICK = DemoSettings(
     model_overrides=("denoiser.width=48", "denoiser.depth=2", "denoiser.heads=2",
                      "style.hidden=48", "style.mid=32", "style.heads=2", "audio.channels=8"),
     epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2, "lora": 2},
-    seeds=2, sampler="ddim", steps=3, max_eval_seconds=6.0, video_seconds=4.0)
+    seeds=2, sampler="ddim", steps=3, max_eval_seconds=6.0, video_seconds=4.0,
+    refine_overrides=("refine.val_speakers=3",),
+    tune_args=("--grid", "2,6", "--seeds", "1", "--sampler", "ddim", "--steps", "3"))

@@ -17,6 +17,10 @@ landed on 4 judge identities, two of them swapped: SRA 28.6 %, and the
 wrong-embedding control 43 % *target* rate because the swaps lined up with
 the derangement).  With the 48 identities of both splits the same test gave
 42.9 % SRA, 0 % wrong-target and 42.9 % owner rate (quest: 50 %, 5.3 %, 50 %).
+``refine.val_speakers = k`` leaves k identities of the ``encoder`` split out
+(:func:`cospeech.data.holdout.validation_speakers`, recorded in
+``extra["val_speakers"]``) so that ``cospeech tune-guidance`` can choose g_s
+on people the adapter never saw.
 
 Loss, per target window ``x0: (B, 34, 126)``::
 
@@ -62,6 +66,7 @@ from torch.utils.data import Dataset
 
 from ... import checkpoint as ckpt
 from ...config import Config
+from ...data.holdout import validation_speakers
 from ...data.windows import WindowDataset
 from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss
 from ...errors import UserError
@@ -328,7 +333,14 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
     if scratch and freeze_encoder:
         raise UserError("--freeze-encoder needs a trained --encoder (a frozen random encoder carries no style)")
     split = parse_splits(split)
-    dataset = ReferenceWindowDataset(prior_dataset(corpus, split=split), ref_windows=cfg.refine.ref_windows)
+    base = prior_dataset(corpus, split=split)
+    held_out = validation_speakers(base.corpus, cfg.refine.val_speakers) if cfg.refine.val_speakers else []
+    if held_out:
+        keep = [sp for sp in base.speakers if sp not in set(held_out)]
+        if len(keep) < 2:
+            raise UserError(f"refine.val_speakers={cfg.refine.val_speakers} leaves {len(keep)} identities to refine on")
+        base = WindowDataset(base.corpus, split=split, speakers=keep, with_audio=True)
+    dataset = ReferenceWindowDataset(base, ref_windows=cfg.refine.ref_windows)
     if len(dataset) == 0:
         raise UserError(f"{dataset.base.corpus.path}: no window of split(s) {', '.join(split)} has a same-speaker reference "
                         f"of {dataset.ref_frames} frames")
@@ -354,6 +366,7 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
              "encoder_fingerprint": None if scratch else einfo.fingerprint,
              "freeze_encoder": bool(freeze_encoder), "variational": bool(cfg.style.variational),
              "ref_windows": dataset.ref_windows, "split": list(split), "corpus": str(dataset.base.corpus.path),
+             "val_speakers": held_out,
              "windows": len(dataset), "dropped_windows": dataset.dropped}
     return Recipe(name=NAME, kind="personalized", model=model, loss_fn=loss_fn, dataset=dataset,
                   trainable=trainable, extra=extra)

@@ -1,0 +1,94 @@
+"""``cospeech tune-guidance``: choose the style-guidance operating point g_s on held-out people.
+
+    cospeech tune-guidance --model runs/refined --data world --fgd runs/fgd \\
+        --judge runs/judge --robot-judge runs/judge_robot --out runs/model
+
+The personalized run must have been refined with ``refine.val_speakers >= 2``
+(those identities of the held-in ``encoder`` split were left out of
+refinement).  For each g_s of ``--grid`` (and the prior, g_s = 0) the
+validation people's speech is generated ``--seeds`` times and scored; the
+paper's rule picks g_s (:mod:`cospeech.eval.operating_point`), and ``--out``
+becomes a copy of the run with that g_s as its default
+(:mod:`cospeech.eval.tuned_run`), plus ``guidance.json`` and ``guidance.png``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from ..errors import UserError
+
+DESCRIPTION = ("Choose the style-guidance scale g_s of a personalized run on identities that refinement left "
+               "out (refine.val_speakers), and write a copy of the run with that g_s as its default.")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("tune-guidance", help="choose g_s on held-out identities; write the tuned run",
+                              description=DESCRIPTION)
+    p.add_argument("--model", required=True, metavar="RUN", help="personalized run (refined with val_speakers)")
+    p.add_argument("--data", required=True, metavar="CORPUS", help="the corpus the run was refined on")
+    p.add_argument("--fgd", required=True, metavar="FGD_RUN", help="FGD motion-autoencoder run")
+    p.add_argument("--judge", required=True, metavar="JUDGE_RUN", help="human-space SRA judge run")
+    p.add_argument("--robot-judge", metavar="RJUDGE_RUN", help="robot-space SRA judge run (recommended)")
+    p.add_argument("--out", required=True, metavar="RUN", help="tuned run directory to write (replaced if present)")
+    p.add_argument("--grid", default="1,2,3,4,5,6,7", metavar="G,G,...", help="g_s values (default 1..7)")
+    p.add_argument("--seeds", type=int, default=2, metavar="N", help="generation seeds 0..N-1 (default 2)")
+    p.add_argument("--sampler", default="ddim", choices=("ddpm", "ddim", "dpm_solver_pp"),
+                   help="reverse process (default ddim)")
+    p.add_argument("--steps", type=int, default=10, metavar="N", help="sampler steps (default 10)")
+    p.add_argument("--max-eval-seconds", type=float, default=None, metavar="S",
+                   help="cap each person's evaluation speech (default: the whole last clip)")
+    p.add_argument("--quiet", action="store_true", help="no output but errors")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..config import parse_number_list
+    from ..data.corpus import Corpus
+    from ..eval.conditions import load_net
+    from ..eval.operating_point import choose, guidance_curve, score_of, validation_set
+    from ..eval.protocol import EvalConfig
+    from ..eval.scorers import FGDScorer, Judge
+    from ..eval.tuned_run import write_tuned_run
+
+    grid = parse_number_list(args.grid, "--grid")
+    if any(not g > 0 for g in grid) or len(set(grid)) != len(grid):
+        raise UserError(f"--grid: g_s values must be distinct and > 0, got {args.grid}")
+    if args.seeds < 1 or args.steps < 1:
+        raise UserError("--seeds and --steps must be >= 1")
+    for flag in ("model", "fgd", "judge", "robot_judge"):
+        v = getattr(args, flag)
+        if v is not None and not Path(v).exists():
+            raise UserError(f"--{flag.replace('_', '-')}: no such run or checkpoint: {v}")
+    if not Path(args.data).is_dir():
+        raise UserError(f"--data: no such corpus directory: {args.data}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} exists and is not a directory")
+    if not out.parent.is_dir():
+        raise UserError(f"output directory does not exist: {out.parent}")
+    t0 = time.time()
+    net = load_net(args.model, ("personalized",), "--model")
+    speakers = list(net.info.extra.get("val_speakers") or [])
+    if len(speakers) < 2:
+        raise UserError(f"--model {args.model}: refined with {len(speakers)} held-out identities; "
+                        "refine with --set refine.val_speakers=N (N >= 2) to tune g_s")
+    ts = validation_set(Corpus(args.data), speakers, max_eval_seconds=args.max_eval_seconds)
+    cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=args.sampler, steps=args.steps)
+    g_a = net.info.config.diffusion.g_a
+    say = (lambda m: None) if args.quiet else (lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+    say(f"{len(speakers)} held-out identities, g_s in {', '.join(f'{g:g}' for g in grid)}, {args.seeds} seed(s)")
+    curve = guidance_curve(net, ts, fgd=FGDScorer(args.fgd), judge=Judge(args.judge, space="human"),
+                           robot_judge=Judge(args.robot_judge, space="robot") if args.robot_judge else None,
+                           grid=grid, cfg=cfg, g_a=g_a, tick=say)
+    g_s = choose(curve)
+    settings = {"grid": list(grid), "seeds": args.seeds, "sampler": args.sampler, "steps": args.steps,
+                "g_a": g_a, "max_eval_seconds": args.max_eval_seconds, "seconds": round(time.time() - t0, 1)}
+    write_tuned_run(args.model, out, g_s=g_s, curve=curve, speakers=speakers, settings=settings)
+    row = curve["points"][f"{g_s:g}"]
+    if not args.quiet:
+        print(f"{out}: g_s = {g_s:g} (rule score {100 * score_of(row):.1f} %; previous g_s "
+              f"{net.info.config.diffusion.g_s:g}), {time.time() - t0:.0f} s; curve in {out / 'guidance.png'}")
+    return 0

@@ -1,0 +1,187 @@
+"""Choosing g_s on held-out identities: who is held out, the rule, the tuned run, the CLI."""
+import json
+
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter1d
+
+import cospeech.cli
+from cospeech import checkpoint, skeleton
+from cospeech.data.corpus import Corpus, CorpusWriter
+from cospeech.data.holdout import validation_speakers
+from cospeech.errors import UserError
+from cospeech.eval.operating_point import choose, score_of, validation_set
+
+TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2", "audio.channels=8",
+        "audio.out_dim=8", "style.hidden=16", "style.mid=16", "style.heads=2", "style.embed_dim=16",
+        "adapter.hidden=16", "train.batch_size=16"]
+SETS = [a for s in TINY for a in ("--set", s)]
+
+
+class FakeCorpus:
+    def __init__(self, entries):
+        self.entries = entries
+
+    def select(self, split=None, **_):
+        return [e for e in self.entries if split is None or e["split"] == split]
+
+
+def _entries(spec):
+    """spec: [(speaker, domain, [n_frames, ...])] -> encoder-split entries."""
+    return [{"speaker": s, "domain": d, "split": "encoder", "n_frames": n} for s, d, frames in spec for n in frames]
+
+
+def test_validation_speakers_balanced_capped_deterministic_and_eligible():
+    spec = [(f"m{i}", "mocap", [150, 150]) for i in range(4)] + [(f"v{i:02d}", "video", [150, 150])
+                                                                  for i in range(20)]
+    spec += [("short", "mocap", [100, 150]), ("single", "video", [300])]  # not eligible
+    c = FakeCorpus(_entries(spec))
+    got = validation_speakers(c, 6)
+    assert got == validation_speakers(c, 6) == sorted(got) and len(got) == 6
+    assert sum(s.startswith("m") for s in got) == 2  # mocap capped at half of its 4 eligible identities
+    assert "short" not in got and "single" not in got
+    assert validation_speakers(c, 2) == ["m2", "v10"]  # domains take turns; evenly spaced within a domain
+    assert validation_speakers(c, 0) == []
+    assert len(validation_speakers(c, 12)) == 12  # 2 mocap + 10 video: every cap reached
+    with pytest.raises(UserError, match="12 identities to spare"):
+        validation_speakers(c, 13)
+    with pytest.raises(UserError, match=">= 0"):
+        validation_speakers(c, -1)
+
+
+def _curve(points, prior_fgd=10.0, robot=True):
+    def row(sra, rsra, fgd):
+        r = {"sra": [sra, sra], "fgd": [fgd, fgd]}
+        if robot:
+            r["robot_sra"] = [rsra, rsra]
+        return r
+    return {"chance": 0.1, "prior": row(0.1, 0.1, prior_fgd), "points": {k: row(*v) for k, v in points.items()}}
+
+
+def test_choose_follows_the_rule():
+    # highest mean(human, robot) SRA among the points at or below the prior's FGD
+    c = _curve({"2": (0.6, 0.5, 9.0), "4": (0.8, 0.4, 9.5), "6": (0.9, 0.6, 10.5)})
+    assert choose(c) == 4.0 and score_of(c["points"]["4"]) == pytest.approx(0.6)
+    # a tie goes to the smaller g_s
+    assert choose(_curve({"3": (0.6, 0.4, 9.0), "1": (0.5, 0.5, 9.0)})) == 1.0
+    # without a robot judge: human SRA alone
+    assert choose(_curve({"2": (0.6, 0.0, 9.0), "4": (0.7, 0.0, 9.0)}, robot=False)) == 4.0
+    # nothing keeps the prior's FGD: the lowest FGD
+    assert choose(_curve({"2": (0.6, 0.5, 12.0), "4": (0.8, 0.4, 11.0)})) == 4.0
+    with pytest.raises(UserError):
+        choose({"chance": 0.5, "prior": {"sra": [0], "fgd": [1]}, "points": {}})
+
+
+def _clip(T, who, take):
+    rng = np.random.default_rng([who, take])
+    noise = gaussian_filter1d(rng.normal(0, 1, (T + 40, 126)), 2.0 + who % 3, axis=0)[20:20 + T]
+    dirvec = skeleton.normalize_vectors(skeleton.MEAN_DIR_VEC[None] + (0.15 + 0.1 * (who % 4)) * noise / noise.std())
+    n = round(T / 15 * 16000)
+    audio = 0.2 * np.sin(np.arange(n) * 2 * np.pi * (110 + 30 * who) / 16000) * rng.uniform(0.2, 1, n)
+    return dirvec.astype(np.float32), audio.astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A corpus (prior: 2 speakers; encoder: 3 mocap + 6 video, 2 x 150 frames), a tiny prior, a CE
+    encoder, refinement with 4 held-out identities, an FGD scorer and both judges."""
+    root = tmp_path_factory.mktemp("op")
+    data = root / "corpus"
+    with CorpusWriter(data) as w:
+        for k in range(2):
+            for take in range(2):
+                d, a = _clip(180, k, take)
+                w.add(speaker=f"p{k}", domain="mocap", split="prior", dirvec=d, audio=a)
+        for k, dom in enumerate(["mocap"] * 3 + ["video"] * 6):
+            for take in range(2):
+                d, a = _clip(150, 10 + k, take)
+                w.add(speaker=f"{dom[0]}{k}", domain=dom, split="encoder", dirvec=d, audio=a)
+    def train(name, *argv):
+        assert cospeech.cli.main(["train", *argv, "--data", str(data), "--out", str(root / name), *SETS,
+                                  "--quiet"]) == 0
+        return root / name
+    out = {"data": data, "root": root}
+    out["prior"] = train("prior", "prior", "--epochs", "1")
+    out["encoder"] = train("encoder", "encoder", "--epochs", "1")
+    out["refined"] = train("refined", "refine", "--prior", str(out["prior"]), "--encoder", str(out["encoder"]),
+                           "--epochs", "1", "--set", "refine.val_speakers=4")
+    out["plain"] = train("plain", "refine", "--prior", str(out["prior"]), "--encoder", str(out["encoder"]),
+                         "--epochs", "1")
+    out["fgd"] = train("fgd", "fgd", "--epochs", "1")
+    out["judge"] = train("judge", "judge", "--space", "human", "--epochs", "1")
+    out["judge_robot"] = train("judge_robot", "judge", "--space", "robot", "--epochs", "1")
+    return out
+
+
+def test_refine_leaves_the_validation_identities_out(runs):
+    info = checkpoint.read_info(runs["refined"])
+    held = info.extra["val_speakers"]
+    assert held == validation_speakers(Corpus(runs["data"]), 4) and len(held) == 4
+    assert sum(s.startswith("m") for s in held) == 1  # mocap: 3 eligible, at most 1 spared
+    plain = checkpoint.read_info(runs["plain"])
+    assert plain.extra["val_speakers"] == [] and info.extra["windows"] < plain.extra["windows"]
+    ts = validation_set(Corpus(runs["data"]), held)
+    for p in ts.people:  # enrollment = 144 frames of the first clip; evaluation = the other clip
+        assert p.enroll.shape == (144, 126) and p.eval_spans[0].clip != p.enroll_span.clip
+        assert {s.clip for s in p.proto_spans}.isdisjoint({s.clip for s in p.eval_spans})
+        assert len(p.eval_audio[0]) == int(np.ceil(150 * 16000 / 15))
+
+
+def _tune(runs, out, *extra):
+    return cospeech.cli.main(["tune-guidance", "--model", str(runs["refined"]), "--data", str(runs["data"]),
+                              "--fgd", str(runs["fgd"]), "--judge", str(runs["judge"]), "--robot-judge",
+                              str(runs["judge_robot"]), "--out", str(out), "--steps", "2", "--seeds", "1", *extra])
+
+
+def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
+    out = runs["root"] / "tuned"
+    assert _tune(runs, out, "--grid", "2,5") == 0
+    io = capsys.readouterr()
+    assert "g_s = " in io.out and "g_s=5:" in io.err  # result line; progress per g_s
+    rec = json.loads((out / "guidance.json").read_text())
+    info, src = checkpoint.read_info(out), checkpoint.read_info(runs["refined"])
+    assert rec["g_s"] in (2.0, 5.0) and info.config.diffusion.g_s == rec["g_s"] and rec["previous_g_s"] == 6.0
+    assert rec["g_s"] == choose(rec["curve"]) and set(rec["curve"]["points"]) == {"2", "5"}
+    for row in (rec["curve"]["prior"], *rec["curve"]["points"].values()):
+        assert set(row) == {"sra", "robot_sra", "fgd"} and all(0 <= v <= 1 for v in row["sra"] + row["robot_sra"])
+    assert info.fingerprint == src.fingerprint and info.extra["operating_point"]["speakers"] == rec["speakers"]
+    assert json.loads((out / "config.json").read_text())["diffusion"]["g_s"] == rec["g_s"]
+    assert (out / "guidance.png").stat().st_size > 5000
+    model, _ = checkpoint.load(out)  # rebuilds with no flags
+    src_model, _ = checkpoint.load(runs["refined"])
+    for (k, a), (_, b) in zip(model.state_dict().items(), src_model.state_dict().items()):
+        assert np.array_equal(a.numpy(), b.numpy()), k
+    # a second tuning replaces the run whole; no temp directories stay behind
+    assert _tune(runs, out, "--grid", "3", "--quiet") == 0
+    assert checkpoint.read_info(out).config.diffusion.g_s == 3.0
+    assert sorted(p.name for p in runs["root"].iterdir() if p.name.startswith(".")) == []
+
+
+@pytest.mark.parametrize("extra, msg", [
+    (["--grid", "0,2"], "distinct and > 0"),
+    (["--grid", "2,2"], "distinct and > 0"),
+    (["--grid", "x"], "--grid"),
+    (["--seeds", "0"], ">= 1"),
+])
+def test_tune_guidance_bad_options_exit_2(runs, tmp_path, capsys, extra, msg):
+    assert _tune(runs, tmp_path / "t", *extra) == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1 and not (tmp_path / "t").exists()
+
+
+def test_tune_guidance_needs_held_out_identities(runs, tmp_path, capsys):
+    rc = cospeech.cli.main(["tune-guidance", "--model", str(runs["plain"]), "--data", str(runs["data"]),
+                            "--fgd", str(runs["fgd"]), "--judge", str(runs["judge"]), "--out", str(tmp_path / "t")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "refine.val_speakers" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "t").exists()
+    rc = cospeech.cli.main(["tune-guidance", "--model", str(runs["prior"]), "--data", str(runs["data"]),
+                            "--fgd", str(runs["fgd"]), "--judge", str(runs["judge"]), "--out", str(tmp_path / "t")])
+    assert rc == 2 and "personalized" in capsys.readouterr().err
+
+
+def test_refine_rejects_too_many_held_out_identities(runs, tmp_path, capsys):
+    rc = cospeech.cli.main(["train", "refine", "--prior", str(runs["prior"]), "--encoder", str(runs["encoder"]),
+                            "--data", str(runs["data"]), "--out", str(tmp_path / "r"), *SETS, "--epochs", "1",
+                            "--set", "refine.val_speakers=9", "--quiet"])
+    assert rc == 2 and "identities to spare" in capsys.readouterr().err
