@@ -38,7 +38,8 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
     assert tuned.fingerprint == refined.fingerprint and tuned.config.diffusion.g_s == op["g_s"] in (2.0, 6.0)
     assert len(refined.extra["val_speakers"]) == 3 == len(op["speakers"])
     assert set(op["curve"]["points"]) == {"2", "6"} and m["config"]["g_s"] == op["g_s"]
-    assert m["demo"]["operating_point"]["g_s"] == op["g_s"] and (out / "model" / "guidance.png").is_file()
+    assert m["demo"]["operating_point"]["g_s"] == op["g_s"] == m["config"]["operating_point"]["g_s"]
+    assert (out / "model" / "guidance.png").is_file() and "## Operating point" in (out / "report.md").read_text()
     # OUT/model is a run that enroll and generate accept as is
     style = tmp_path / "x.style.npz"
     clip = out / "videos" / f"{summary['videos']['speaker']}_real.npz"

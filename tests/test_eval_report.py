@@ -149,3 +149,22 @@ def test_bad_output_paths(tmp_path):
         write_report(fake_metrics(), tmp_path / "f")
     with pytest.raises(UserError):
         write_report(fake_metrics(), tmp_path / "no" / "such")
+
+
+def test_operating_point_section_when_the_model_was_tuned(tmp_path):
+    m = fake_metrics()
+    assert "Operating point" not in (write_report(m, tmp_path / "a") / "report.md").read_text()
+    row = lambda s, r, f: {"sra": [s, s + 0.1], "robot_sra": [r, r], "fgd": [f, f]}  # noqa: E731
+    m["config"]["g_s"] = 2.0
+    m["config"]["operating_point"] = {"g_s": 2.0, "previous_g_s": 6.0, "speakers": ["a", "b", "c"],
+                                      "curve": {"chance": 1 / 3, "prior": row(0.3, 0.3, 9.0),
+                                                "points": {"4": row(0.6, 0.2, 8.0), "2": row(0.5, 0.5, 7.0)}}}
+    md = (write_report(m, tmp_path / "b") / "report.md").read_text()
+    sec = md.split("## Operating point")[1].split("\n## ")[0]
+    assert "g_s = 2 was chosen" in sec and "3 held-in identities" in sec and "overrode" not in sec
+    lines = [ln for ln in sec.splitlines() if ln.startswith("| ")]
+    assert lines[0] == "| g_s | human SRA (%) | robot SRA (%) | FGD |"
+    assert [ln.split(" | ")[0] for ln in lines[1:]] == ["| frozen prior", "| 2 (chosen)", "| 4"]  # sorted by g_s
+    assert "| 2 (chosen) | 55.0 ± 7.1 | 50.0 ± 0.0 | 7.00 ± 0.00 |" in sec
+    m["config"]["g_s"] = 6.0  # an explicit --gs is reported as an override
+    assert "overrode it with g_s = 6.0" in (write_report(m, tmp_path / "c") / "report.md").read_text()

@@ -224,6 +224,7 @@ def _blocks(m: dict, figs: list[tuple[str, str]]) -> list[tuple]:
         B += [("h2", "Guidance sweep"), ("table", hdr, rows)]
         if "sweep.png" in fig:
             B.append(("fig", "sweep.png", fig["sweep.png"]))
+    B += _operating_point_blocks(c.get("operating_point"), g_s)
     r = m.get("robot")
     if r:
         rows = [["Chance", _ms(r["chance"], True)], ["Retargeted real motion", _ms(_get(r, "ceiling", "sra"), True)],
@@ -282,6 +283,29 @@ def _summary(m: dict) -> list[tuple]:
         if val is not None and math.isfinite(val):
             rows.append([label, f"{val:.2f} {unit}"])
     return [("p", f"Key differences on {P} (seed means):"), ("table", ["Quantity", "Value"], rows)] if rows else []
+
+
+def _operating_point_blocks(op: dict | None, g_s) -> list[tuple]:
+    """How the model's g_s was chosen (``cospeech tune-guidance``), when it was."""
+    if not op or not op.get("curve"):
+        return []
+    cur = op["curve"]
+    robot = "robot_sra" in (cur.get("prior") or {})
+    hdr = ["g_s", "human SRA (%)"] + (["robot SRA (%)"] if robot else []) + ["FGD"]
+
+    def row(label, r):
+        return [label, _ms(r.get("sra"), True)] + ([_ms(r.get("robot_sra"), True)] if robot else []) + [
+            _ms(r.get("fgd"), False)]
+    rows = [row("frozen prior", cur["prior"])]
+    rows += [row(f"{g} (chosen)" if float(g) == op.get("g_s") else g, r)
+             for g, r in sorted(cur["points"].items(), key=lambda kv: float(kv[0]))]
+    note = "" if op.get("g_s") == g_s else f" This evaluation overrode it with g_s = {g_s}."
+    return [("h2", "Operating point"),
+            ("p", f"The model's g_s = {op.get('g_s'):g} was chosen before any test speaker was seen, on "
+                  f"{len(op.get('speakers', []))} held-in identities that refinement left out (the paper's rule: "
+                  f"highest SRA, here the mean of human and robot space, with FGD at or below the frozen prior's; "
+                  f"chance {100 * cur.get('chance', 0):.1f} %).{note}"),
+            ("table", hdr, rows)]
 
 
 def _config_blocks(m: dict) -> list[tuple]:

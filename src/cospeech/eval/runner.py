@@ -297,6 +297,10 @@ class _Evaluation:
                                      "seed": self.cfg.derangement_seed} for d, ts in self.sets.items()},
                     tts_text=self.tts_text, corpus=str(self.corpus.path), prior=self.L.prior_source or None,
                     granularity=f"34-frame windows, stride {self.cfg.stride}")
+        info = self.L.model.info if self.L.model is not None else None
+        op = (info.extra.get("operating_point") if info is not None else None) or None
+        if op:  # how the model's g_s was chosen (cospeech tune-guidance)
+            conf["operating_point"] = {k: op.get(k) for k in ("g_s", "previous_g_s", "speakers", "curve")}
         return conf
 
 
