@@ -34,3 +34,13 @@ def output_path(path: str, *suffixes: str) -> Path:
     if not p.parent.exists():
         raise UserError(f"output directory does not exist: {p.parent}")
     return p
+
+
+def output_dir(path: str, flag: str = "--out") -> Path:
+    """A directory to create or update: not an existing file, and its parent must exist."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UserError(f"{flag} {p} exists and is not a directory")
+    if not p.parent.is_dir():
+        raise UserError(f"output directory does not exist: {p.parent}")
+    return p

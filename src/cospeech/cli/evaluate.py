@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ..config import parse_number_list
 from ..errors import UserError
+from .common import output_dir
 
 
 def _mapping(values: list[str] | None, flag: str) -> dict[str, str]:
@@ -81,11 +82,7 @@ def run(args) -> int:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     if args.steps < 1:
         raise UserError(f"--steps must be >= 1, got {args.steps}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out} exists and is not a directory")
-    if not out.parent.is_dir():
-        raise UserError(f"output directory does not exist: {out.parent}")
+    out = output_dir(args.out)
     if not Path(args.data).is_dir():
         raise UserError(f"--data: no such corpus directory: {args.data}")
     models = EvalModels.from_dir(args.models_dir) if args.models_dir else EvalModels()

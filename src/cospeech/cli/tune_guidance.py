@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from ..errors import UserError
+from .common import output_dir
 
 DESCRIPTION = ("Choose the style-guidance scale g_s of a personalized run on identities that refinement left "
                "out (refine.val_speakers), and write a copy of the run with that g_s as its default.")
@@ -64,11 +65,7 @@ def run(args) -> int:
             raise UserError(f"--{flag.replace('_', '-')}: no such run or checkpoint: {v}")
     if not Path(args.data).is_dir():
         raise UserError(f"--data: no such corpus directory: {args.data}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out} exists and is not a directory")
-    if not out.parent.is_dir():
-        raise UserError(f"output directory does not exist: {out.parent}")
+    out = output_dir(args.out)
     t0 = time.time()
     net = load_net(args.model, ("personalized",), "--model")
     speakers = list(net.info.extra.get("val_speakers") or [])
