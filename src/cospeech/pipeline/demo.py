@@ -50,8 +50,8 @@ def _key(*parts) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def cached_run(out: Path, name: str, key: str, argv: list[str], *, quiet: bool) -> Path:
-    """Run ``cospeech train ...`` into ``out/name`` unless a run with ``key`` is there."""
+def cached_run(out: Path, name: str, key: str, argv: list[str], *, quiet: bool, command: str = "train") -> Path:
+    """Run ``cospeech COMMAND ARGV --out out/name`` unless a run with ``key`` is there."""
     from ..cli import main
 
     run = out / name
@@ -63,11 +63,11 @@ def cached_run(out: Path, name: str, key: str, argv: list[str], *, quiet: bool) 
         shutil.rmtree(run)
     run.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    rc = main(["train", *argv, "--out", str(run), *(["--quiet"] if quiet else [])])
+    rc = main([command, *argv, "--out", str(run), *(["--quiet"] if quiet else [])])
     if rc != 0:
-        raise UserError(f"training {name} failed (exit {rc})")
-    stamp.write_text(json.dumps({"key": key, "argv": argv, "seconds": round(time.time() - t0, 1)}))
-    say(f"      {name}: trained in {time.time() - t0:.0f} s")
+        raise UserError(f"{command} {name} failed (exit {rc})")
+    stamp.write_text(json.dumps({"key": key, "argv": [command, *argv], "seconds": round(time.time() - t0, 1)}))
+    say(f"      {name}: {'trained' if command == 'train' else command} in {time.time() - t0:.0f} s")
     return run
 
 
@@ -115,32 +115,14 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
     runs["judge_robot"] = cached_run(out, "judge_robot", _key(wkey, "judge_robot", jsets, ep["judge_robot"]),
                                      ["judge", *data, *jsets, "--space", "robot", "--epochs",
                                       str(ep["judge_robot"])], quiet=quiet)
-    runs["model"] = tune_guidance(out, world, runs, _key(k_refined, *(
-        json.loads((runs[n] / KEY_FILE).read_text())["key"] for n in ("fgd", "judge", "judge_robot")),
-        "tune", s.tune_args), s, quiet=quiet)
+    # OUT/model: refined with g_s chosen on its held-out identities
+    k_tune = _key(k_refined, *(json.loads((runs[n] / KEY_FILE).read_text())["key"]
+                               for n in ("fgd", "judge", "judge_robot")), "tune", s.tune_args)
+    runs["model"] = cached_run(out, "model", k_tune,
+                               ["--model", str(runs["refined"]), *data, "--fgd", str(runs["fgd"]),
+                                "--judge", str(runs["judge"]), "--robot-judge", str(runs["judge_robot"]),
+                                *s.tune_args], quiet=quiet, command="tune-guidance")
     return runs
-
-
-def tune_guidance(out: Path, world: Path, runs: dict[str, Path], key: str, s: DemoSettings, *,
-                  quiet: bool) -> Path:
-    """``OUT/model``: ``refined`` with g_s chosen on its held-out identities (``cospeech tune-guidance``)."""
-    from ..cli import main
-
-    run = out / "model"
-    stamp = run / KEY_FILE
-    if stamp.is_file() and json.loads(stamp.read_text()).get("key") == key and (run / "model.safetensors").is_file():
-        say(f"      model (g_s tuned): cached ({key})")
-        return run
-    t0 = time.time()
-    argv = ["tune-guidance", "--model", str(runs["refined"]), "--data", str(world), "--fgd", str(runs["fgd"]),
-            "--judge", str(runs["judge"]), "--robot-judge", str(runs["judge_robot"]), "--out", str(run),
-            *s.tune_args, *(["--quiet"] if quiet else [])]
-    rc = main(argv)
-    if rc != 0:
-        raise UserError(f"tuning g_s failed (exit {rc})")
-    stamp.write_text(json.dumps({"key": key, "argv": argv[1:], "seconds": round(time.time() - t0, 1)}))
-    say(f"      model (g_s tuned): {time.time() - t0:.0f} s")
-    return run
 
 
 def train_ablation_runs(out: Path, world: Path, wkey: str, runs: dict[str, Path], s: DemoSettings, *,
