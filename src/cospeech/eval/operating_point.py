@@ -34,7 +34,7 @@ from ..data.holdout import VAL_SPLIT
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, WINDOW
 from .conditions import Net, Space, enroll_styles, fgd_of, generate_for
-from .protocol import EvalConfig, Person, Span, TestSet, _audio_for, windows_of
+from .protocol import EvalConfig, Span, TestSet, person_from_spans, windows_of
 from .scorers import FGDScorer, Judge
 
 #: g_s values tried by default (the paper's sweep, widened downwards: small models over-steer sooner)
@@ -58,17 +58,9 @@ def validation_set(corpus, speakers: Sequence[str], *, split: str = VAL_SPLIT,
         stop = last["n_frames"] if cap is None else min(last["n_frames"], cap)
         if stop < WINDOW:
             raise UserError(f"validation identity {name}: evaluation clip {last['id']} is under one window")
-
-        def motion(s: Span) -> np.ndarray:
-            return np.array(corpus.clip(s.clip).motion(s.start, s.stop), dtype=np.float32)
-
-        enroll = Span(entries[0]["id"], 0, ENROLL_FRAMES)
-        proto = [Span(e["id"], 0, e["n_frames"]) for e in entries[:-1]]
-        ev = [Span(last["id"], 0, stop)]
-        people.append(Person(name=name, enroll_span=enroll, proto_spans=proto, eval_spans=ev,
-                             enroll=motion(enroll), proto_motion=[motion(s) for s in proto],
-                             eval_motion=[motion(s) for s in ev],
-                             eval_audio=[_audio_for(corpus.clip(s.clip), s) for s in ev]))
+        people.append(person_from_spans(corpus, name, Span(entries[0]["id"], 0, ENROLL_FRAMES),
+                                        [Span(e["id"], 0, e["n_frames"]) for e in entries[:-1]],
+                                        [Span(last["id"], 0, stop)]))
     return TestSet("validation", people)
 
 

@@ -287,12 +287,15 @@ def build_test_set(corpus, domain: str, *, split: str = "test", max_eval_seconds
     for name in corpus.speakers(split=split, domain=domain):
         entries = corpus.select(split=split, domain=domain, speaker=name)
         enroll, proto, ev = partition(entries, max_eval_frames=cap)
-
-        def motion(s: Span) -> np.ndarray:
-            return np.array(corpus.clip(s.clip).motion(s.start, s.stop), dtype=np.float32)
-
-        people.append(Person(name=name, enroll_span=enroll, proto_spans=proto, eval_spans=ev,
-                             enroll=motion(enroll), proto_motion=[motion(s) for s in proto],
-                             eval_motion=[motion(s) for s in ev],
-                             eval_audio=[_audio_for(corpus.clip(s.clip), s) for s in ev]))
+        people.append(person_from_spans(corpus, name, enroll, proto, ev))
     return TestSet(domain, people)
+
+
+def person_from_spans(corpus, name: str, enroll: Span, proto: list[Span], ev: list[Span]) -> Person:
+    """A :class:`Person` with the motion (and evaluation speech) of its spans read now."""
+    def motion(s: Span) -> np.ndarray:
+        return np.array(corpus.clip(s.clip).motion(s.start, s.stop), dtype=np.float32)
+
+    return Person(name=name, enroll_span=enroll, proto_spans=proto, eval_spans=ev, enroll=motion(enroll),
+                  proto_motion=[motion(s) for s in proto], eval_motion=[motion(s) for s in ev],
+                  eval_audio=[_audio_for(corpus.clip(s.clip), s) for s in ev])
