@@ -223,11 +223,24 @@ def test_quality_section_compares_samplers_with_ddpm(quality_inputs, tmp_path):
     assert q[0]["windows"] == q[1]["windows"] > 0  # the same speech for every setting
     for x in q:
         assert x["fgd"] >= 0 and 0 <= x["sra"] <= 1 and _positive(x["speed"]) and 0 <= x["beat"] <= 1
-        assert _positive(x["s_per_window"])
+        assert _positive(x["s_per_window"]) and _positive(x["amplitude"]) and _positive(x["arm_amplitude"])
+    assert q[0]["bar"] is None and set(q[1]["bar"]) == {"fgd_ratio", "sra_points", "speed_ratio", "passes"}
+    assert q[1]["bar"]["speed_ratio"] == pytest.approx(q[1]["speed"] / q[0]["speed"])
+    passing = [{"sampler": "ddim", "steps": 2, "precision": "fp32"}] if q[1]["bar"]["passes"] else []
+    assert r["quality_bar"]["passing"] == passing
     real = r["quality_real"]
     assert real["speakers"] == 2 and real["chance"] == 0.5 and 0 <= real["sra"] <= 1
+    assert _positive(real["amplitude"]) and _positive(real["arm_amplitude"])
+    # denoiser fidelity: prior and ours at every probed t; the zero-initialised adapter is the prior exactly
+    den = r["denoiser"]
+    assert {d["model"] for d in den} == {"prior", "ours"} and len(den) == 2 * 9
+    for a, b in zip(den[0::2], den[1::2]):
+        assert a["t"] == b["t"] and (a["model"], b["model"]) == ("prior", "ours")
+        assert {k: v for k, v in a.items() if k != "model"} == {k: v for k, v in b.items() if k != "model"}
+        assert _positive(a["x0_rel_mse"]) and a["speed_ratio"] >= 0 and a["windows"] > 0
     assert [t["recipe"] for t in r["train"]] == ["fgd"]
-    assert "FGD to DDPM" in table and "real motion" in table
+    assert "FGD to DDPM" in table and "real motion" in table and "bar vs DDPM-500" in table
+    assert "Denoiser fidelity" in table
 
 
 def test_report_dir_has_tables_and_figures_for_both_precisions(quality_inputs, tmp_path):
@@ -248,7 +261,8 @@ def test_report_dir_has_tables_and_figures_for_both_precisions(quality_inputs, t
     md = (rep / "bench.md").read_text()
     assert "## Quality vs sampler steps" in md and "figures/quality.png" in md and "figures/latency.png" in md
     assert md.count("| ddim | 3 | bf16 |") == 2  # a latency row and a quality row
-    for name in ("latency.png", "quality.png"):
+    assert "## Denoiser fidelity" in md and "figures/denoiser.png" in md
+    for name in ("latency.png", "quality.png", "denoiser.png"):
         with Image.open(rep / "figures" / name) as im:
             assert im.size[0] > 400 and im.size[1] > 200
     # a second run into the same directory replaces the artefacts and keeps other files

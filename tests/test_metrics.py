@@ -71,3 +71,32 @@ def test_beat_consistency_rewards_aligned_beats():
     aligned = beat_consistency(x, clicks, sr, fps)
     shifted = np.roll(clicks, int(0.25 * sr))
     assert aligned > 0.8 and beat_consistency(x, shifted, sr, fps) < aligned - 0.3
+
+
+def test_gesture_amplitude_of_known_signals():
+    from cospeech.eval.metrics import gesture_amplitude
+    t = np.arange(68, dtype=np.float64)
+    # a sine with a whole number of periods per 34-frame window: s.d. = A / sqrt(2)
+    x = np.stack([2.0 * np.sin(2 * np.pi * t / 17), np.zeros_like(t)], 1) + [5.0, -1.0]
+    assert gesture_amplitude(x) == pytest.approx(np.mean([2 / np.sqrt(2), 0.0]))
+    assert gesture_amplitude(x, [0]) == pytest.approx(2 / np.sqrt(2))
+    assert gesture_amplitude(np.full((50, 3), 0.7)) == pytest.approx(0.0, abs=1e-12)  # a still pose, any pose
+    # shorter than a window: one window of all frames
+    assert gesture_amplitude(np.array([[0.0], [2.0]])) == pytest.approx(1.0)
+
+
+def test_gesture_amplitude_ignores_jitter_that_inflates_speed():
+    from cospeech.eval.metrics import gesture_amplitude
+    t = np.arange(200, dtype=np.float64)
+    smooth = np.sin(2 * np.pi * t / 30)[:, None] * np.ones((1, 126)) * 0.1
+    noisy = smooth + np.random.default_rng(0).normal(0, 0.01, smooth.shape)
+    assert mean_speed(noisy) > 1.4 * mean_speed(smooth)  # +50 % from 1 % noise
+    assert gesture_amplitude(noisy) == pytest.approx(gesture_amplitude(smooth), rel=0.02)
+
+
+@pytest.mark.parametrize("x, kw", [(np.zeros((1, 3)), {}), (np.zeros(5), {}), (np.zeros((10, 2)), {"window": 1}),
+                                   (np.zeros((10, 2)), {"stride": 0})])
+def test_gesture_amplitude_errors(x, kw):
+    from cospeech.eval.metrics import gesture_amplitude
+    with pytest.raises(UserError, match="amplitude"):
+        gesture_amplitude(x, **kw)

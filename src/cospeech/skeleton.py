@@ -38,6 +38,11 @@ BEAT_CONSISTENCY: dict = _DATA["beat_consistency_expressive"]
 JOINT = {name: i for i, name in enumerate(JOINT_NAMES)}
 #: bone index by (parent name, child name), e.g. BONE["left_shoulder", "left_elbow"] == 3
 BONE = {(JOINT_NAMES[p], JOINT_NAMES[c]): b for b, (p, c) in enumerate(PAIRS)}
+#: the upper-arm and forearm bones, left then right: all a NAO's arms can show.
+ARM_BONES: tuple[int, ...] = tuple(BONE[f"{side}_{a}", f"{side}_{b}"] for side in ("left", "right")
+                                   for a, b in (("shoulder", "elbow"), ("elbow", "wrist")))
+#: the 12 dirvec coordinates of :data:`ARM_BONES`.
+ARM_COLUMNS: np.ndarray = np.array([3 * b + k for b in ARM_BONES for k in range(3)], dtype=np.int64)
 PARENT = np.full(N_JOINTS, -1, dtype=np.int64)
 PARENT[PAIRS[:, 1]] = PAIRS[:, 0]
 

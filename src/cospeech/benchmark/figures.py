@@ -6,8 +6,10 @@
     DIR/bench.md                the tables (markdown) with the figures linked
     DIR/figures/latency.png     ms per window vs sampler steps, per size / sampler / precision;
                                 dashed: real time (2.0 s per window)
-    DIR/figures/quality.png     FGD, SRA, mean speed and FGD to DDPM-500 vs steps (with --model/--data);
-                                dashed: DDPM-500, dotted: real motion
+    DIR/figures/quality.png     FGD, SRA, mean speed, amplitude and FGD to DDPM-500 vs steps (with
+                                --model/--data); dashed: DDPM-500, dotted: real motion
+    DIR/figures/denoiser.png    relative x0 error and speed ratio of one-forward denoising vs t, prior
+                                and ours (with --model/--data)
 
 Written atomically: everything is assembled in a temporary directory next
 to DIR and renamed into place (an existing DIR keeps its other files).
@@ -82,7 +84,7 @@ def latency_figure(result: dict, path: Path) -> bool:
 
 
 def quality_figure(result: dict, path: Path) -> bool:
-    """FGD / SRA / speed / FGD-to-DDPM vs steps; False without a quality section."""
+    """FGD / SRA / speed / amplitude / FGD-to-DDPM vs steps; False without a quality section."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -93,8 +95,8 @@ def quality_figure(result: dict, path: Path) -> bool:
     ref = next((r for r in rows if r["sampler"] == "ddpm"), None)
     real = result.get("quality_real") or {}
     panels = [("fgd", "FGD (lower is better)", 1.0), ("sra", "SRA (%)", 100.0), ("speed", "mean speed", 1.0),
-              ("fgd_to_ddpm", "FGD to DDPM-500", 1.0)]
-    fig, axes = plt.subplots(1, 4, figsize=(13.0, 3.4))
+              ("amplitude", "amplitude", 1.0), ("fgd_to_ddpm", "FGD to DDPM-500", 1.0)]
+    fig, axes = plt.subplots(1, 5, figsize=(16.0, 3.4))
     series = _series(rows, ("sampler", "precision"))
     for ax, (key, label, scale) in zip(axes, panels):
         for (sampler, prec), rs in series.items():
@@ -103,12 +105,38 @@ def quality_figure(result: dict, path: Path) -> bool:
                 ax.plot(*zip(*pts), marker="o", ls="-" if prec == "fp32" else "--", label=f"{sampler} {prec}")
         if ref is not None and ref.get(key) is not None:
             ax.axhline(scale * ref[key], color="k", ls="--", lw=1, label="DDPM-500")
-        if key in ("sra", "speed") and real.get(key) is not None:
+        if key in ("sra", "speed", "amplitude") and real.get(key) is not None:
             ax.axhline(scale * real[key], color="g", ls=":", lw=1, label="real motion")
         _step_axis(ax, [r["steps"] for r in rows if r["sampler"] != "ddpm"])
         ax.set_xlabel("steps")
         ax.set_title(label, fontsize=9)
     axes[0].legend(fontsize=6, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def denoiser_figure(result: dict, path: Path) -> bool:
+    """Relative x0 error and speed ratio vs t for the prior and ours; False without the section."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result.get("denoiser") or []
+    if not rows:
+        return False
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.4))
+    for ax, (key, label) in zip(axes, (("x0_rel_mse", "x0 error / spread (0 = perfect)"),
+                                       ("speed_ratio", "speed of x̂0 / real (1 = real)"))):
+        for model in dict.fromkeys(r["model"] for r in rows):
+            pts = sorted((r["t"], r[key]) for r in rows if r["model"] == model)
+            ax.plot(*zip(*pts), marker="o", label=model)
+        ax.axhline(0.0 if key == "x0_rel_mse" else 1.0, color="g", ls=":", lw=1, label="ideal")
+        ax.axvline(49, color="k", ls="--", lw=0.8, label="DDIM-10's last step")
+        ax.set_xlabel("t (0 = clean end; DDPM-500 ends on t = 0)")
+        ax.set_title(label, fontsize=9)
+    axes[0].legend(fontsize=7, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -121,7 +149,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def bench_markdown(result: dict, figures: list[tuple[str, str]]) -> str:
     """The report text: machine, latency table, other timings, quality table, figures, notes."""
-    from .report import _num
+    from .report import DENOISER_HEADER, QUALITY_HEADER, _num, bar_line, denoiser_cells, quality_cells
 
     m = result["machine"]
     out = ["# cospeech bench", "", f"{m['cpu']}, {m['cores']} cores, {m['threads']} torch thread(s), torch "
@@ -155,10 +183,17 @@ def bench_markdown(result: dict, figures: list[tuple[str, str]]) -> str:
                 "Ours on the mocap test speakers, same speech and seeds for every setting; DDPM-500 (fp32) is "
                 f"the reference.  Real motion: SRA {_num(real.get('sra'), '.1%')} (the judge's ceiling), speed "
                 f"{_num(real.get('speed'), '.4f')}; chance SRA {_num(real.get('chance'), '.1%')}.", ""]
-        out += _md_table(["sampler", "steps", "precision", "FGD", "FGD to DDPM", "SRA", "speed", "beat"],
-                         [[q["sampler"], str(q["steps"]), q.get("precision", "fp32"), _num(q["fgd"], ".3g"),
-                           _num(q["fgd_to_ddpm"], ".3g"), _num(q["sra"], ".1%"), _num(q["speed"], ".4f"),
-                           _num(q["beat"], ".3f")] for q in quality])
+        out += _md_table(QUALITY_HEADER, [quality_cells(q) for q in quality])
+        out += ["", f"Real motion: amplitude {_num(real.get('amplitude'), '.4f')} (arms "
+                f"{_num(real.get('arm_amplitude'), '.4f')}).  {bar_line(result.get('quality_bar'))}.", ""]
+    den = result.get("denoiser") or []
+    if den:
+        out += ["## Denoiser fidelity", "",
+                "Real test windows noised to step t and denoised in one forward, unguided (prior; ours = the "
+                "personalized branch with the speaker's own embedding).  x0 error: ‖x̂0 − x0‖² over the windows' "
+                "spread (0 = perfect, 1 = the mean pose); speed ratio: mean speed of x̂0 over the real windows'.  "
+                "DDPM-500 ends on the t = 0 estimate, DDIM-10 on the t = 49 one.", ""]
+        out += _md_table(DENOISER_HEADER, denoiser_cells(den))
         out.append("")
     for name, caption in figures:
         out += [f"![{caption}](figures/{name})", "", f"*{caption}*", ""]
@@ -182,8 +217,11 @@ def write_bench_report(result: dict, out_dir: str | os.PathLike) -> Path:
         if latency_figure(clean, tmp / "figures" / "latency.png"):
             figs.append(("latency.png", "Milliseconds per window vs sampler steps (dotted: real time)."))
         if quality_figure(clean, tmp / "figures" / "quality.png"):
-            figs.append(("quality.png", "Quality vs steps: FGD, SRA, mean speed and FGD to DDPM-500 "
+            figs.append(("quality.png", "Quality vs steps: FGD, SRA, mean speed, amplitude and FGD to DDPM-500 "
                                         "(dashed: DDPM-500; dotted: real motion)."))
+        if denoiser_figure(clean, tmp / "figures" / "denoiser.png"):
+            figs.append(("denoiser.png", "One-forward denoising of real test windows vs t: relative x0 error and "
+                                         "speed of x̂0 over the real speed (dotted: ideal)."))
         (tmp / "bench.md").write_text(bench_markdown(clean, figs), encoding="utf-8")
         (tmp / "bench.json").write_text(json.dumps(clean, indent=2) + "\n", encoding="utf-8")
         if not out.exists():

@@ -19,7 +19,11 @@ the judge assigns to their own speaker; chance = 1/|C|), ``speed`` (mean
 ‖Δx‖ per frame of the dirvecs), ``beat`` (beat consistency in [0, 1]),
 ``s_per_window``, ``seeds``, ``windows`` (scored windows per seed); all
 means over seeds.  :func:`real_reference` gives the same statistics for
-the real motion (SRA = the judge's ceiling).
+the real motion (SRA = the judge's ceiling).  Also per row: ``amplitude``
+and ``arm_amplitude`` (:func:`~cospeech.eval.metrics.gesture_amplitude`:
+how far the motion moves within a window, all 126 / the 12 arm
+coordinates; unlike speed, not raised by frame-to-frame jitter) and, for
+every row but the reference, ``bar`` (:func:`bar_check`).
 """
 
 from __future__ import annotations
@@ -113,23 +117,54 @@ def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, p
     return seqs, secs, wins
 
 
-def _motion_stats(seqs_per_person, audios_per_person) -> tuple[float, float]:
-    from ..eval.metrics import beat_consistency, mean_speed
+MOTION_KEYS = ("speed", "amplitude", "arm_amplitude", "beat")
 
-    speed, beat = [], []
+
+def _motion_stats(seqs_per_person, audios_per_person) -> dict[str, float]:
+    """Means over sequences of :data:`MOTION_KEYS`."""
+    from ..eval.metrics import beat_consistency, gesture_amplitude, mean_speed
+    from ..skeleton import ARM_COLUMNS
+
+    acc: dict[str, list[float]] = {k: [] for k in MOTION_KEYS}
     for seqs, auds in zip(seqs_per_person, audios_per_person):
         for x, a in zip(seqs, auds):
-            speed.append(mean_speed(x))
-            beat.append(beat_consistency(x, a))
-    return float(np.mean(speed)), float(np.mean(beat))
+            acc["speed"].append(mean_speed(x))
+            acc["amplitude"].append(gesture_amplitude(x))
+            acc["arm_amplitude"].append(gesture_amplitude(x, ARM_COLUMNS))
+            acc["beat"].append(beat_consistency(x, a))
+    return {k: float(np.mean(v)) for k, v in acc.items()}
 
 
 def real_reference(ctx: QualityContext) -> dict:
-    """``{"sra": ceiling, "speed", "beat", "speakers", "chance"}`` of the real evaluation motion."""
+    """``{"sra": ceiling, "speed", "amplitude", "arm_amplitude", "beat", "speakers", "chance"}`` of the real
+    evaluation motion."""
     people = ctx.test_set.people
-    speed, beat = _motion_stats([p.eval_motion for p in people], [p.eval_audio for p in people])
-    return {"sra": ctx.space.ceiling(), "speed": speed, "beat": beat, "speakers": len(people),
-            "chance": ctx.test_set.chance}
+    stats = _motion_stats([p.eval_motion for p in people], [p.eval_audio for p in people])
+    return {"sra": ctx.space.ceiling(), **stats, "speakers": len(people), "chance": ctx.test_set.chance}
+
+
+#: The bar a fast sampler must meet against DDPM-500: FGD at most 10 % worse, SRA at most 3 points lower,
+#: mean speed within 10 % either way (faster motion is no better: few-step samplers can add jitter).
+BAR = {"fgd_rel": 0.10, "sra_points": 3.0, "speed_rel": 0.10}
+
+
+def bar_check(row: dict, ref: dict, bar: dict = BAR) -> dict:
+    """How ``row`` compares with the reference row ``ref`` (DDPM-500) and whether it meets ``bar``.
+
+    ``fgd_ratio`` and ``speed_ratio``: row / reference; ``sra_points``: row − reference in
+    percentage points; ``passes``: FGD no more than ``fgd_rel`` worse, SRA no more than
+    ``sra_points`` lower, speed within ``speed_rel`` either way (a missing value fails).  Being
+    better than the reference on FGD or SRA never fails a setting: the bar asks that fast
+    sampling keep the quality, and a lower FGD or a higher SRA keeps it.
+    """
+    def ratio(k):
+        return row[k] / ref[k] if row.get(k) is not None and ref.get(k) else None
+
+    fgd, speed = ratio("fgd"), ratio("speed")
+    pts = 100.0 * (row["sra"] - ref["sra"]) if row.get("sra") is not None and ref.get("sra") is not None else None
+    ok = (fgd is not None and fgd - 1.0 <= bar["fgd_rel"] and speed is not None
+          and abs(speed - 1.0) <= bar["speed_rel"] and pts is not None and pts >= -bar["sra_points"])
+    return {"fgd_ratio": fgd, "sra_points": pts, "speed_ratio": speed, "passes": bool(ok)}
 
 
 def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, str, str]], *, seeds: int,
@@ -145,7 +180,7 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
     ref_latents: dict[int, np.ndarray] = {}
     rows = []
     for sampler, steps, precision in order:
-        acc: dict[str, list[float]] = {k: [] for k in ("fgd", "fgd_to_ddpm", "sra", "speed", "beat")}
+        acc: dict[str, list[float]] = {k: [] for k in ("fgd", "fgd_to_ddpm", "sra", *MOTION_KEYS)}
         secs = wins = 0
         for seed in range(seeds):
             seqs, dt, nw = _generate(ctx, sampler, steps, seed, precision)
@@ -158,14 +193,27 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
             else:
                 acc["fgd_to_ddpm"].append(frechet_distance_of(ref_latents[seed], lat))
             acc["sra"].append(ctx.space.score(ctx.space.embed_sequences(seqs))["sra"])
-            sp, bc = _motion_stats(seqs, audios)
-            acc["speed"].append(sp)
-            acc["beat"].append(bc)
+            for k, v in _motion_stats(seqs, audios).items():
+                acc[k].append(v)
         row = {"sampler": sampler, "steps": ctx.train_steps if steps is None else int(steps), "precision": precision,
                **{k: (float(np.mean(v)) if v else None) for k, v in acc.items()},
                "s_per_window": secs / max(wins, 1), "seeds": seeds, "windows": int(len(w)),
                "reference": sampler == "ddpm"}
+        row["bar"] = None if row["reference"] else bar_check(row, rows[0])
         say(f"quality {sampler:13s} {row['steps']:3d} steps {precision}: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
-            f"speed {row['speed']:.4f}, beat {row['beat']:.3f}")
+            f"speed {row['speed']:.4f}, amplitude {row['amplitude']:.4f}, beat {row['beat']:.3f}"
+            + ("" if row["bar"] is None else f" ({'meets' if row['bar']['passes'] else 'misses'} the bar)"))
         rows.append(row)
     return rows
+
+
+def bar_summary(rows: list[dict], bar: dict = BAR) -> dict:
+    """``{"bar", "passing": [setting...], "fastest_passing": setting | None}`` over ``rows``' ``bar`` checks.
+
+    A setting is ``{"sampler", "steps", "precision"}``; the fastest is the one with the fewest steps (the
+    cost of a window is steps × one batched forward), ties broken by the measured seconds per window.
+    """
+    ok = sorted((r for r in rows if (r.get("bar") or {}).get("passes")), key=lambda r: (r["steps"], r["s_per_window"]))
+    settings = [{k: r[k] for k in ("sampler", "steps", "precision")} for r in ok]
+    return {"bar": dict(bar), "passing": settings, "fastest_passing": settings[0] if settings else None}
+

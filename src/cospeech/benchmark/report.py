@@ -38,6 +38,52 @@ def _table(header: list[str], rows: list[list[str]], right: set[int]) -> list[st
     return [line(header), line(["-" * w for w in widths]), *(line(r) for r in rows)]
 
 
+QUALITY_HEADER = ["sampler", "steps", "precision", "FGD", "FGD to DDPM", "SRA", "speed", "amplitude", "beat",
+                  "bar vs DDPM-500"]
+DENOISER_HEADER = ["t", "noise s.d.", "x0 error prior", "x0 error ours", "speed ratio prior", "speed ratio ours"]
+
+
+def _verdict(bar) -> str:
+    if not bar:
+        return "reference"
+    return (f"{'meets' if bar['passes'] else 'misses'} (FGD ×{_num(bar['fgd_ratio'], '.2f')}, "
+            f"SRA {_num(bar['sra_points'], '+.1f')} pts, speed ×{_num(bar['speed_ratio'], '.2f')})")
+
+
+def quality_cells(q: dict) -> list[str]:
+    """One quality row as the table's cells (:data:`QUALITY_HEADER`)."""
+    return [q["sampler"], str(q["steps"]), q.get("precision", "fp32"), _num(q["fgd"], ".3g"),
+            _num(q["fgd_to_ddpm"], ".3g"), _num(q["sra"], ".1%"), _num(q["speed"], ".4f"),
+            _num(q.get("amplitude"), ".4f"), _num(q["beat"], ".3f"), _verdict(q.get("bar"))]
+
+
+def bar_line(summary) -> str:
+    """One sentence: the bar and the fastest setting that meets it (or that none does)."""
+    if not summary:
+        return ""
+    b = summary["bar"]
+    rule = (f"bar against DDPM-500: FGD at most {100 * b['fgd_rel']:.0f} % worse, SRA at most {b['sra_points']:g} "
+            f"points lower, speed within {100 * b['speed_rel']:.0f} %")
+    best = summary.get("fastest_passing")
+    if best is None:
+        return f"{rule}: no fast setting meets it"
+    return f"{rule}: fastest that meets it {best['sampler']}-{best['steps']} {best['precision']}"
+
+
+def denoiser_cells(rows: list[dict]) -> list[list[str]]:
+    """Denoiser-fidelity rows paired by t (:data:`DENOISER_HEADER`)."""
+    by_t: dict[int, dict] = {}
+    for r in rows:
+        by_t.setdefault(r["t"], {})[r["model"]] = r
+    out = []
+    for t in sorted(by_t):
+        p, o = by_t[t].get("prior", {}), by_t[t].get("ours", {})
+        ns = (p or o).get("noise_std")
+        out.append([str(t), _num(ns, ".3f"), _num(p.get("x0_rel_mse"), ".3f"), _num(o.get("x0_rel_mse"), ".3f"),
+                    _num(p.get("speed_ratio"), ".2f"), _num(o.get("speed_ratio"), ".2f")])
+    return out
+
+
 def format_table(result: dict) -> str:
     """The readable report of a :func:`~cospeech.benchmark.run_benchmark` result (plain text)."""
     m = result["machine"]
@@ -72,14 +118,18 @@ def format_table(result: dict) -> str:
         real = result.get("quality_real") or {}
         out.append(f"Quality on the mocap test speakers (ours; same speech and seeds; DDPM-500 = reference; "
                    f"chance SRA {_num(real.get('chance'), '.1%')})")
-        rows = [[q["sampler"], str(q["steps"]), q.get("precision", "fp32"), _num(q["fgd"], ".3g"),
-                 _num(q["fgd_to_ddpm"], ".3g"), _num(q["sra"], ".1%"), _num(q["speed"], ".4f"), _num(q["beat"], ".3f")]
-                for q in quality]
+        rows = [quality_cells(q) for q in quality]
         if real:
             rows.append(["real motion", "", "", "—", "", _num(real.get("sra"), ".1%"), _num(real.get("speed"), ".4f"),
-                         _num(real.get("beat"), ".3f")])
-        out += _table(["sampler", "steps", "precision", "FGD", "FGD to DDPM", "SRA", "speed", "beat"], rows,
-                      {1, 3, 4, 5, 6, 7})
+                         _num(real.get("amplitude"), ".4f"), _num(real.get("beat"), ".3f"), ""])
+        out += _table(QUALITY_HEADER, rows, {1, 3, 4, 5, 6, 7, 8})
+        out.append(bar_line(result.get("quality_bar")))
+        out.append("")
+    den = result.get("denoiser") or []
+    if den:
+        out.append("Denoiser fidelity: real test windows noised to t and denoised in one forward (relative x0 error, "
+                   "speed of x̂0 / real; see cospeech.benchmark.fidelity)")
+        out += _table(DENOISER_HEADER, denoiser_cells(den), {0, 1, 2, 3, 4, 5})
         out.append("")
     for note in result.get("notes") or []:
         out.append(f"note: {note}")

@@ -36,14 +36,17 @@ def run_benchmark(settings: BenchSettings, *, say: Callable[[str], None] | None 
     ``enroll_ms_by_size`` (tiny and every size), ``train`` (rows of
     :func:`~.training.training_throughput`, tiny preset, ``settings.recipes``), ``quality``
     (rows of :func:`~.quality.sampler_quality`; empty without
-    ``model``/``data``) and ``quality_real``, ``notes`` (what was left
+    ``model``/``data``), ``quality_real``, ``quality_bar``
+    (:func:`~.quality.bar_summary`: which settings meet the bar against
+    DDPM-500, the fastest of them), ``denoiser`` (rows of
+    :func:`~.fidelity.denoiser_fidelity`), ``notes`` (what was left
     out and why), ``elapsed_s``.  Sets torch's thread count to
     ``settings.threads`` for the run (restored after).  ``say(line)``
     gets one progress line per measurement (default: nothing).
     """
     import torch
 
-    from . import latency, quality, training
+    from . import fidelity, latency, quality, training
 
     say = say or (lambda m: None)
     t_start = time.perf_counter()
@@ -82,10 +85,12 @@ def run_benchmark(settings: BenchSettings, *, say: Callable[[str], None] | None 
         if ctx is not None:
             result["quality_real"] = quality.real_reference(ctx)
             result["quality"] = quality.sampler_quality(ctx, s.settings, seeds=s.quality_seeds, say=say)
+            result["quality_bar"] = quality.bar_summary(result["quality"])
+            result["denoiser"] = fidelity.denoiser_fidelity(ctx, say=say)
             result["notes"].append(f"quality: {len(ctx.test_set.people)} mocap test speakers, at most "
                                    f"{s.quality_seconds:g} s of speech each, {s.quality_seeds} seed(s)")
         else:
-            result["quality"], result["quality_real"] = [], None
+            result["quality"], result["quality_real"], result["quality_bar"], result["denoiser"] = [], None, None, []
             result["notes"].append("quality not measured: it needs trained runs and test speakers "
                                    "(--model MODELS_DIR --data CORPUS_DIR)")
         result["elapsed_s"] = time.perf_counter() - t_start

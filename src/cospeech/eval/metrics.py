@@ -29,6 +29,30 @@ def mean_speed(x: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(x, axis=0), axis=1).mean())
 
 
+def gesture_amplitude(x: np.ndarray, columns=None, *, window: int = 34, stride: int = 30) -> float:
+    """How far the motion moves within each window: mean per-coordinate temporal s.d., dirvec units.
+
+    ``x``: a (T, D) sequence (T >= 2); ``columns``: coordinates to keep (an
+    index array or slice; None = all D).  The sequence is cut into
+    ``window``-frame windows every ``stride`` frames (one window of all T
+    frames when T < ``window``); for each, the s.d. over frames of every
+    kept coordinate, averaged over coordinates; then the mean over windows.
+    A still pose gives 0 and the posture (the per-window mean) does not count.
+    Unlike :func:`mean_speed` it is not raised by frame-to-frame jitter:
+    i.i.d. noise of s.d. σ on D coordinates adds about σ·sqrt(2D) to the
+    speed but only about σ²/(2·amplitude) to the amplitude.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or len(x) < 2:
+        raise UserError(f"amplitude needs a (T>=2, D) sequence, got shape {x.shape}")
+    if window < 2 or stride < 1:
+        raise UserError(f"amplitude needs window >= 2 and stride >= 1, got {window}, {stride}")
+    if columns is not None:
+        x = x[:, columns]
+    starts = range(0, len(x) - window + 1, stride) if len(x) >= window else [0]
+    return float(np.mean([x[a:a + window].std(axis=0).mean() for a in starts]))
+
+
 def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma2: np.ndarray,
                      eps: float = 1e-6) -> float:
     """Fréchet distance between Gaussians N(mu1, sigma1) and N(mu2, sigma2).

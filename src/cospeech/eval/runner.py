@@ -16,9 +16,12 @@ the autoencoder's latent units::
     encoders.<name>     nearest-prototype identification accuracy of real
                         evaluation windows of unseen people (primary set), no
                         seeds; encoders_detail.<name>.<set> for every set
-    stats.{real, prior, ours}   mean speed (‖Δx‖ / frame), jerk (‖Δ³x‖), beat
-                        consistency, L1 diversity on the primary set (mean over
-                        sequences and seeds); ours.latency_s_per_window
+    stats.{real, prior, ours}   mean speed (‖Δx‖ / frame), amplitude and
+                        arm_amplitude (per-window temporal s.d., all 126 / the
+                        12 arm coordinates: :func:`~.metrics.gesture_amplitude`),
+                        jerk (‖Δ³x‖), beat consistency, L1 diversity on the
+                        primary set (mean over sequences and seeds);
+                        ours.latency_s_per_window
     config, version, test_sets (the data split), skipped, elapsed_s
 
 The dict is JSON-ready (lists, floats; a NaN, e.g. SRA of no windows, is None).
@@ -70,14 +73,17 @@ class _Stats:
     """Accumulates per-sequence motion statistics of one condition."""
 
     def __init__(self):
-        self.v = {"speed": [], "jerk": [], "beat": [], "diversity": []}
+        self.v = {"speed": [], "amplitude": [], "arm_amplitude": [], "jerk": [], "beat": [], "diversity": []}
         self.secs = self.wins = 0.0
 
     def add(self, seqs_per_person, audios_per_person, stride: int) -> None:
-        from .metrics import beat_consistency, jerk, l1_diversity, mean_speed
+        from ..skeleton import ARM_COLUMNS
+        from .metrics import beat_consistency, gesture_amplitude, jerk, l1_diversity, mean_speed
         for seqs, auds in zip(seqs_per_person, audios_per_person):
             for x, a in zip(seqs, auds):
                 self.v["speed"].append(mean_speed(x))
+                self.v["amplitude"].append(gesture_amplitude(x))
+                self.v["arm_amplitude"].append(gesture_amplitude(x, ARM_COLUMNS))
                 self.v["jerk"].append(jerk(x))
                 self.v["beat"].append(beat_consistency(x, a))
         w = np.concatenate([windows_of(s, stride) for s in seqs_per_person])

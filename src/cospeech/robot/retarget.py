@@ -119,8 +119,7 @@ SINGULAR_ELBOW_SIN: float = math.sin(math.radians(15.0))
 SINGULAR_SHOULDER_SIN: float = math.sin(math.radians(10.0))
 
 #: Dirvec bones used: [left upper arm, left forearm, right upper arm, right forearm].
-ARM_BONES: tuple[int, ...] = (sk.BONE["left_shoulder", "left_elbow"], sk.BONE["left_elbow", "left_wrist"],
-                              sk.BONE["right_shoulder", "right_elbow"], sk.BONE["right_elbow", "right_wrist"])
+ARM_BONES: tuple[int, ...] = sk.ARM_BONES
 #: Dirvec bones that fix the body frame: spine→neck, neck→shoulders, neck→nose.
 FRAME_BONES: tuple[int, ...] = (sk.BONE["spine", "neck"], sk.BONE["neck", "left_shoulder"],
                                 sk.BONE["neck", "right_shoulder"], sk.BONE["neck", "nose"])

@@ -72,7 +72,7 @@ from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss
 from ...errors import UserError
 from ...models.denoiser import parameterization_of
 from ...personalize import PersonalizedModel, build_personalized
-from ...skeleton import BONE, DIM, MEAN_DIR_VEC
+from ...skeleton import ARM_COLUMNS, DIM, MEAN_DIR_VEC
 from ...timebase import motion_windows
 from ..loop import LossFn, Recipe
 from ..state import seed_everything
@@ -210,10 +210,7 @@ def arm_feature_weight(arm_weight: float) -> torch.Tensor:
     """``(126,)`` loss weights: ``arm_weight`` on the upper-arm and forearm bones (4 bones, 12 floats:
     all a NAO's arms can show), 1 elsewhere, scaled to mean 1 (the loss keeps its size)."""
     w = torch.ones(DIM)
-    for side in ("left", "right"):
-        for pair in ((f"{side}_shoulder", f"{side}_elbow"), (f"{side}_elbow", f"{side}_wrist")):
-            b = BONE[pair]
-            w[3 * b:3 * b + 3] = arm_weight
+    w[torch.from_numpy(ARM_COLUMNS)] = arm_weight
     return w / w.mean()
 
 
