@@ -122,6 +122,9 @@ def test_quick_fills_only_unset_settings():
     (["--sizes", "huge"], "unknown size 'huge'"),
     (["--recipes", "prior,gan"], "unknown recipe 'gan'"),
     (["--repeats", "0"], "--repeats must be >= 1"),
+    (["--quality-etas", "0,-1"], "--quality-etas must be distinct numbers >= 0"),
+    (["--quality-etas", "1,1"], "--quality-etas must be distinct numbers >= 0"),
+    (["--quality-etas", "a"], "comma-separated numbers"),
     (["--threads", "0"], "--threads must be >= 1"),
     (["--model", "."], "--model and --data go together"),
     (["--model", "no/such/dir", "--data", "."], "--model: no such run or models directory"),
@@ -243,6 +246,20 @@ def test_quality_section_compares_samplers_with_ddpm(quality_inputs, tmp_path):
     assert "Denoiser fidelity" in table
 
 
+def test_quality_etas_score_each_ddim_setting_once_per_eta(quality_inputs, tmp_path):
+    models, world = quality_inputs
+    out = tmp_path / "q.json"
+    rc, table, err = _run(["bench", "--quick", "--threads", "1", "--quiet", "--samplers", "ddim,dpm_solver_pp",
+                           "--steps", "2", "--recipes", "none", "--model", str(models), "--data", str(world),
+                           "--quality-seconds", "3", "--quality-etas", "0,1", "--json", str(out)])
+    assert rc == 0, err
+    q = json.loads(out.read_text())["quality"]
+    assert [(x["sampler"], x["steps"], x["eta"]) for x in q] == [
+        ("ddpm", 500, 0.0), ("ddim", 2, 0.0), ("ddim", 2, 1.0), ("dpm_solver_pp", 2, 0.0)]
+    assert q[1]["fgd_to_ddpm"] != q[2]["fgd_to_ddpm"]  # η = 1 draws fresh noise at every step
+    assert "ddim-2 η=1" in err or "η" in table
+
+
 def test_report_dir_has_tables_and_figures_for_both_precisions(quality_inputs, tmp_path):
     from PIL import Image
 
@@ -260,7 +277,7 @@ def test_report_dir_has_tables_and_figures_for_both_precisions(quality_inputs, t
         ("ddpm", 500, "fp32"), ("ddim", 2, "fp32"), ("ddim", 3, "fp32"), ("ddim", 2, "bf16"), ("ddim", 3, "bf16")}
     md = (rep / "bench.md").read_text()
     assert "## Quality vs sampler steps" in md and "figures/quality.png" in md and "figures/latency.png" in md
-    assert md.count("| ddim | 3 | bf16 |") == 2  # a latency row and a quality row
+    assert md.count("| ddim | 3 | bf16 |") == 1 and md.count("| ddim | 3 | 0 | bf16 |") == 1  # latency, quality
     assert "## Denoiser fidelity" in md and "figures/denoiser.png" in md
     for name in ("latency.png", "quality.png", "denoiser.png"):
         with Image.open(rep / "figures" / name) as im:

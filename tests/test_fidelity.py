@@ -122,6 +122,6 @@ def test_bar_summary_picks_the_fewest_steps_then_the_faster():
         rows.append(r)
     summ = bar_summary(rows)
     assert summ["bar"] == BAR
-    assert summ["fastest_passing"] == {"sampler": "ddim", "steps": 20, "precision": "bf16"}
+    assert summ["fastest_passing"] == {"sampler": "ddim", "steps": 20, "precision": "bf16", "eta": 0.0}
     assert len(summ["passing"]) == 3
     assert bar_summary([ref])["fastest_passing"] is None

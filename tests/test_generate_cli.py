@@ -71,6 +71,20 @@ def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
     assert np.array_equal(api, m.dirvec)
 
 
+def test_eta_adds_ddim_noise_and_is_recorded(env, tmp_path):
+    from cospeech.style import generate_personalized
+    audio = load_audio(env / "talk.wav")
+    out = tmp_path / "m.npz"
+    assert cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"), "--model",
+                str(env / "run"), "--out", str(out), "--eta", "1", *FAST]) == 0
+    m = load_motion(out)
+    assert json.loads(str(m.extra["generation"]))["eta"] == 1.0
+    kw = dict(sampler="ddim", steps=2, seed=0)
+    noisy = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler_options={"eta": 1.0}, **kw)
+    assert np.array_equal(noisy, m.dirvec)
+    assert not np.allclose(noisy, generate_personalized(env / "run", audio, env / "alice.style.npz", **kw))
+
+
 def test_text_uses_the_tts_and_its_length(env, tmp_path):
     from cospeech.tts import speak
 
@@ -144,6 +158,9 @@ def test_bad_inputs_exit_2_with_one_line_and_no_outputs(env, tmp_path, capsys):
          "does not exist"),
         (["--audio", wav, "--style", alice, "--model", run, "--sampler", "ddpm", "--steps", "7"], "ddpm runs all"),
         (["--audio", wav, "--style", alice, "--model", run, "--seed", "-1"], "non-negative"),
+        (["--audio", wav, "--style", alice, "--model", run, "--eta", "-1"], ">= 0"),
+        (["--audio", wav, "--style", alice, "--model", run, "--sampler", "dpm_solver_pp", "--steps", "2",
+          "--eta", "1"], "goes with --sampler ddim"),
     ]
     for argv, needle in cases:
         fast = FAST if "--sampler" not in argv else ["--quiet"]

@@ -321,7 +321,7 @@ def generate_personalized(model: Any, audio: Any, style: Any = None, *, g_a: flo
                           g_s: float | None = None, sampler: str = "ddpm", steps: int | None = None,
                           seed: int = 0, prefix: Any = None, device: str = "cpu", progress: bool = False,
                           callback=None, return_info: bool = False, schedule=None, info=None,
-                          precision: str = "fp32", compile: bool = False):
+                          precision: str = "fp32", compile: bool = False, sampler_options=None):
     """Gestures in a person's style: ``audio: (N,) @ 16 kHz`` -> ``(T, 126)`` unit dirvecs @ 15 Hz.
 
     ``model``: a run/checkpoint path (kind ``personalized``; or ``prior`` /
@@ -376,4 +376,4 @@ def generate_personalized(model: Any, audio: Any, style: Any = None, *, g_a: flo
     return generate(denoiser, audio, style=s, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s, seed=seed,
                     prefix=prefix, device=device, progress=progress, callback=callback,
                     return_info=return_info, schedule=schedule, precision=precision,
-                    compile=compile)
+                    compile=compile, sampler_options=sampler_options)

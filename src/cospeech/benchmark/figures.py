@@ -30,7 +30,7 @@ from ..eval.report import jsonable
 ARTEFACTS = ("figures", "bench.md", "bench.json")
 
 
-_DEFAULTS = {"precision": "fp32", "backend": "eager"}
+_DEFAULTS = {"precision": "fp32", "backend": "eager", "eta": 0.0}
 
 
 def _series(rows: list[dict], keys: tuple[str, ...]) -> dict[tuple, list[dict]]:
@@ -97,12 +97,13 @@ def quality_figure(result: dict, path: Path) -> bool:
     panels = [("fgd", "FGD (lower is better)", 1.0), ("sra", "SRA (%)", 100.0), ("speed", "mean speed", 1.0),
               ("amplitude", "amplitude", 1.0), ("fgd_to_ddpm", "FGD to DDPM-500", 1.0)]
     fig, axes = plt.subplots(1, 5, figsize=(16.0, 3.4))
-    series = _series(rows, ("sampler", "precision"))
+    series = _series(rows, ("sampler", "precision", "eta"))
     for ax, (key, label, scale) in zip(axes, panels):
-        for (sampler, prec), rs in series.items():
+        for (sampler, prec, eta), rs in series.items():
             pts = [(r["steps"], scale * r[key]) for r in rs if r.get(key) is not None]
             if pts:
-                ax.plot(*zip(*pts), marker="o", ls="-" if prec == "fp32" else "--", label=f"{sampler} {prec}")
+                ax.plot(*zip(*pts), marker="o", ls="-" if prec == "fp32" else "--",
+                        label=f"{sampler} {prec}" + (f" η={eta:g}" if eta else ""))
         if ref is not None and ref.get(key) is not None:
             ax.axhline(scale * ref[key], color="k", ls="--", lw=1, label="DDPM-500")
         if key in ("sra", "speed", "amplitude") and real.get(key) is not None:

@@ -102,12 +102,14 @@ def prepare(model: Path, data: Path, *, seconds: float) -> QualityContext:
                           train_steps=diff.steps if diff else 500)
 
 
-def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, precision: str = "fp32"):
+def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, precision: str = "fp32",
+              eta: float = 0.0):
     """Per person: generated sequences for their evaluation speech; and (seconds, windows) of generation."""
     from ..eval.conditions import generate_for
     from ..eval.protocol import EvalConfig
 
-    cfg = EvalConfig(seeds=(seed,), sampler=sampler, steps=steps, max_eval_seconds=ctx.seconds, precision=precision)
+    cfg = EvalConfig(seeds=(seed,), sampler=sampler, steps=steps, max_eval_seconds=ctx.seconds, precision=precision,
+                     eta=eta)
     seqs, secs, wins = [], 0.0, 0
     for i, p in enumerate(ctx.test_set.people):
         s, dt, nw = generate_for(ctx.net, p.eval_audio, style=ctx.styles[i], g_a=ctx.g_a, g_s=ctx.g_s, cfg=cfg,
@@ -167,23 +169,32 @@ def bar_check(row: dict, ref: dict, bar: dict = BAR) -> dict:
     return {"fgd_ratio": fgd, "sra_points": pts, "speed_ratio": speed, "passes": bool(ok)}
 
 
+def setting_name(row: dict) -> str:
+    """``"ddim-10"``, ``"ddim-20 η=1"``, ``"ddpm-500"`` (+ `` bf16``) of a quality row or setting."""
+    eta = row.get("eta") or 0.0
+    return (f"{row['sampler']}-{row['steps']}" + (f" η={eta:g}" if eta else "")
+            + (f" {row['precision']}" if row.get("precision", "fp32") != "fp32" else ""))
+
+
 def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, str, str]], *, seeds: int,
-                    say: Callable[[str], None]) -> list[dict]:
-    """One row per (sampler, steps, precision) (see the module doc), DDPM-500 fp32 first, every
+                    say: Callable[[str], None], etas: tuple[float, ...] = (0.0,)) -> list[dict]:
+    """One row per (sampler, steps, precision, η) (see the module doc), DDPM-500 fp32 first, every
     setting on the same seeds.  The backend does not change the numbers (compiled = eager up to
-    float rounding), so each (sampler, steps, precision) is scored once, eagerly."""
+    float rounding), so each (sampler, steps, precision) is scored once, eagerly.  ``etas``: DDIM's
+    η values (each DDIM setting is scored once per η; the other samplers have none)."""
     from ..eval.metrics import frechet_distance_of
     from ..eval.protocol import windows_of
 
-    order = [("ddpm", None, "fp32")] + list(dict.fromkeys(s[:3] for s in settings if s[0] != "ddpm"))
+    order = [("ddpm", None, "fp32", 0.0)] + list(dict.fromkeys(
+        (*s[:3], float(e)) for s in settings if s[0] != "ddpm" for e in (etas if s[0] == "ddim" else (0.0,))))
     audios = [p.eval_audio for p in ctx.test_set.people]
     ref_latents: dict[int, np.ndarray] = {}
     rows = []
-    for sampler, steps, precision in order:
+    for sampler, steps, precision, eta in order:
         acc: dict[str, list[float]] = {k: [] for k in ("fgd", "fgd_to_ddpm", "sra", *MOTION_KEYS)}
         secs = wins = 0
         for seed in range(seeds):
-            seqs, dt, nw = _generate(ctx, sampler, steps, seed, precision)
+            seqs, dt, nw = _generate(ctx, sampler, steps, seed, precision, eta)
             secs, wins = secs + dt, wins + nw
             w = np.concatenate([windows_of(s, STRIDE) for s in seqs])
             lat = ctx.fgd.latents(w)
@@ -196,11 +207,12 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
             for k, v in _motion_stats(seqs, audios).items():
                 acc[k].append(v)
         row = {"sampler": sampler, "steps": ctx.train_steps if steps is None else int(steps), "precision": precision,
+               "eta": eta,
                **{k: (float(np.mean(v)) if v else None) for k, v in acc.items()},
                "s_per_window": secs / max(wins, 1), "seeds": seeds, "windows": int(len(w)),
                "reference": sampler == "ddpm"}
         row["bar"] = None if row["reference"] else bar_check(row, rows[0])
-        say(f"quality {sampler:13s} {row['steps']:3d} steps {precision}: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
+        say(f"quality {setting_name(row):22s}: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
             f"speed {row['speed']:.4f}, amplitude {row['amplitude']:.4f}, beat {row['beat']:.3f}"
             + ("" if row["bar"] is None else f" ({'meets' if row['bar']['passes'] else 'misses'} the bar)"))
         rows.append(row)
@@ -210,10 +222,10 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
 def bar_summary(rows: list[dict], bar: dict = BAR) -> dict:
     """``{"bar", "passing": [setting...], "fastest_passing": setting | None}`` over ``rows``' ``bar`` checks.
 
-    A setting is ``{"sampler", "steps", "precision"}``; the fastest is the one with the fewest steps (the
+    A setting is ``{"sampler", "steps", "precision", "eta"}``; the fastest is the one with the fewest steps (the
     cost of a window is steps × one batched forward), ties broken by the measured seconds per window.
     """
     ok = sorted((r for r in rows if (r.get("bar") or {}).get("passes")), key=lambda r: (r["steps"], r["s_per_window"]))
-    settings = [{k: r[k] for k in ("sampler", "steps", "precision")} for r in ok]
+    settings = [{k: r.get(k, 0.0) for k in ("sampler", "steps", "precision", "eta")} for r in ok]
     return {"bar": dict(bar), "passing": settings, "fastest_passing": settings[0] if settings else None}
 

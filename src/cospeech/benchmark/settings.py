@@ -57,7 +57,9 @@ class BenchSettings:
     section (:data:`RECIPES`; empty: no training section); ``model`` / ``data``: a models directory (or
     personalized run) and a corpus for the quality section (both or
     neither); ``quality_seconds``: evaluation speech per test speaker (s);
-    ``quality_seeds``: generation seeds per sampler setting.
+    ``quality_seeds``: generation seeds per sampler setting; ``quality_etas``:
+    DDIM's η values scored in the quality section (0 = deterministic; 1 =
+    DDPM's ancestral noise on DDIM's grid).
     """
 
     sizes: tuple[str, ...] = SIZES
@@ -76,6 +78,7 @@ class BenchSettings:
     data: Path | None = None
     quality_seconds: float = 12.0
     quality_seeds: int = 1
+    quality_etas: tuple[float, ...] = (0.0,)
     quick: bool = False
 
     def __post_init__(self) -> None:
@@ -101,6 +104,9 @@ class BenchSettings:
                              ("--train-steps", self.train_steps, 1), ("--quality-seeds", self.quality_seeds, 1)):
             if v < low:
                 raise UserError(f"{flag} must be >= {low}, got {v}")
+        if (not self.quality_etas or len(set(self.quality_etas)) != len(self.quality_etas)
+                or any(not (math.isfinite(e) and e >= 0) for e in self.quality_etas)):
+            raise UserError(f"--quality-etas must be distinct numbers >= 0, got {','.join(map(str, self.quality_etas))}")
         if self.train_batch is not None and self.train_batch < 2:
             raise UserError(f"--train-batch must be >= 2 (BatchNorm needs 2 windows), got {self.train_batch}")
         if not (math.isfinite(self.quality_seconds) and self.quality_seconds * 15 >= 34):

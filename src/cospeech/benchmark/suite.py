@@ -84,7 +84,8 @@ def run_benchmark(settings: BenchSettings, *, say: Callable[[str], None] | None 
             result["notes"].append(f"training recipes not measured (--recipes): {', '.join(left)}")
         if ctx is not None:
             result["quality_real"] = quality.real_reference(ctx)
-            result["quality"] = quality.sampler_quality(ctx, s.settings, seeds=s.quality_seeds, say=say)
+            result["quality"] = quality.sampler_quality(ctx, s.settings, seeds=s.quality_seeds, say=say,
+                                                        etas=s.quality_etas)
             result["quality_bar"] = quality.bar_summary(result["quality"])
             result["denoiser"] = fidelity.denoiser_fidelity(ctx, say=say)
             result["notes"].append(f"quality: {len(ctx.test_set.people)} mocap test speakers, at most "

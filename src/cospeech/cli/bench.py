@@ -59,6 +59,8 @@ def register(subparsers) -> None:
                    help="evaluation speech per test speaker in the quality section (default 12)")
     p.add_argument("--quality-seeds", type=int, default=None, metavar="N",
                    help="generation seeds per sampler setting in the quality section (default 1)")
+    p.add_argument("--quality-etas", default=None, metavar="LIST",
+                   help="DDIM eta values of the quality section (default 0: deterministic; 1: DDPM-like noise)")
     p.add_argument("--quick", action="store_true",
                    help="tiny model only, steps 5,10, 3 repeats (ddpm 1), batch 16: a short smoke run")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -83,6 +85,9 @@ def settings_from_args(args):
         given["recipes"] = () if args.recipes.strip() == "none" else parse_names(args.recipes)
     if args.steps is not None:
         given["steps"] = parse_ints(args.steps, "--steps")
+    if args.quality_etas is not None:
+        from ..config import parse_number_list
+        given["quality_etas"] = parse_number_list(args.quality_etas, "--quality-etas", float)
     for key in ("repeats", "ddpm_repeats", "warmup", "threads", "train_batch", "train_steps", "quality_seconds",
                 "quality_seeds"):
         if getattr(args, key) is not None:

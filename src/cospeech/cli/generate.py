@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import sys
 import time
 
@@ -64,6 +65,8 @@ def register(subparsers) -> None:
                    help="ddpm (all training steps, the paper's), ddim or dpm_solver_pp (default ddim)")
     p.add_argument("--steps", type=int, default=None,
                    help="denoising steps per window for ddim / dpm_solver_pp (default 10 / 10)")
+    p.add_argument("--eta", type=float, default=0.0,
+                   help="ddim only: noise per step, 0 deterministic (default), 1 = DDPM's ancestral noise")
     p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="fp32, or bf16: the denoiser on a bfloat16 copy, about 2x faster on CPUs with "
                         "AVX512-BF16/AMX (default fp32)")
@@ -145,18 +148,22 @@ def run(args) -> int:
     elif info.kind == "personalized":
         raise UserError("--style is required with a personalized model (or --prior-only for no style)")
     steps = args.steps if args.steps is not None else DEFAULT_STEPS[args.sampler]
+    if not (math.isfinite(args.eta) and args.eta >= 0) or (args.eta and args.sampler != "ddim"):
+        raise UserError(f"--eta must be a number >= 0 and goes with --sampler ddim; got {args.eta} with {args.sampler}")
     audio, speech = _speech(args)
     t0 = time.perf_counter()
     motion, ginfo = generate_personalized(args.model, audio, style, g_a=args.ga, g_s=args.gs,
                                           sampler=args.sampler, steps=steps, seed=args.seed,
                                           device=args.device, progress=not args.quiet, return_info=True,
-                                          precision=args.precision, compile=args.compile)
+                                          precision=args.precision, compile=args.compile,
+                                          sampler_options={"eta": args.eta} if args.eta else None)
     secs = time.perf_counter() - t0
     record = {"cospeech_version": __version__, "model": str(info.path), "model_kind": info.kind,
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "sampler": args.sampler, "steps": ginfo["steps"], "precision": args.precision, "seed": args.seed,
+              "sampler": args.sampler, "steps": ginfo["steps"], "eta": args.eta, "precision": args.precision,
+              "seed": args.seed,
               **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (
         style.speaker or style.path.name.split(".")[0])

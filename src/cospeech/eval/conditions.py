@@ -178,7 +178,8 @@ def generate_for(net: Net, audios: list[np.ndarray], *, style: np.ndarray | None
         t0 = time.perf_counter()
         seqs.append(generate_personalized(net.module, a, style, g_a=g_a, g_s=g_s if style is not None else 0.0,
                                           sampler=cfg.sampler, steps=cfg.steps, seed=seed, device=cfg.device,
-                                          info=net.info, precision=cfg.precision))
+                                          info=net.info, precision=cfg.precision,
+                                          sampler_options={"eta": cfg.eta} if cfg.eta else None))
         secs += time.perf_counter() - t0
         wins += n_windows_for(n_frames_for(len(a)))
         if tick is not None:

@@ -74,7 +74,8 @@ class EvalConfig:
     the TTS condition's voices and text (``SentenceGenerator(tts_text_seed)
     .paragraph(tts_sentences)``, the same text for every voice).  ``precision``:
     the denoiser's arithmetic (``fp32``, or ``bf16``: see
-    :class:`~cospeech.generation.WindowGenerator`).
+    :class:`~cospeech.generation.WindowGenerator`).  ``eta``: DDIM's η (0 =
+    deterministic; 1 with every step = DDPM's ancestral noise).
     """
 
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -94,6 +95,7 @@ class EvalConfig:
     derangement_seed: int = 0
     device: str = "cpu"
     precision: str = "fp32"
+    eta: float = 0.0
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -102,6 +104,9 @@ class EvalConfig:
             raise UserError(f"unknown sampler {self.sampler!r} (ddpm, ddim, dpm_solver_pp)")
         if self.steps is not None and self.steps < 1:
             raise UserError(f"steps must be >= 1, got {self.steps}")
+        if not (math.isfinite(self.eta) and self.eta >= 0) or (self.eta and self.sampler != "ddim"):
+            raise UserError(f"eta (DDIM's noise, >= 0) is for the ddim sampler only; got eta={self.eta} "
+                            f"with {self.sampler}")
         if self.precision not in ("fp32", "bf16"):
             raise UserError(f"unknown precision {self.precision!r} (fp32, bf16)")
         if self.primary not in self.domains:
