@@ -334,7 +334,7 @@ def test_play_with_a_model_generates_while_it_plays(robot, fast_moves, tmp_path,
 
     save_style(tmp_path / "me.style.npz", Style(np.zeros(256, np.float32), "sha256:" + "0" * 64, {}))
     args = argparse.Namespace(model=str(ckpt), style=str(tmp_path / "me.style.npz"), sampler="ddim", steps=4,
-                              precision="fp32", compile=False,
+                              precision="fp32", compile=False, eta=0.0,
                               g_a=None, g_s=None, seed=0, device="cpu")
     with pytest.raises(UserError, match="a style needs a personalized model"):
         _source_factory(args)
@@ -358,12 +358,21 @@ def test_personalized_checkpoint_streams_with_its_own_style_only(tmp_path):
     save_style(tmp_path / "me.style.npz", Style(s, model_fingerprint(model), {"kind": "enrollment"}))
     save_style(tmp_path / "other.style.npz", Style(s, "sha256:" + "1" * 64, {}))
     args = argparse.Namespace(model=str(ckpt), style=str(tmp_path / "me.style.npz"), sampler="ddim", steps=2,
-                              precision="fp32", compile=False,
+                              precision="fp32", compile=False, eta=0.0,
                               g_a=None, g_s=None, seed=0, device="cpu")
     stream = _source_factory(args)()
     assert stream.generator.styled and stream.generator.g_s == 6.0  # the config's g_s, composite guidance
     ws = list(gesture_windows(np.zeros(36267, np.float32), stream))  # one 34-frame window
     assert sum(len(w.times) for w in ws) == 36267 * 15 // 16000
+    args.eta = 1.0  # DDIM with DDPM's step noise: another window, the same shape
+    noisy = list(gesture_windows(np.zeros(36267, np.float32), _source_factory(args)()))
+    assert [len(w.times) for w in noisy] == [len(w.times) for w in ws]
+    assert not np.allclose(noisy[0].angles, ws[0].angles)
+    for sampler, eta in (("ddim", -1.0), ("dpm_solver_pp", 1.0)):
+        args.sampler, args.eta = sampler, eta
+        with pytest.raises(UserError, match="goes with --sampler ddim"):
+            _source_factory(args)
+    args.sampler, args.eta = "ddim", 0.0
     args.style = str(tmp_path / "other.style.npz")
     with pytest.raises(StyleError, match="belongs to another model"):
         _source_factory(args)

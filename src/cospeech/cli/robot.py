@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import math
 import signal
 import sys
 import tempfile
@@ -124,6 +125,8 @@ def _add_generation_args(p) -> None:
                    help="style file (cospeech enroll) of the --model's personalized checkpoint")
     p.add_argument("--sampler", default="ddim", help="ddpm (500 steps), ddim or dpm_solver_pp (default ddim)")
     p.add_argument("--steps", type=int, default=10, help="denoising steps per window (not for ddpm; default 10)")
+    p.add_argument("--eta", type=float, default=0.0,
+                   help="ddim only: noise per step, 0 deterministic (default), 1 = DDPM's ancestral noise")
     p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="fp32, or bf16 (the denoiser on a bfloat16 copy; about 2x faster on AVX512-BF16/AMX CPUs)")
     p.add_argument("--compile", action="store_true",
@@ -232,11 +235,14 @@ def _source_factory(args):
     s = None if style is None or g_s == 0.0 else style.embedding
     schedule = linear_schedule(diff.steps, diff.beta_start, diff.beta_end)
     steps = None if args.sampler == "ddpm" else args.steps
+    if not (math.isfinite(args.eta) and args.eta >= 0) or (args.eta and args.sampler != "ddim"):
+        raise UserError(f"--eta must be a number >= 0 and goes with --sampler ddim; got {args.eta} with {args.sampler}")
+    options = {"eta": float(args.eta)} if args.eta else None
 
     def factory():
         return WindowStream(denoiser, style=s, sampler=args.sampler, steps=steps, g_a=g_a, g_s=g_s,
                             seed=args.seed, device=args.device, schedule=schedule, precision=args.precision,
-                            compile=args.compile)
+                            compile=args.compile, sampler_options=options)
     factory()  # validate the options before anything moves
     return factory
 
