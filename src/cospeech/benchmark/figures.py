@@ -33,6 +33,14 @@ ARTEFACTS = ("figures", "bench.md", "bench.json")
 _DEFAULTS = {"precision": "fp32", "backend": "eager", "eta": 0.0}
 
 
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _series(rows: list[dict], keys: tuple[str, ...]) -> dict[tuple, list[dict]]:
     out: dict[tuple, list[dict]] = {}
     for r in rows:
@@ -77,9 +85,7 @@ def latency_figure(result: dict, path: Path) -> bool:
     m = result.get("machine") or {}
     ax.set_title(f"Latency, {m.get('cores', '?')} cores, {m.get('threads', '?')} thread(s)", fontsize=9)
     ax.legend(fontsize=6, ncol=2, frameon=False)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return True
 
 
@@ -112,9 +118,7 @@ def quality_figure(result: dict, path: Path) -> bool:
         ax.set_xlabel("steps")
         ax.set_title(label, fontsize=9)
     axes[0].legend(fontsize=6, frameon=False)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return True
 
 
@@ -138,9 +142,7 @@ def denoiser_figure(result: dict, path: Path) -> bool:
         ax.set_xlabel("t (0 = clean end; DDPM-500 ends on t = 0)")
         ax.set_title(label, fontsize=9)
     axes[0].legend(fontsize=7, frameon=False)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return True
 
 
