@@ -11,7 +11,7 @@ generated with s_i and the model's guidance (g_a, g_s), and the windows
 are scored.  Every sampler setting generates for the same speech with the
 same seeds (common random numbers), DDPM-500 first.
 
-Row per setting: ``sampler, steps, precision``, ``fgd`` (against the real evaluation
+Row per setting: ``sampler, steps, precision, eta`` (DDIM's η; 0 for the others), ``fgd`` (against the real evaluation
 windows; latent units, lower is better), ``fgd_to_ddpm`` (Fréchet distance
 between this setting's and DDPM-500's generated windows: how far the fast
 sampler drifts from the reference), ``sra`` (fraction of generated windows
