@@ -71,3 +71,17 @@ def test_cli_config_accepts_a_preset_name(tmp_path):
     assert (cfg.denoiser.depth, cfg.denoiser.width) == (2, 64)
     with pytest.raises(UserError, match="disagree"):
         config_from_args(p.parse_args(["--config", "paper", "--preset", "tiny"]))
+
+
+def test_ddim_eta_options_and_its_errors():
+    from cospeech.config import ddim_eta_options
+    from cospeech.eval.protocol import EvalConfig
+    assert ddim_eta_options(0.0, "ddpm") is None and ddim_eta_options(0, "ddim") is None
+    assert ddim_eta_options(1, "ddim") == {"eta": 1.0}
+    for eta, sampler in ((-0.5, "ddim"), (float("nan"), "ddim"), (float("inf"), "ddim"), (1.0, "dpm_solver_pp"),
+                         (0.3, "ddpm")):
+        with pytest.raises(UserError, match="--eta must be a number >= 0 and goes with the ddim sampler"):
+            ddim_eta_options(eta, sampler)
+    assert EvalConfig(eta=1.0).eta == 1.0
+    with pytest.raises(UserError, match="^eta must be"):
+        EvalConfig(sampler="ddpm", steps=None, eta=1.0)

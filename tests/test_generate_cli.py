@@ -160,7 +160,7 @@ def test_bad_inputs_exit_2_with_one_line_and_no_outputs(env, tmp_path, capsys):
         (["--audio", wav, "--style", alice, "--model", run, "--seed", "-1"], "non-negative"),
         (["--audio", wav, "--style", alice, "--model", run, "--eta", "-1"], ">= 0"),
         (["--audio", wav, "--style", alice, "--model", run, "--sampler", "dpm_solver_pp", "--steps", "2",
-          "--eta", "1"], "goes with --sampler ddim"),
+          "--eta", "1"], "goes with the ddim sampler"),
     ]
     for argv, needle in cases:
         fast = FAST if "--sampler" not in argv else ["--quiet"]

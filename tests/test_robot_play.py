@@ -370,7 +370,7 @@ def test_personalized_checkpoint_streams_with_its_own_style_only(tmp_path):
     assert not np.allclose(noisy[0].angles, ws[0].angles)
     for sampler, eta in (("ddim", -1.0), ("dpm_solver_pp", 1.0)):
         args.sampler, args.eta = sampler, eta
-        with pytest.raises(UserError, match="goes with --sampler ddim"):
+        with pytest.raises(UserError, match="goes with the ddim sampler"):
             _source_factory(args)
     args.sampler, args.eta = "ddim", 0.0
     args.style = str(tmp_path / "other.style.npz")

@@ -15,6 +15,7 @@ and malformed overrides are :class:`~cospeech.errors.UserError`.
 from __future__ import annotations
 
 import dataclasses
+import math
 import json
 import typing
 from dataclasses import dataclass, field, fields, replace
@@ -246,6 +247,17 @@ def _merge(obj: Any, updates: dict, prefix: str = "") -> Any:
         else:
             changes[k] = _coerce(v, hints[k], f"{prefix}{k}")
     return replace(obj, **changes)
+
+
+def ddim_eta_options(eta: float, sampler: str, what: str = "--eta") -> dict | None:
+    """Sampler options for DDIM's η: ``{"eta": η}``, or None for η = 0 (deterministic, every sampler).
+
+    A :class:`UserError` (naming ``what``) unless η is a finite number >= 0, and > 0 only with ``ddim``.
+    """
+    eta = float(eta)
+    if not (math.isfinite(eta) and eta >= 0) or (eta and sampler != "ddim"):
+        raise UserError(f"{what} must be a number >= 0 and goes with the ddim sampler; got {eta:g} with {sampler}")
+    return {"eta": eta} if eta else None
 
 
 def parse_number_list(text: str, flag: str, kind: type = float) -> tuple:

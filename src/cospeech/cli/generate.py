@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import sys
 import time
 
@@ -128,6 +127,7 @@ def _write_all(outs: dict, motion: np.ndarray, audio: np.ndarray, record: dict, 
 
 def run(args) -> int:
     from ..checkpoint import read_info
+    from ..config import ddim_eta_options
     from ..style import check_compatible, generate_personalized, load_style
 
     outs = _outputs(args)
@@ -148,15 +148,14 @@ def run(args) -> int:
     elif info.kind == "personalized":
         raise UserError("--style is required with a personalized model (or --prior-only for no style)")
     steps = args.steps if args.steps is not None else DEFAULT_STEPS[args.sampler]
-    if not (math.isfinite(args.eta) and args.eta >= 0) or (args.eta and args.sampler != "ddim"):
-        raise UserError(f"--eta must be a number >= 0 and goes with --sampler ddim; got {args.eta} with {args.sampler}")
+    options = ddim_eta_options(args.eta, args.sampler)
     audio, speech = _speech(args)
     t0 = time.perf_counter()
     motion, ginfo = generate_personalized(args.model, audio, style, g_a=args.ga, g_s=args.gs,
                                           sampler=args.sampler, steps=steps, seed=args.seed,
                                           device=args.device, progress=not args.quiet, return_info=True,
                                           precision=args.precision, compile=args.compile,
-                                          sampler_options={"eta": args.eta} if args.eta else None)
+                                          sampler_options=options)
     secs = time.perf_counter() - t0
     record = {"cospeech_version": __version__, "model": str(info.path), "model_kind": info.kind,
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,

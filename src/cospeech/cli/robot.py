@@ -29,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import math
 import signal
 import sys
 import tempfile
@@ -37,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import ddim_eta_options
 from ..errors import UserError
 from .common import output_path
 from .generate import PRECISIONS
@@ -235,9 +235,7 @@ def _source_factory(args):
     s = None if style is None or g_s == 0.0 else style.embedding
     schedule = linear_schedule(diff.steps, diff.beta_start, diff.beta_end)
     steps = None if args.sampler == "ddpm" else args.steps
-    if not (math.isfinite(args.eta) and args.eta >= 0) or (args.eta and args.sampler != "ddim"):
-        raise UserError(f"--eta must be a number >= 0 and goes with --sampler ddim; got {args.eta} with {args.sampler}")
-    options = {"eta": float(args.eta)} if args.eta else None
+    options = ddim_eta_options(args.eta, args.sampler)
 
     def factory():
         return WindowStream(denoiser, style=s, sampler=args.sampler, steps=steps, g_a=g_a, g_s=g_s,

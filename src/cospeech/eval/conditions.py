@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from torch import nn
 
+from ..config import ddim_eta_options
 from ..errors import UserError
 from .protocol import EvalConfig, EvalModels, TestSet, windows_of
 from .scorers import FGDScorer, Judge
@@ -179,7 +180,7 @@ def generate_for(net: Net, audios: list[np.ndarray], *, style: np.ndarray | None
         seqs.append(generate_personalized(net.module, a, style, g_a=g_a, g_s=g_s if style is not None else 0.0,
                                           sampler=cfg.sampler, steps=cfg.steps, seed=seed, device=cfg.device,
                                           info=net.info, precision=cfg.precision,
-                                          sampler_options={"eta": cfg.eta} if cfg.eta else None))
+                                          sampler_options=ddim_eta_options(cfg.eta, cfg.sampler, "eta")))
         secs += time.perf_counter() - t0
         wins += n_windows_for(n_frames_for(len(a)))
         if tick is not None:

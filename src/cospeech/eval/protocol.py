@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
+from ..config import ddim_eta_options
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, STRIDE, WINDOW, audio_start, motion_windows
 from ..tts import DEFAULT_TTS_VOICES
@@ -104,9 +105,7 @@ class EvalConfig:
             raise UserError(f"unknown sampler {self.sampler!r} (ddpm, ddim, dpm_solver_pp)")
         if self.steps is not None and self.steps < 1:
             raise UserError(f"steps must be >= 1, got {self.steps}")
-        if not (math.isfinite(self.eta) and self.eta >= 0) or (self.eta and self.sampler != "ddim"):
-            raise UserError(f"eta (DDIM's noise, >= 0) is for the ddim sampler only; got eta={self.eta} "
-                            f"with {self.sampler}")
+        ddim_eta_options(self.eta, self.sampler, "eta")
         if self.precision not in ("fp32", "bf16"):
             raise UserError(f"unknown precision {self.precision!r} (fp32, bf16)")
         if self.primary not in self.domains:

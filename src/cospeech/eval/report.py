@@ -249,7 +249,8 @@ def _blocks(m: dict, figs: list[tuple[str, str]]) -> list[tuple]:
                 for n, v in m["ablation"].items()])]
     if m.get("stats"):
         st = m["stats"]
-        keys = [("speed", "speed (/frame)"), ("amplitude", "amplitude"), ("arm_amplitude", "arm amplitude"), ("jerk", "jerk"), ("beat", "beat consistency"), ("diversity", "L1 div."),
+        keys = [("speed", "speed (/frame)"), ("amplitude", "amplitude"), ("arm_amplitude", "arm amplitude"),
+                ("jerk", "jerk"), ("beat", "beat consistency"), ("diversity", "L1 div."),
                 ("latency_s_per_window", "s / window")]
         B += [("h2", f"Motion statistics (test set {st.get('test_set')})"),
               ("table", ["Motion"] + [k[1] for k in keys],
