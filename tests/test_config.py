@@ -85,3 +85,30 @@ def test_ddim_eta_options_and_its_errors():
     assert EvalConfig(eta=1.0).eta == 1.0
     with pytest.raises(UserError, match="^eta must be"):
         EvalConfig(sampler="ddpm", steps=None, eta=1.0)
+
+
+def test_sampling_choice_fills_in_each_samplers_defaults():
+    from cospeech.config import DEFAULT_SAMPLER, sampling_choice
+    assert DEFAULT_SAMPLER == "ddim"
+    assert sampling_choice("ddim") == (20, 1.0)
+    assert sampling_choice("ddim", 10, 0) == (10, 0.0)
+    assert sampling_choice("ddpm") == (None, 0.0)
+    assert sampling_choice("dpm_solver_pp") == (10, 0.0)
+    assert sampling_choice("dpm_solver_pp", 4) == (4, 0.0)
+
+
+@pytest.mark.parametrize("args, needle", [(("euler",), "unknown sampler"), (("ddim", 0), "steps must be >= 1"),
+                                          (("ddim", None, -0.5), ">= 0"), (("ddpm", None, 1.0), "ddim sampler"),
+                                          (("ddim", None, float("nan")), ">= 0")])
+def test_sampling_choice_errors(args, needle):
+    from cospeech.config import sampling_choice
+    with pytest.raises(UserError, match=needle):
+        sampling_choice(*args)
+
+
+def test_eval_config_records_the_samplers_defaults():
+    from cospeech.eval.protocol import EvalConfig
+    c = EvalConfig()
+    assert (c.sampler, c.steps, c.eta) == ("ddim", 20, 1.0)
+    assert (EvalConfig(sampler="ddpm").steps, EvalConfig(sampler="ddpm").eta) == (None, 0.0)
+    assert EvalConfig(steps=10, eta=0.0).eta == 0.0

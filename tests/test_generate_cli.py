@@ -7,6 +7,7 @@ import pytest
 
 from cospeech import checkpoint
 from cospeech.audio import load_audio, save_wav
+from cospeech.config import DEFAULT_ETA, DEFAULT_SAMPLER
 from cospeech.errors import UserError
 from cospeech.generation import generate
 from cospeech.io import load_motion, save_motion
@@ -15,7 +16,8 @@ from conftest import smooth_dirvec
 from test_style import cli, make_run
 
 N = 50_000  # samples at 16 kHz -> floor(50000 * 15 / 16000) = 46 frames, 2 windows
-FAST = ["--sampler", "ddim", "--steps", "2", "--quiet"]
+#: few steps, deterministic (the API calls the tests compare with take no η)
+FAST = ["--sampler", "ddim", "--steps", "2", "--eta", "0", "--quiet"]
 
 
 def speech(n, seed=0):
@@ -51,7 +53,7 @@ def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
     out, video, bvh = tmp_path / "m.npz", tmp_path / "m.mp4", tmp_path / "m.bvh"
     rc = cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"),
               "--model", str(env / "run"), "--out", str(out), "--video", str(video), "--bvh", str(bvh),
-              "--seed", "3", *FAST])
+              "--seed", "3", "--steps", "2", "--quiet"])  # the default sampler, DDIM with η = 1
     assert rc == 0
     m = load_motion(out)  # validates unit vectors
     assert m.dirvec.shape == (N * 15 // 16000, 126) == (46, 126) and m.fps == 15
@@ -61,13 +63,15 @@ def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
     assert rec["guidance"] == "composite" and rec["g_a"] == 1.15 and rec["g_s"] == 6.0 and rec["seed"] == 3
     assert rec["model_fingerprint"] == checkpoint.read_info(env / "run").fingerprint
     assert rec["style"] == str(env / "alice.style.npz") and rec["steps"] == 2
+    assert rec["sampler"] == DEFAULT_SAMPLER == "ddim" and rec["eta"] == DEFAULT_ETA["ddim"] == 1.0
     assert video.stat().st_size > 1000
     np.testing.assert_allclose(load_recording(bvh).dirvec, m.dirvec, atol=1e-4)
     assert outputs(tmp_path) == ["m.bvh", "m.mp4", "m.npz"]
     printed = capsys.readouterr().out.split()
     assert printed == [str(out), str(video), str(bvh)]
-    # the API gives the same motion
-    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=3)
+    # the API (whose default is the paper's DDPM-500) gives the same motion with the CLI's sampler
+    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=3,
+                                sampler_options={"eta": 1.0})
     assert np.array_equal(api, m.dirvec)
 
 
@@ -76,7 +80,7 @@ def test_eta_adds_ddim_noise_and_is_recorded(env, tmp_path):
     audio = load_audio(env / "talk.wav")
     out = tmp_path / "m.npz"
     assert cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"), "--model",
-                str(env / "run"), "--out", str(out), "--eta", "1", *FAST]) == 0
+                str(env / "run"), "--out", str(out), *FAST, "--eta", "1"]) == 0
     m = load_motion(out)
     assert json.loads(str(m.extra["generation"]))["eta"] == 1.0
     kw = dict(sampler="ddim", steps=2, seed=0)
@@ -164,7 +168,7 @@ def test_bad_inputs_exit_2_with_one_line_and_no_outputs(env, tmp_path, capsys):
     ]
     for argv, needle in cases:
         fast = FAST if "--sampler" not in argv else ["--quiet"]
-        assert cli(["generate", *argv, "--out", out, *fast]) == 2, needle
+        assert cli(["generate", *fast, *argv, "--out", out]) == 2, needle
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("cospeech generate: error:") and needle in err, (needle, err)
     assert cli(["generate", "--audio", wav, "--style", alice, "--model", run, "--out", str(tmp_path / "o.txt")]) == 2
@@ -201,18 +205,25 @@ def test_api_checks_the_style_and_accepts_raw_embeddings(env):
         generate_personalized(net, audio, s, sampler="ddim", steps=2)
 
 
-def test_default_sampler_is_ddim_10():
-    """The fast default chosen from the sampler-quality benchmark (see cli/generate.DEFAULT_SAMPLER)."""
+def test_default_sampler_is_stochastic_ddim_20():
+    """The fastest setting that met the bar against DDPM-500 (cospeech.config.DEFAULT_SAMPLER), for
+    generate and robot play alike; another sampler gets its own defaults."""
     from cospeech.cli import build_parser
-    from cospeech.cli.generate import DEFAULT_STEPS
+    from cospeech.cli.common import sampling_from_args
 
     args = build_parser().parse_args(["generate", "--audio", "a.wav", "--style", "s.npz", "--model", "m",
                                       "--out", "o.npz"])
-    assert args.sampler == "ddim" and args.steps is None and DEFAULT_STEPS["ddim"] == 10
+    assert (args.sampler, args.steps, args.eta) == ("ddim", None, None)
+    assert sampling_from_args(args) == ("ddim", 20, 1.0)
     robot = build_parser().parse_args(["robot", "play", "--url", "tcp://127.0.0.1:9559", "--model", "m",
                                        "--text", "hi"])
-    assert robot.sampler == "ddim" and robot.steps == 10
+    assert sampling_from_args(robot) == ("ddim", 20, 1.0)
     assert args.precision == "fp32" and robot.precision == "fp32"
+    for argv, want in ((["--sampler", "ddpm"], ("ddpm", None, 0.0)), (["--steps", "7"], ("ddim", 7, 1.0)),
+                       (["--eta", "0"], ("ddim", 20, 0.0)),
+                       (["--sampler", "dpm_solver_pp"], ("dpm_solver_pp", 10, 0.0))):
+        a = build_parser().parse_args(["generate", "--audio", "a.wav", "--model", "m", "--out", "o.npz", *argv])
+        assert sampling_from_args(a) == want
 
 
 def test_precision_bf16_is_recorded_and_matches_the_api(env, tmp_path):

@@ -100,3 +100,38 @@ def test_gesture_amplitude_errors(x, kw):
     from cospeech.eval.metrics import gesture_amplitude
     with pytest.raises(UserError, match="amplitude"):
         gesture_amplitude(x, **kw)
+
+
+def test_jitter_share_of_known_signals():
+    from cospeech.eval.metrics import jitter_share
+    t = np.arange(150, dtype=np.float64)  # 10 s at 15 fps: 1 Hz and 5 Hz fall on FFT bins exactly
+    slow = np.sin(2 * np.pi * 1.0 * t / 15)[:, None] * [1.0, 0.5] + [3.0, -2.0]
+    fast = np.sin(2 * np.pi * 5.0 * t / 15)[:, None] * [1.0, 0.5]
+    assert jitter_share(slow) == pytest.approx(0.0, abs=1e-12)
+    assert jitter_share(fast) == pytest.approx(1.0)
+    # equal power at 1 Hz and 5 Hz: half; only the coordinates asked for count
+    mix = np.concatenate([slow[:, :1], fast[:, :1]], axis=1)
+    assert jitter_share(mix) == pytest.approx(0.5)
+    assert jitter_share(mix, [0]) == pytest.approx(0.0, abs=1e-12)
+    assert jitter_share(mix, cutoff_hz=6.0) == pytest.approx(0.0, abs=1e-12)
+    assert jitter_share(np.full((40, 3), 0.7)) == 0.0  # a still pose
+    noise = np.random.default_rng(0).normal(size=(3000, 4))
+    assert jitter_share(noise) == pytest.approx(1 - 2.0 / 7.5, abs=0.02)
+
+
+def test_jitter_share_tells_jitter_from_gesturing():
+    from cospeech.eval.metrics import gesture_amplitude, jitter_share
+    t = np.arange(300, dtype=np.float64)
+    big = 0.3 * np.sin(2 * np.pi * t / 30)[:, None] * np.ones((1, 12))
+    small_jittery = big / 3 + np.random.default_rng(1).normal(0, 0.04, big.shape)
+    assert mean_speed(small_jittery) > mean_speed(big)  # faster, though it moves a third as far
+    assert gesture_amplitude(small_jittery) < 0.5 * gesture_amplitude(big)
+    assert jitter_share(big) < 0.01 < 0.1 < jitter_share(small_jittery)
+
+
+@pytest.mark.parametrize("x, kw", [(np.zeros((3, 2)), {}), (np.zeros(8), {}), (np.zeros((10, 2)), {"fps": 0}),
+                                   (np.zeros((10, 2)), {"cutoff_hz": 7.5}), (np.zeros((10, 2)), {"cutoff_hz": 0})])
+def test_jitter_share_errors(x, kw):
+    from cospeech.eval.metrics import jitter_share
+    with pytest.raises(UserError, match="jitter share"):
+        jitter_share(x, **kw)

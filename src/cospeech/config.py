@@ -249,6 +249,37 @@ def _merge(obj: Any, updates: dict, prefix: str = "") -> Any:
     return replace(obj, **changes)
 
 
+#: The reverse processes every command offers.
+SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
+#: The default reverse process of ``generate``, ``robot play``, ``tune-guidance``, ``evaluate`` and the
+#: demo: stochastic DDIM-20 (η = 1), the fastest setting that meets the quality bar against the paper's
+#: DDPM-500 (``cospeech bench``: FGD ×1.09, SRA +17 points, speed ×0.95 on the tiny benchmark; 378 ms per
+#: paper-size window in bf16 on 2 cores).  Deterministic DDIM (η = 0) scores a higher SRA but about a
+#: fifth of its motion power is jitter above 2 Hz (real motion: 2 %); see the README, "Fast sampling".
+DEFAULT_SAMPLER = "ddim"
+#: Steps when none are given: ``None`` = ddpm's whole training schedule (500).
+DEFAULT_STEPS = {"ddpm": None, "ddim": 20, "dpm_solver_pp": 10}
+#: DDIM's η when none is given (the other samplers take none: 0).
+DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0}
+
+
+def sampling_choice(sampler: str, steps: int | None = None, eta: float | None = None,
+                    what: str = "--eta") -> tuple[int | None, float]:
+    """``(steps, eta)`` of ``sampler`` with the defaults filled in for the ones given as None.
+
+    A :class:`UserError` for an unknown sampler, steps < 1 or a bad η (see
+    :func:`ddim_eta_options`); ddpm checks its steps against the schedule when it runs.
+    """
+    if sampler not in SAMPLERS:
+        raise UserError(f"unknown sampler {sampler!r} ({', '.join(SAMPLERS)})")
+    if steps is not None and int(steps) < 1:
+        raise UserError(f"steps must be >= 1, got {steps}")
+    steps = DEFAULT_STEPS[sampler] if steps is None else int(steps)
+    eta = DEFAULT_ETA[sampler] if eta is None else float(eta)
+    ddim_eta_options(eta, sampler, what)
+    return steps, eta
+
+
 def ddim_eta_options(eta: float, sampler: str, what: str = "--eta") -> dict | None:
     """Sampler options for DDIM's η: ``{"eta": η}``, or None for η = 0 (deterministic, every sampler).
 

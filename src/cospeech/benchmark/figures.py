@@ -6,7 +6,7 @@
     DIR/bench.md                the tables (markdown) with the figures linked
     DIR/figures/latency.png     ms per window vs sampler steps, per size / sampler / precision;
                                 dashed: real time (2.0 s per window)
-    DIR/figures/quality.png     FGD, SRA, mean speed, amplitude and FGD to DDPM-500 vs steps (with
+    DIR/figures/quality.png     FGD, SRA, mean speed, amplitude, jitter and FGD to DDPM-500 vs steps (with
                                 --model/--data); dashed: DDPM-500, dotted: real motion
     DIR/figures/denoiser.png    relative x0 error and speed ratio of one-forward denoising vs t, prior
                                 and ours (with --model/--data)
@@ -90,7 +90,7 @@ def latency_figure(result: dict, path: Path) -> bool:
 
 
 def quality_figure(result: dict, path: Path) -> bool:
-    """FGD / SRA / speed / amplitude / FGD-to-DDPM vs steps; False without a quality section."""
+    """FGD / SRA / speed / amplitude / jitter / FGD-to-DDPM vs steps; False without a quality section."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -101,8 +101,9 @@ def quality_figure(result: dict, path: Path) -> bool:
     ref = next((r for r in rows if r["sampler"] == "ddpm"), None)
     real = result.get("quality_real") or {}
     panels = [("fgd", "FGD (lower is better)", 1.0), ("sra", "SRA (%)", 100.0), ("speed", "mean speed", 1.0),
-              ("amplitude", "amplitude", 1.0), ("fgd_to_ddpm", "FGD to DDPM-500", 1.0)]
-    fig, axes = plt.subplots(1, 5, figsize=(16.0, 3.4))
+              ("amplitude", "amplitude", 1.0), ("jitter", "power above 2 Hz (%)", 100.0),
+              ("fgd_to_ddpm", "FGD to DDPM-500", 1.0)]
+    fig, axes = plt.subplots(1, 6, figsize=(19.0, 3.4))
     series = _series(rows, ("sampler", "precision", "eta"))
     for ax, (key, label, scale) in zip(axes, panels):
         for (sampler, prec, eta), rs in series.items():
@@ -112,7 +113,7 @@ def quality_figure(result: dict, path: Path) -> bool:
                         label=f"{sampler} {prec}" + (f" η={eta:g}" if eta else ""))
         if ref is not None and ref.get(key) is not None:
             ax.axhline(scale * ref[key], color="k", ls="--", lw=1, label="DDPM-500")
-        if key in ("sra", "speed", "amplitude") and real.get(key) is not None:
+        if key in ("sra", "speed", "amplitude", "jitter") and real.get(key) is not None:
             ax.axhline(scale * real[key], color="g", ls=":", lw=1, label="real motion")
         _step_axis(ax, [r["steps"] for r in rows if r["sampler"] != "ddpm"])
         ax.set_xlabel("steps")
@@ -188,7 +189,8 @@ def bench_markdown(result: dict, figures: list[tuple[str, str]]) -> str:
                 f"{_num(real.get('speed'), '.4f')}; chance SRA {_num(real.get('chance'), '.1%')}.", ""]
         out += _md_table(QUALITY_HEADER, [quality_cells(q) for q in quality])
         out += ["", f"Real motion: amplitude {_num(real.get('amplitude'), '.4f')} (arms "
-                f"{_num(real.get('arm_amplitude'), '.4f')}).  {bar_line(result.get('quality_bar'))}.", ""]
+                f"{_num(real.get('arm_amplitude'), '.4f')}), jitter {_num(real.get('jitter'), '.1%')} of the power "
+                f"above 2 Hz.  {bar_line(result.get('quality_bar'))}.", ""]
     den = result.get("denoiser") or []
     if den:
         out += ["## Denoiser fidelity", "",
@@ -220,7 +222,7 @@ def write_bench_report(result: dict, out_dir: str | os.PathLike) -> Path:
         if latency_figure(clean, tmp / "figures" / "latency.png"):
             figs.append(("latency.png", "Milliseconds per window vs sampler steps (dotted: real time)."))
         if quality_figure(clean, tmp / "figures" / "quality.png"):
-            figs.append(("quality.png", "Quality vs steps: FGD, SRA, mean speed, amplitude and FGD to DDPM-500 "
+            figs.append(("quality.png", "Quality vs steps: FGD, SRA, mean speed, amplitude, jitter and FGD to DDPM-500 "
                                         "(dashed: DDPM-500; dotted: real motion)."))
         if denoiser_figure(clean, tmp / "figures" / "denoiser.png"):
             figs.append(("denoiser.png", "One-forward denoising of real test windows vs t: relative x0 error and "

@@ -22,8 +22,10 @@ means over seeds.  :func:`real_reference` gives the same statistics for
 the real motion (SRA = the judge's ceiling).  Also per row: ``amplitude``
 and ``arm_amplitude`` (:func:`~cospeech.eval.metrics.gesture_amplitude`:
 how far the motion moves within a window, all 126 / the 12 arm
-coordinates; unlike speed, not raised by frame-to-frame jitter) and, for
-every row but the reference, ``bar`` (:func:`bar_check`).
+coordinates; unlike speed, not raised by frame-to-frame jitter), ``jitter``
+(:func:`~cospeech.eval.metrics.jitter_share`: the share of the motion's
+power above 2 Hz) and, for every row but the reference, ``bar``
+(:func:`bar_check`).
 """
 
 from __future__ import annotations
@@ -119,12 +121,12 @@ def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, p
     return seqs, secs, wins
 
 
-MOTION_KEYS = ("speed", "amplitude", "arm_amplitude", "beat")
+MOTION_KEYS = ("speed", "amplitude", "arm_amplitude", "jitter", "beat")
 
 
 def _motion_stats(seqs_per_person, audios_per_person) -> dict[str, float]:
     """Means over sequences of :data:`MOTION_KEYS`."""
-    from ..eval.metrics import beat_consistency, gesture_amplitude, mean_speed
+    from ..eval.metrics import beat_consistency, gesture_amplitude, jitter_share, mean_speed
     from ..skeleton import ARM_COLUMNS
 
     acc: dict[str, list[float]] = {k: [] for k in MOTION_KEYS}
@@ -133,12 +135,13 @@ def _motion_stats(seqs_per_person, audios_per_person) -> dict[str, float]:
             acc["speed"].append(mean_speed(x))
             acc["amplitude"].append(gesture_amplitude(x))
             acc["arm_amplitude"].append(gesture_amplitude(x, ARM_COLUMNS))
+            acc["jitter"].append(jitter_share(x))
             acc["beat"].append(beat_consistency(x, a))
     return {k: float(np.mean(v)) for k, v in acc.items()}
 
 
 def real_reference(ctx: QualityContext) -> dict:
-    """``{"sra": ceiling, "speed", "amplitude", "arm_amplitude", "beat", "speakers", "chance"}`` of the real
+    """``{"sra": ceiling, "speed", "amplitude", "arm_amplitude", "jitter", "beat", "speakers", "chance"}`` of the real
     evaluation motion."""
     people = ctx.test_set.people
     stats = _motion_stats([p.eval_motion for p in people], [p.eval_audio for p in people])
@@ -213,7 +216,7 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
                "reference": sampler == "ddpm"}
         row["bar"] = None if row["reference"] else bar_check(row, rows[0])
         say(f"quality {setting_name(row):22s}: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
-            f"speed {row['speed']:.4f}, amplitude {row['amplitude']:.4f}, beat {row['beat']:.3f}"
+            f"speed {row['speed']:.4f}, amplitude {row['amplitude']:.4f}, jitter {row['jitter']:.3f}, beat {row['beat']:.3f}"
             + ("" if row["bar"] is None else f" ({'meets' if row['bar']['passes'] else 'misses'} the bar)"))
         rows.append(row)
     return rows

@@ -38,8 +38,8 @@ def _table(header: list[str], rows: list[list[str]], right: set[int]) -> list[st
     return [line(header), line(["-" * w for w in widths]), *(line(r) for r in rows)]
 
 
-QUALITY_HEADER = ["sampler", "steps", "η", "precision", "FGD", "FGD to DDPM", "SRA", "speed", "amplitude", "beat",
-                  "bar vs DDPM-500"]
+QUALITY_HEADER = ["sampler", "steps", "η", "precision", "FGD", "FGD to DDPM", "SRA", "speed", "amplitude", "jitter",
+                  "beat", "bar vs DDPM-500"]
 DENOISER_HEADER = ["t", "noise s.d.", "x0 error prior", "x0 error ours", "speed ratio prior", "speed ratio ours"]
 
 
@@ -54,7 +54,7 @@ def quality_cells(q: dict) -> list[str]:
     """One quality row as the table's cells (:data:`QUALITY_HEADER`)."""
     return [q["sampler"], str(q["steps"]), f"{q.get('eta') or 0:g}", q.get("precision", "fp32"), _num(q["fgd"], ".3g"),
             _num(q["fgd_to_ddpm"], ".3g"), _num(q["sra"], ".1%"), _num(q["speed"], ".4f"),
-            _num(q.get("amplitude"), ".4f"), _num(q["beat"], ".3f"), _verdict(q.get("bar"))]
+            _num(q.get("amplitude"), ".4f"), _num(q.get("jitter"), ".1%"), _num(q["beat"], ".3f"), _verdict(q.get("bar"))]
 
 
 def bar_line(summary) -> str:
@@ -122,8 +122,9 @@ def format_table(result: dict) -> str:
         rows = [quality_cells(q) for q in quality]
         if real:
             rows.append(["real motion", "", "", "", "—", "", _num(real.get("sra"), ".1%"), _num(real.get("speed"), ".4f"),
-                         _num(real.get("amplitude"), ".4f"), _num(real.get("beat"), ".3f"), ""])
-        out += _table(QUALITY_HEADER, rows, {1, 2, 4, 5, 6, 7, 8, 9})
+                         _num(real.get("amplitude"), ".4f"), _num(real.get("jitter"), ".1%"),
+                         _num(real.get("beat"), ".3f"), ""])
+        out += _table(QUALITY_HEADER, rows, {1, 2, 4, 5, 6, 7, 8, 9, 10})
         out.append(bar_line(result.get("quality_bar")))
         out.append("")
     den = result.get("denoiser") or []

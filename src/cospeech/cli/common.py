@@ -16,6 +16,28 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
                    help="dotted override, e.g. --set denoiser.width=256 (repeatable)")
 
 
+def add_sampling_args(p: argparse.ArgumentParser) -> None:
+    """``--sampler``, ``--steps`` and ``--eta``, defaulting (None) to :data:`cospeech.config.DEFAULT_SAMPLER`
+    and its steps and η; :func:`sampling_from_args` fills them in."""
+    from ..config import DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_STEPS, SAMPLERS
+    p.add_argument("--sampler", choices=SAMPLERS, default=DEFAULT_SAMPLER,
+                   help=f"reverse process: ddpm (all training steps, the paper's), ddim or dpm_solver_pp "
+                        f"(default {DEFAULT_SAMPLER})")
+    p.add_argument("--steps", type=int, default=None, metavar="N",
+                   help=f"denoising steps per window for ddim / dpm_solver_pp (default {DEFAULT_STEPS['ddim']} / "
+                        f"{DEFAULT_STEPS['dpm_solver_pp']}; ddpm runs its whole schedule)")
+    p.add_argument("--eta", type=float, default=None,
+                   help=f"ddim only: noise per step, 0 deterministic, 1 = DDPM's ancestral noise "
+                        f"(default {DEFAULT_ETA['ddim']:g})")
+
+
+def sampling_from_args(args) -> tuple[str, int | None, float]:
+    """``(sampler, steps, eta)`` of :func:`add_sampling_args`' flags with the defaults filled in (UserError if bad)."""
+    from ..config import sampling_choice
+    steps, eta = sampling_choice(args.sampler, args.steps, args.eta)
+    return args.sampler, steps, eta
+
+
 def config_from_args(args):
     """Preset, then ``--config`` (a preset name or a file), then ``--set`` overrides."""
     from ..config import PRESETS, build_config

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..config import parse_number_list
 from ..errors import UserError
-from .common import output_dir
+from .common import add_sampling_args, output_dir, sampling_from_args
 
 
 def _mapping(values: list[str] | None, flag: str) -> dict[str, str]:
@@ -57,9 +57,7 @@ def register(sub) -> None:
     p.add_argument("--only", metavar="LIST",
                    help="sections: main,tts,sweep,robot,encoders,ablation (default: main,tts,sweep,robot, "
                         "plus encoders/ablation when their runs are given)")
-    p.add_argument("--sampler", default="ddim", choices=("ddpm", "ddim", "dpm_solver_pp"),
-                   help="reverse process (default ddim; ddpm 500 steps is the paper's)")
-    p.add_argument("--steps", type=int, default=50, metavar="N", help="sampler steps (default 50)")
+    add_sampling_args(p)
     p.add_argument("--gs", type=float, default=None, help="style guidance of ours (default: the model's, paper 6)")
     p.add_argument("--ga", type=float, default=None, help="audio guidance (default: the model's, paper 1.15)")
     p.add_argument("--sweep", default="4,5,6,7", metavar="G,G,...", help="g_s values of the sweep (default 4,5,6,7)")
@@ -80,8 +78,7 @@ def run(args) -> int:
 
     if args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
-    if args.steps < 1:
-        raise UserError(f"--steps must be >= 1, got {args.steps}")
+    sampler, steps, eta = sampling_from_args(args)
     out = output_dir(args.out)
     if not Path(args.data).is_dir():
         raise UserError(f"--data: no such corpus directory: {args.data}")
@@ -96,7 +93,7 @@ def run(args) -> int:
     models.ablation = {**models.ablation, **_mapping(args.ablation, "--ablation")}
     resolve_sections(args.only, models)  # reject unknown sections before any work
     domains = tuple(dict.fromkeys(("mocap", "quest", args.primary)))
-    cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=args.sampler, steps=args.steps, g_a=args.ga, g_s=args.gs,
+    cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta, g_a=args.ga, g_s=args.gs,
                      sweep=parse_number_list(args.sweep, "--sweep"), split=args.split, domains=domains, primary=args.primary,
                      max_eval_seconds=args.max_eval_seconds, tts_sentences=args.tts_sentences, device=args.device)
     metrics = run_evaluation(models, args.data, only=args.only, config=cfg, progress=not args.quiet)

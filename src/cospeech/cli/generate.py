@@ -27,20 +27,14 @@ import time
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE, __version__
+from ..config import ddim_eta_options
 from ..errors import UserError
-from .common import output_path
+from .common import add_sampling_args, output_path, sampling_from_args
 
-SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
 #: ``--precision`` choices (a torch-free copy of :data:`cospeech.generation.PRECISIONS`: the CLI starts without torch).
 PRECISIONS = ("fp32", "bf16")
 #: Checkpoint kinds that generate: personalized (with a style), the prior and the per-user LoRA baseline.
 MODEL_KINDS = ("personalized", "prior", "lora")
-#: The default sampler: on the tiny benchmark (``cospeech bench --model``, mocap test speakers) DDIM-10
-#: matched DDPM-500's SRA (42.9 %) with a lower FGD (70.4 vs 80.8) and real-like speed (0.96x real;
-#: DDPM-500 0.32x) at 1/50 of the forwards.  DDPM-500 stays available (``--sampler ddpm``).
-DEFAULT_SAMPLER = "ddim"
-#: ``--steps`` when not given: ddpm runs the whole training schedule.
-DEFAULT_STEPS = {"ddpm": None, "ddim": 10, "dpm_solver_pp": 10}
 DEFAULT_VOICE = "en-us"
 DESCRIPTION = ("Generate co-speech gestures for a speech file or text (offline TTS) in the style of an "
                "enrolled person: writes a motion .npz and optionally a stick-figure video and a BVH.")
@@ -60,12 +54,7 @@ def register(subparsers) -> None:
     p.add_argument("--bvh", metavar="OUT.bvh", help="also export a BVH")
     p.add_argument("--gs", type=float, default=None, help="style guidance g_s (default: the model's, paper 6)")
     p.add_argument("--ga", type=float, default=None, help="audio guidance g_a (default: the model's, paper 1.15)")
-    p.add_argument("--sampler", choices=SAMPLERS, default=DEFAULT_SAMPLER,
-                   help="ddpm (all training steps, the paper's), ddim or dpm_solver_pp (default ddim)")
-    p.add_argument("--steps", type=int, default=None,
-                   help="denoising steps per window for ddim / dpm_solver_pp (default 10 / 10)")
-    p.add_argument("--eta", type=float, default=0.0,
-                   help="ddim only: noise per step, 0 deterministic (default), 1 = DDPM's ancestral noise")
+    add_sampling_args(p)
     p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="fp32, or bf16: the denoiser on a bfloat16 copy, about 2x faster on CPUs with "
                         "AVX512-BF16/AMX (default fp32)")
@@ -127,7 +116,6 @@ def _write_all(outs: dict, motion: np.ndarray, audio: np.ndarray, record: dict, 
 
 def run(args) -> int:
     from ..checkpoint import read_info
-    from ..config import ddim_eta_options
     from ..style import check_compatible, generate_personalized, load_style
 
     outs = _outputs(args)
@@ -147,8 +135,8 @@ def run(args) -> int:
         check_compatible(style, info)
     elif info.kind == "personalized":
         raise UserError("--style is required with a personalized model (or --prior-only for no style)")
-    steps = args.steps if args.steps is not None else DEFAULT_STEPS[args.sampler]
-    options = ddim_eta_options(args.eta, args.sampler)
+    _, steps, eta = sampling_from_args(args)
+    options = ddim_eta_options(eta, args.sampler)
     audio, speech = _speech(args)
     t0 = time.perf_counter()
     motion, ginfo = generate_personalized(args.model, audio, style, g_a=args.ga, g_s=args.gs,
@@ -161,7 +149,7 @@ def run(args) -> int:
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "sampler": args.sampler, "steps": ginfo["steps"], "eta": args.eta, "precision": args.precision,
+              "sampler": args.sampler, "steps": ginfo["steps"], "eta": eta, "precision": args.precision,
               "seed": args.seed,
               **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (

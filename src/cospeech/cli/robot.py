@@ -38,7 +38,7 @@ import numpy as np
 
 from ..config import ddim_eta_options
 from ..errors import UserError
-from .common import output_path
+from .common import add_sampling_args, output_path, sampling_from_args
 from .generate import PRECISIONS
 
 DESCRIPTION = ("NAO robot: play trajectories with speech over NAOqi (qi), serve a validating virtual NAO, "
@@ -123,10 +123,7 @@ def _add_robot_args(p) -> None:
 def _add_generation_args(p) -> None:
     p.add_argument("--style", default=None, metavar="NAME.style.npz",
                    help="style file (cospeech enroll) of the --model's personalized checkpoint")
-    p.add_argument("--sampler", default="ddim", help="ddpm (500 steps), ddim or dpm_solver_pp (default ddim)")
-    p.add_argument("--steps", type=int, default=10, help="denoising steps per window (not for ddpm; default 10)")
-    p.add_argument("--eta", type=float, default=0.0,
-                   help="ddim only: noise per step, 0 deterministic (default), 1 = DDPM's ancestral noise")
+    add_sampling_args(p)
     p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="fp32, or bf16 (the denoiser on a bfloat16 copy; about 2x faster on AVX512-BF16/AMX CPUs)")
     p.add_argument("--compile", action="store_true",
@@ -234,8 +231,9 @@ def _source_factory(args):
         raise UserError(f"{info.path}: cannot generate with a {type(net).__name__}")
     s = None if style is None or g_s == 0.0 else style.embedding
     schedule = linear_schedule(diff.steps, diff.beta_start, diff.beta_end)
-    steps = None if args.sampler == "ddpm" else args.steps
-    options = ddim_eta_options(args.eta, args.sampler)
+    _, steps, eta = sampling_from_args(args)
+    steps = None if args.sampler == "ddpm" else steps
+    options = ddim_eta_options(eta, args.sampler)
 
     def factory():
         return WindowStream(denoiser, style=s, sampler=args.sampler, steps=steps, g_a=g_a, g_s=g_s,

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from ..errors import UserError
-from .common import output_dir
+from .common import add_sampling_args, output_dir, sampling_from_args
 
 DESCRIPTION = ("Choose the style-guidance scale g_s of a personalized run on identities that refinement left "
                "out (refine.val_speakers), and write a copy of the run with that g_s as its default.")
@@ -36,9 +36,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="RUN", help="tuned run directory to write (replaced if present)")
     p.add_argument("--grid", default="1,2,3,4,5,6,7", metavar="G,G,...", help="g_s values (default 1..7)")
     p.add_argument("--seeds", type=int, default=2, metavar="N", help="generation seeds 0..N-1 (default 2)")
-    p.add_argument("--sampler", default="ddim", choices=("ddpm", "ddim", "dpm_solver_pp"),
-                   help="reverse process (default ddim)")
-    p.add_argument("--steps", type=int, default=10, metavar="N", help="sampler steps (default 10)")
+    add_sampling_args(p)
     p.add_argument("--max-eval-seconds", type=float, default=None, metavar="S",
                    help="cap each person's evaluation speech (default: the whole last clip)")
     p.add_argument("--quiet", action="store_true", help="no output but errors")
@@ -57,8 +55,9 @@ def run(args) -> int:
     grid = parse_number_list(args.grid, "--grid")
     if any(not g > 0 for g in grid) or len(set(grid)) != len(grid):
         raise UserError(f"--grid: g_s values must be distinct and > 0, got {args.grid}")
-    if args.seeds < 1 or args.steps < 1:
-        raise UserError("--seeds and --steps must be >= 1")
+    if args.seeds < 1:
+        raise UserError(f"--seeds must be >= 1, got {args.seeds}")
+    sampler, steps, eta = sampling_from_args(args)
     for flag in ("model", "fgd", "judge", "robot_judge"):
         v = getattr(args, flag)
         if v is not None and not Path(v).exists():
@@ -73,7 +72,7 @@ def run(args) -> int:
         raise UserError(f"--model {args.model}: refined with {len(speakers)} held-out identities; "
                         "refine with --set refine.val_speakers=N (N >= 2) to tune g_s")
     ts = validation_set(Corpus(args.data), speakers, max_eval_seconds=args.max_eval_seconds)
-    cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=args.sampler, steps=args.steps)
+    cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta)
     g_a = net.info.config.diffusion.g_a
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  {m}", file=sys.stderr, flush=True))
     say(f"{len(speakers)} held-out identities, g_s in {', '.join(f'{g:g}' for g in grid)}, {args.seeds} seed(s)")
@@ -81,7 +80,7 @@ def run(args) -> int:
                            robot_judge=Judge(args.robot_judge, space="robot") if args.robot_judge else None,
                            grid=grid, cfg=cfg, g_a=g_a, tick=say)
     g_s = choose(curve)
-    settings = {"grid": list(grid), "seeds": args.seeds, "sampler": args.sampler, "steps": args.steps,
+    settings = {"grid": list(grid), "seeds": args.seeds, "sampler": sampler, "steps": steps, "eta": eta,
                 "g_a": g_a, "max_eval_seconds": args.max_eval_seconds, "seconds": round(time.time() - t0, 1)}
     write_tuned_run(args.model, out, g_s=g_s, curve=curve, speakers=speakers, settings=settings)
     row = curve["points"][f"{g_s:g}"]

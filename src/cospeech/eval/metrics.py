@@ -53,6 +53,35 @@ def gesture_amplitude(x: np.ndarray, columns=None, *, window: int = 34, stride: 
     return float(np.mean([x[a:a + window].std(axis=0).mean() for a in starts]))
 
 
+#: the frequency above which :func:`jitter_share` counts motion power, Hz (real co-speech motion of the
+#: synthetic world keeps 2 % of its power above it; gesture strokes last 0.3-1 s)
+JITTER_CUTOFF_HZ = 2.0
+
+
+def jitter_share(x: np.ndarray, columns=None, *, fps: float = 15.0, cutoff_hz: float = JITTER_CUTOFF_HZ) -> float:
+    """Share of the motion's power above ``cutoff_hz`` (0..1): how much of the movement is jitter.
+
+    ``x``: a (T, D) sequence (T >= 4) at ``fps`` frames per second;
+    ``columns``: coordinates to keep (None = all).  The per-coordinate mean
+    (posture) is removed, the power spectrum of each coordinate over time is
+    summed over coordinates, and the power of the frequencies above
+    ``cutoff_hz`` is divided by that of all frequencies above 0.  A still
+    pose gives 0; i.i.d. noise gives about 1 - cutoff / Nyquist (0.73 at
+    15 fps).  Mean speed cannot tell jitter from gesturing; this can.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or len(x) < 4:
+        raise UserError(f"jitter share needs a (T>=4, D) sequence, got shape {x.shape}")
+    if not (fps > 0 and 0 < cutoff_hz < fps / 2):
+        raise UserError(f"jitter share needs fps > 0 and 0 < cutoff < fps/2, got fps {fps}, cutoff {cutoff_hz}")
+    if columns is not None:
+        x = x[:, columns]
+    power = (np.abs(np.fft.rfft(x - x.mean(axis=0), axis=0)) ** 2).sum(axis=1)
+    freqs = np.fft.rfftfreq(len(x), 1.0 / fps)
+    total = power[freqs > 0].sum()
+    return float(power[freqs > cutoff_hz].sum() / total) if total > 0 else 0.0
+
+
 def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma2: np.ndarray,
                      eps: float = 1e-6) -> float:
     """Fréchet distance between Gaussians N(mu1, sigma1) and N(mu2, sigma2).

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from ..config import ddim_eta_options
+from ..config import DEFAULT_SAMPLER, SAMPLERS, ddim_eta_options, sampling_choice
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, STRIDE, WINDOW, audio_start, motion_windows
 from ..tts import DEFAULT_TTS_VOICES
@@ -66,9 +66,10 @@ class EvalConfig:
     """Settings of one evaluation (every field lands in ``metrics["config"]``).
 
     ``seeds``: generation-noise seeds (five in the paper; the derangement and
-    the data split do not depend on them).  ``sampler``/``steps``: the
-    reverse process (``"ddpm"`` 500 steps is the paper's; DDIM keeps CPU
-    runs short).  ``g_a``/``g_s``: guidance of "ours" (None: the model's
+    the data split do not depend on them).  ``sampler``/``steps``/``eta``: the
+    reverse process (``"ddpm"`` 500 steps is the paper's; steps and η None =
+    the sampler's defaults, :data:`cospeech.config.DEFAULT_STEPS` and
+    ``DEFAULT_ETA``: DDIM-20 with η = 1 by default).  ``g_a``/``g_s``: guidance of "ours" (None: the model's
     config, the paper's 1.15 / 6).  ``sweep``: the g_s values of the
     trade-off plot.  ``primary``: the test set (domain) of the TTS, robot,
     stats, ablation and encoder-selection headline numbers.  ``tts_*``:
@@ -80,8 +81,8 @@ class EvalConfig:
     """
 
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
-    sampler: str = "ddim"
-    steps: int | None = 50
+    sampler: str = DEFAULT_SAMPLER
+    steps: int | None = None
     g_a: float | None = None
     g_s: float | None = None
     sweep: tuple[float, ...] = (4.0, 5.0, 6.0, 7.0)
@@ -96,9 +97,15 @@ class EvalConfig:
     derangement_seed: int = 0
     device: str = "cpu"
     precision: str = "fp32"
-    eta: float = 0.0
+    eta: float | None = None
 
     def __post_init__(self):
+        # None = the sampler's default (cospeech.config.DEFAULT_STEPS / DEFAULT_ETA), filled in here so
+        # that metrics["config"] records what ran
+        if self.sampler in SAMPLERS:
+            steps, eta = sampling_choice(self.sampler, self.steps, self.eta, "eta")
+            object.__setattr__(self, "steps", steps)
+            object.__setattr__(self, "eta", eta)
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise UserError(f"seeds must be distinct and at least one, got {list(self.seeds)}")
         if self.sampler not in ("ddpm", "ddim", "dpm_solver_pp"):

@@ -250,7 +250,7 @@ def _blocks(m: dict, figs: list[tuple[str, str]]) -> list[tuple]:
     if m.get("stats"):
         st = m["stats"]
         keys = [("speed", "speed (/frame)"), ("amplitude", "amplitude"), ("arm_amplitude", "arm amplitude"),
-                ("jerk", "jerk"), ("beat", "beat consistency"), ("diversity", "L1 div."),
+                ("jitter", "power > 2 Hz"), ("jerk", "jerk"), ("beat", "beat consistency"), ("diversity", "L1 div."),
                 ("latency_s_per_window", "s / window")]
         B += [("h2", f"Motion statistics (test set {st.get('test_set')})"),
               ("table", ["Motion"] + [k[1] for k in keys],

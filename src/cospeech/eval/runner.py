@@ -19,7 +19,8 @@ the autoencoder's latent units::
     stats.{real, prior, ours}   mean speed (‖Δx‖ / frame), amplitude and
                         arm_amplitude (per-window temporal s.d., all 126 / the
                         12 arm coordinates: :func:`~.metrics.gesture_amplitude`),
-                        jerk (‖Δ³x‖), beat consistency, L1 diversity on the
+                        jitter (share of the power above 2 Hz:
+                        :func:`~.metrics.jitter_share`), jerk (‖Δ³x‖), beat consistency, L1 diversity on the
                         primary set (mean over sequences and seeds);
                         ours.latency_s_per_window
     config, version, test_sets (the data split), skipped, elapsed_s
@@ -73,17 +74,19 @@ class _Stats:
     """Accumulates per-sequence motion statistics of one condition."""
 
     def __init__(self):
-        self.v = {"speed": [], "amplitude": [], "arm_amplitude": [], "jerk": [], "beat": [], "diversity": []}
+        self.v = {"speed": [], "amplitude": [], "arm_amplitude": [], "jitter": [], "jerk": [], "beat": [],
+                  "diversity": []}
         self.secs = self.wins = 0.0
 
     def add(self, seqs_per_person, audios_per_person, stride: int) -> None:
         from ..skeleton import ARM_COLUMNS
-        from .metrics import beat_consistency, gesture_amplitude, jerk, l1_diversity, mean_speed
+        from .metrics import beat_consistency, gesture_amplitude, jerk, jitter_share, l1_diversity, mean_speed
         for seqs, auds in zip(seqs_per_person, audios_per_person):
             for x, a in zip(seqs, auds):
                 self.v["speed"].append(mean_speed(x))
                 self.v["amplitude"].append(gesture_amplitude(x))
                 self.v["arm_amplitude"].append(gesture_amplitude(x, ARM_COLUMNS))
+                self.v["jitter"].append(jitter_share(x))
                 self.v["jerk"].append(jerk(x))
                 self.v["beat"].append(beat_consistency(x, a))
         w = np.concatenate([windows_of(s, stride) for s in seqs_per_person])
@@ -102,8 +105,9 @@ def _config(cfg: EvalConfig, seeds, sampler, steps) -> EvalConfig:
     if seeds is not None:
         one = isinstance(seeds, (int, np.integer))
         over["seeds"] = tuple(range(int(seeds))) if one else tuple(int(s) for s in seeds)
-    if sampler is not None:
-        over["sampler"] = sampler
+    if sampler is not None and sampler != cfg.sampler:
+        # another sampler: its own default steps and η unless given
+        over.update(sampler=sampler, steps=None, eta=None)
     if steps is not None:
         over["steps"] = int(steps)
     return replace(cfg, **over) if over else cfg

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
+from ..config import ddim_eta_options
 from ..errors import UserError
 from .settings import DemoSettings
 
@@ -116,12 +117,14 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
                                      ["judge", *data, *jsets, "--space", "robot", "--epochs",
                                       str(ep["judge_robot"])], quiet=quiet)
     # OUT/model: refined with g_s chosen on its held-out identities
+    tune_args = [*s.tune_args, "--sampler", s.sampler, "--eta", f"{s.eta:g}",
+                 *(("--steps", str(s.steps)) if s.sampler != "ddpm" else ())]
     k_tune = _key(k_refined, *(json.loads((runs[n] / KEY_FILE).read_text())["key"]
-                               for n in ("fgd", "judge", "judge_robot")), "tune", s.tune_args)
+                               for n in ("fgd", "judge", "judge_robot")), "tune", tune_args)
     runs["model"] = cached_run(out, "model", k_tune,
                                ["--model", str(runs["refined"]), *data, "--fgd", str(runs["fgd"]),
                                 "--judge", str(runs["judge"]), "--robot-judge", str(runs["judge_robot"]),
-                                *s.tune_args], quiet=quiet, command="tune-guidance")
+                                *tune_args], quiet=quiet, command="tune-guidance")
     return runs
 
 
@@ -198,7 +201,7 @@ def make_videos(out: Path, world: Path, runs: dict[str, Path], styles: dict[str,
     n = min(int(s.video_seconds * FPS), clip.n_frames)
     audio = np.asarray(clip.audio[:int(round(n / FPS * SAMPLE_RATE))])
     real = np.asarray(clip.dirvec[:n])
-    kw = dict(sampler=s.sampler, steps=s.steps, seed=0)
+    kw = dict(sampler=s.sampler, steps=s.steps, seed=0, sampler_options=ddim_eta_options(s.eta, s.sampler))
     ours = generate_personalized(runs["model"], audio, load_style(styles[target]), **kw)
     wrong = generate_personalized(runs["model"], audio, load_style(styles[other]), **kw)
     prior, _ = load(runs["prior"])
@@ -242,8 +245,8 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
         sections, ablation_s = sections + ",encoders,ablation", round(time.time() - t_abl, 1)
     styles = enroll_speakers(out, world, runs["model"])
     videos = make_videos(out, world, runs, styles, s, quiet=quiet)
-    say(f"[5/5] evaluating ({sections}; {s.seeds} seeds, {s.sampler}-{s.steps})")
-    cfg = EvalConfig(seeds=tuple(range(s.seeds)), sampler=s.sampler, steps=s.steps,
+    say(f"[5/5] evaluating ({sections}; {s.seeds} seeds, {s.sampler}-{s.steps}" + (f" η={s.eta:g})" if s.eta else ")"))
+    cfg = EvalConfig(seeds=tuple(range(s.seeds)), sampler=s.sampler, steps=s.steps, eta=s.eta,
                      max_eval_seconds=s.max_eval_seconds)
     metrics = run_evaluation(EvalModels.from_dir(out), Corpus(world), seeds=cfg.seeds, only=sections,
                              sampler=s.sampler, steps=s.steps, config=cfg, progress=not quiet, log=say)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..config import DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_STEPS
 from ..data.world import WorldPreset
 
 
@@ -20,14 +21,16 @@ class DemoSettings:
     model_overrides: tuple[str, ...]
     epochs: dict = field(default_factory=dict)  # recipe -> epochs
     seeds: int = 5
-    sampler: str = "ddim"
-    steps: int = 10
+    #: the reverse process of the videos, the g_s tuning and the evaluation (the package default)
+    sampler: str = DEFAULT_SAMPLER
+    steps: int = DEFAULT_STEPS[DEFAULT_SAMPLER]
+    eta: float = DEFAULT_ETA[DEFAULT_SAMPLER]
     max_eval_seconds: float = 12.0
     sections: str = "main,tts,sweep,robot"
     #: ``--set`` overrides of the refinement runs only (the held-out identities for choosing g_s)
     refine_overrides: tuple[str, ...] = ("refine.val_speakers=12",)
-    #: ``cospeech tune-guidance`` options
-    tune_args: tuple[str, ...] = ("--grid", "1,2,3,4,5,6,7", "--seeds", "2", "--sampler", "ddim", "--steps", "10")
+    #: ``cospeech tune-guidance`` options (the sampler options above are added)
+    tune_args: tuple[str, ...] = ("--grid", "1,2,3,4,5,6,7", "--seeds", "2")
     video_seconds: float = 10.0
 
 
@@ -40,13 +43,13 @@ QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encod
 FULL = DemoSettings(
     name="full", world="demo", model_overrides=(),
     epochs={"prior": 40, "encoder": 12, "refine": 8, "fgd": 10, "judge": 10, "judge_robot": 10, "lora": 60},
-    seeds=5, sampler="ddim", steps=10, max_eval_seconds=12.0)
+    seeds=5, max_eval_seconds=12.0)
 
 QUICK = DemoSettings(
     name="quick", world=QUICK_WORLD,
     model_overrides=("denoiser.width=48", "denoiser.depth=2", "denoiser.heads=2",
                      "style.hidden=48", "style.mid=32", "style.heads=2", "audio.channels=8"),
     epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2, "lora": 2},
-    seeds=2, sampler="ddim", steps=3, max_eval_seconds=6.0, video_seconds=4.0,
+    seeds=2, steps=3, max_eval_seconds=6.0, video_seconds=4.0,
     refine_overrides=("refine.val_speakers=3",),
-    tune_args=("--grid", "2,6", "--seeds", "1", "--sampler", "ddim", "--steps", "3"))
+    tune_args=("--grid", "2,6", "--seeds", "1"))
