@@ -97,7 +97,7 @@ def test_sampling_choice_fills_in_each_samplers_defaults():
     assert sampling_choice("dpm_solver_pp", 4) == (4, 0.0)
 
 
-@pytest.mark.parametrize("args, needle", [(("euler",), "unknown sampler"), (("ddim", 0), "steps must be >= 1"),
+@pytest.mark.parametrize("args, needle", [(("euler",), "unknown sampler"), (("ddim", 0), "--steps must be >= 1"),
                                           (("ddim", None, -0.5), ">= 0"), (("ddpm", None, 1.0), "ddim sampler"),
                                           (("ddim", None, float("nan")), ">= 0")])
 def test_sampling_choice_errors(args, needle):

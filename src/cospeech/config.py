@@ -264,16 +264,17 @@ DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0}
 
 
 def sampling_choice(sampler: str, steps: int | None = None, eta: float | None = None,
-                    what: str = "--eta") -> tuple[int | None, float]:
+                    what: str = "--eta", steps_what: str = "--steps") -> tuple[int | None, float]:
     """``(steps, eta)`` of ``sampler`` with the defaults filled in for the ones given as None.
 
     A :class:`UserError` for an unknown sampler, steps < 1 or a bad η (see
-    :func:`ddim_eta_options`); ddpm checks its steps against the schedule when it runs.
+    :func:`ddim_eta_options`; ``what`` and ``steps_what`` name η and the steps in it); ddpm checks
+    its steps against the schedule when it runs.
     """
     if sampler not in SAMPLERS:
         raise UserError(f"unknown sampler {sampler!r} ({', '.join(SAMPLERS)})")
     if steps is not None and int(steps) < 1:
-        raise UserError(f"steps must be >= 1, got {steps}")
+        raise UserError(f"{steps_what} must be >= 1, got {steps}")
     steps = DEFAULT_STEPS[sampler] if steps is None else int(steps)
     eta = DEFAULT_ETA[sampler] if eta is None else float(eta)
     ddim_eta_options(eta, sampler, what)

@@ -103,7 +103,7 @@ class EvalConfig:
         # None = the sampler's default (cospeech.config.DEFAULT_STEPS / DEFAULT_ETA), filled in here so
         # that metrics["config"] records what ran
         if self.sampler in SAMPLERS:
-            steps, eta = sampling_choice(self.sampler, self.steps, self.eta, "eta")
+            steps, eta = sampling_choice(self.sampler, self.steps, self.eta, "eta", "steps")
             object.__setattr__(self, "steps", steps)
             object.__setattr__(self, "eta", eta)
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
