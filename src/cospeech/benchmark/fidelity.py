@@ -1,15 +1,17 @@
-"""How well the trained denoiser reconstructs real motion at each noise level (why DDPM-500 looks as it does).
+"""How well the trained denoiser reconstructs real motion at each noise level, in one forward.
 
 Every sampler ends on the network's clean-window estimate x̂0: DDPM-500 on
 the estimate at t = 0 from an almost clean x_0, a trailing-grid DDIM-10 on
-the one at t = 49 (noise s.d. 0.23).  So a network that cannot hand back a
-nearly clean input -- an x0-predicting prior that regresses a smoothed
-window from the audio whatever x_t holds at low noise -- makes DDPM-500
-smooth the motion, however good its 499 earlier steps are, while a few-step
-sampler that stops at a noisier step never meets that weakness.
+the one at t = 49 (noise s.d. 0.23).  This section shows what the network
+makes of a real window at each noise level, with no sampling chain around
+it.  It is a one-step view: on the demo models the prior hands a nearly
+clean window back smoothed (a third of its variance lost, half its speed),
+yet the 500-step chain without a style (audio guidance on the null-style
+branches) still moves at the real speed: a chain compounds its steps, and
+which chains smooth is for the quality section to measure (README, "Fast
+sampling and the default sampler").
 
-:func:`denoiser_fidelity` measures it directly, with no sampling: real
-evaluation windows of the quality section's test speakers (34 frames,
+:func:`denoiser_fidelity`: real evaluation windows of the quality section's test speakers (34 frames,
 stride 30, their own speech and their own first 4 frames as the seed, as in
 training) are noised to x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε at each t of ``ts`` (one
 fixed ε draw, generator seed 0) and denoised in one forward, unguided:

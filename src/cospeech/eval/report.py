@@ -174,9 +174,10 @@ def _blocks(m: dict, figs: list[tuple[str, str]]) -> list[tuple]:
     """The report as blocks: ("h", text), ("p", text), ("table", headers, rows), ("fig", file, caption)."""
     c = m.get("config") or {}
     g_s = c.get("g_s", 6)
+    eta = f", η = {c['eta']:g}" if c.get("eta") else ""
     B: list[tuple] = [("h", "Co-Speech with You: evaluation report"),
                       ("p", f"cospeech {m.get('version', '?')}; corpus {c.get('corpus', '?')}; seeds "
-                            f"{c.get('seeds')}; sampler {c.get('sampler')} ({c.get('steps') or 'default'} steps); "
+                            f"{c.get('seeds')}; sampler {c.get('sampler')} ({c.get('steps') or 'default'} steps{eta}); "
                             f"g_a = {c.get('g_a')}, g_s = {g_s}; {c.get('granularity', 'windows')}; "
                             f"{m.get('elapsed_s', 0):.0f} s. Values: mean ± sample s.d. over seeds; SRA in %.")]
     fig = dict(figs)
