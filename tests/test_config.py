@@ -90,7 +90,7 @@ def test_ddim_eta_options_and_its_errors():
 def test_sampling_choice_fills_in_each_samplers_defaults():
     from cospeech.config import DEFAULT_SAMPLER, sampling_choice
     assert DEFAULT_SAMPLER == "ddim"
-    assert sampling_choice("ddim") == (20, 1.0)
+    assert sampling_choice("ddim") == (15, 1.0)
     assert sampling_choice("ddim", 10, 0) == (10, 0.0)
     assert sampling_choice("ddpm") == (None, 0.0)
     assert sampling_choice("dpm_solver_pp") == (10, 0.0)
@@ -109,6 +109,6 @@ def test_sampling_choice_errors(args, needle):
 def test_eval_config_records_the_samplers_defaults():
     from cospeech.eval.protocol import EvalConfig
     c = EvalConfig()
-    assert (c.sampler, c.steps, c.eta) == ("ddim", 20, 1.0)
+    assert (c.sampler, c.steps, c.eta) == ("ddim", 15, 1.0)
     assert (EvalConfig(sampler="ddpm").steps, EvalConfig(sampler="ddpm").eta) == (None, 0.0)
     assert EvalConfig(steps=10, eta=0.0).eta == 0.0

@@ -205,7 +205,7 @@ def test_api_checks_the_style_and_accepts_raw_embeddings(env):
         generate_personalized(net, audio, s, sampler="ddim", steps=2)
 
 
-def test_default_sampler_is_stochastic_ddim_20():
+def test_default_sampler_is_stochastic_ddim_15():
     """The fastest setting that met the bar against DDPM-500 (cospeech.config.DEFAULT_SAMPLER), for
     generate and robot play alike; another sampler gets its own defaults."""
     from cospeech.cli import build_parser
@@ -214,13 +214,13 @@ def test_default_sampler_is_stochastic_ddim_20():
     args = build_parser().parse_args(["generate", "--audio", "a.wav", "--style", "s.npz", "--model", "m",
                                       "--out", "o.npz"])
     assert (args.sampler, args.steps, args.eta) == ("ddim", None, None)
-    assert sampling_from_args(args) == ("ddim", 20, 1.0)
+    assert sampling_from_args(args) == ("ddim", 15, 1.0)
     robot = build_parser().parse_args(["robot", "play", "--url", "tcp://127.0.0.1:9559", "--model", "m",
                                        "--text", "hi"])
-    assert sampling_from_args(robot) == ("ddim", 20, 1.0)
+    assert sampling_from_args(robot) == ("ddim", 15, 1.0)
     assert args.precision == "fp32" and robot.precision == "fp32"
     for argv, want in ((["--sampler", "ddpm"], ("ddpm", None, 0.0)), (["--steps", "7"], ("ddim", 7, 1.0)),
-                       (["--eta", "0"], ("ddim", 20, 0.0)),
+                       (["--eta", "0"], ("ddim", 15, 0.0)),
                        (["--sampler", "dpm_solver_pp"], ("dpm_solver_pp", 10, 0.0))):
         a = build_parser().parse_args(["generate", "--audio", "a.wav", "--model", "m", "--out", "o.npz", *argv])
         assert sampling_from_args(a) == want

@@ -252,13 +252,14 @@ def _merge(obj: Any, updates: dict, prefix: str = "") -> Any:
 #: The reverse processes every command offers.
 SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
 #: The default reverse process of ``generate``, ``robot play``, ``tune-guidance``, ``evaluate`` and the
-#: demo: stochastic DDIM-20 (η = 1), the fastest setting that meets the quality bar against the paper's
-#: DDPM-500 (``cospeech bench``: FGD ×1.09, SRA +17 points, speed ×0.95 on the tiny benchmark; 378 ms per
-#: paper-size window in bf16 on 2 cores).  Deterministic DDIM (η = 0) scores a higher SRA but about a
-#: fifth of its motion power is jitter above 2 Hz (real motion: 2 %); see the README, "Fast sampling".
+#: demo: stochastic DDIM-15 (η = 1), the fastest setting that met the quality bar against the paper's
+#: DDPM-500 in ``cospeech bench`` on the demo models (FGD ×1.08, SRA +19.5 points, speed ×1.00; DDIM-12
+#: η = 1 moved 13 % faster than DDPM-500, DDIM-10 28 %).  Deterministic DDIM (η = 0) scores a higher SRA,
+#: but a fifth of its motion's power is jitter above 2 Hz (real motion: 2 %).  README: "Fast sampling
+#: and the default sampler".
 DEFAULT_SAMPLER = "ddim"
 #: Steps when none are given: ``None`` = ddpm's whole training schedule (500).
-DEFAULT_STEPS = {"ddpm": None, "ddim": 20, "dpm_solver_pp": 10}
+DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10}
 #: DDIM's η when none is given (the other samplers take none: 0).
 DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0}
 
