@@ -234,6 +234,14 @@ def test_quality_section_compares_samplers_with_ddpm(quality_inputs, tmp_path):
     real = r["quality_real"]
     assert real["speakers"] == 2 and real["chance"] == 0.5 and 0 <= real["sra"] <= 1
     assert _positive(real["amplitude"]) and _positive(real["arm_amplitude"])
+    assert 0 <= real["jitter"] <= 1 and all(0 <= x["jitter"] <= 1 for x in q)
+    # the forearm traces: the same first segment for every setting (3 s of speech: 45 frames), unit-length
+    # sub-vectors of unit dirvecs
+    shapes = {np.asarray(x["trace"]).shape for x in [real, *q]}
+    assert shapes == {(45, 3)} and real["trace_speaker"]
+    for x in [real, *q]:
+        np.testing.assert_allclose(np.linalg.norm(np.asarray(x["trace"]), axis=1), 1.0, atol=1e-3)
+    assert q[0]["trace"] != q[1]["trace"]
     # denoiser fidelity: prior and ours at every probed t; the zero-initialised adapter is the prior exactly
     den = r["denoiser"]
     assert {d["model"] for d in den} == {"prior", "ours"} and len(den) == 2 * 9
@@ -278,8 +286,10 @@ def test_report_dir_has_tables_and_figures_for_both_precisions(quality_inputs, t
     md = (rep / "bench.md").read_text()
     assert "## Quality vs sampler steps" in md and "figures/quality.png" in md and "figures/latency.png" in md
     assert md.count("| ddim | 3 | bf16 |") == 1 and md.count("| ddim | 3 | 0 | bf16 |") == 1  # latency, quality
-    assert "## Denoiser fidelity" in md and "figures/denoiser.png" in md
-    for name in ("latency.png", "quality.png", "denoiser.png"):
+    assert "## Denoiser fidelity" in md and "figures/denoiser.png" in md and "figures/traces.png" in md
+    from cospeech.benchmark.figures import trace_rows
+    assert [label for label, _ in trace_rows(r)] == ["ddpm-500", "ddim-2"]  # fp32, the fewest steps
+    for name in ("latency.png", "quality.png", "denoiser.png", "traces.png"):
         with Image.open(rep / "figures" / name) as im:
             assert im.size[0] > 400 and im.size[1] > 200
     # a second run into the same directory replaces the artefacts and keeps other files
@@ -334,3 +344,19 @@ def test_busy_machine_note():
     assert note is not None and "load 2 on 2 cores" in note and "--threads 1" in note
     one = _busy_note({"load_avg": 2.0, "cores": 2, "threads": 1})
     assert one is not None and "--threads 1" not in one
+
+
+def test_trace_rows_pick_ddpm_and_the_default_ddim_steps_per_eta(tmp_path):
+    from cospeech.benchmark.figures import trace_figure, trace_rows
+    tr = [[0.0, 1.0, 0.0]] * 5
+
+    def row(sampler, steps, eta=0.0, precision="fp32"):
+        return {"sampler": sampler, "steps": steps, "eta": eta, "precision": precision, "trace": tr}
+
+    rows = [row("ddpm", 500), row("ddim", 10), row("ddim", 15), row("ddim", 15, 1.0), row("ddim", 15, 1.0, "bf16"),
+            row("dpm_solver_pp", 15)]
+    result = {"quality": rows, "quality_real": {"trace": tr, "trace_speaker": "syn-t01"}}
+    assert [label for label, _ in trace_rows(result)] == ["ddpm-500", "ddim-15", "ddim-15 η=1"]
+    assert trace_figure(result, tmp_path / "t.png") and (tmp_path / "t.png").stat().st_size > 1000
+    assert not trace_figure({"quality": rows, "quality_real": {}}, tmp_path / "none.png")
+    assert trace_rows({"quality": [row("ddpm", 500), row("ddim", 4), row("ddim", 8)]})[1][0] == "ddim-4"

@@ -10,6 +10,8 @@
                                 --model/--data); dashed: DDPM-500, dotted: real motion
     DIR/figures/denoiser.png    relative x0 error and speed ratio of one-forward denoising vs t, prior
                                 and ours (with --model/--data)
+    DIR/figures/traces.png      the right forearm's direction over 6 s of one test speaker's speech:
+                                real, DDPM-500 and DDIM with each η at the default steps (with --model/--data)
 
 Written atomically: everything is assembled in a temporary directory next
 to DIR and renamed into place (an existing DIR keeps its other files).
@@ -123,6 +125,49 @@ def quality_figure(result: dict, path: Path) -> bool:
     return True
 
 
+def trace_rows(result: dict) -> list[tuple[str, dict]]:
+    """``(label, row)`` of the quality rows drawn in ``traces.png``: DDPM-500, then the fp32 DDIM rows at the
+    default steps (:data:`cospeech.config.DEFAULT_STEPS`, else the fewest measured), one per η."""
+    from ..config import DEFAULT_STEPS
+    from .quality import setting_name
+
+    rows = [r for r in result.get("quality") or [] if r.get("trace")]
+    ddim = [r for r in rows if r["sampler"] == "ddim" and r.get("precision", "fp32") == "fp32"]
+    steps = {r["steps"] for r in ddim}
+    n = DEFAULT_STEPS["ddim"] if DEFAULT_STEPS["ddim"] in steps else min(steps, default=None)
+    picked = [r for r in rows if r["sampler"] == "ddpm"] + [r for r in ddim if r["steps"] == n]
+    return [(setting_name(r), r) for r in picked]
+
+
+def trace_figure(result: dict, path: Path) -> bool:
+    """x, y, z of the right forearm's direction vs time (real and :func:`trace_rows`); False without traces."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    real = (result.get("quality_real") or {}).get("trace")
+    rows = trace_rows(result)
+    if not real or not rows:
+        return False
+    fig, axes = plt.subplots(3, 1, figsize=(9.0, 6.0), sharex=True)
+    series = [("real motion", real, dict(color="k", lw=2.0))] + [
+        (label, r["trace"], dict(lw=1.2, ls="--" if r["sampler"] == "ddpm" else "-")) for label, r in rows]
+    for label, tr, style in series:
+        tr = np.asarray(tr, dtype=float)
+        t = np.arange(len(tr)) / 15.0
+        for k, ax in enumerate(axes):
+            ax.plot(t, tr[:, k], label=label if k == 0 else None, **style)
+    for k, ax in enumerate(axes):
+        ax.set_ylabel(f"forearm {'xyz'[k]}")
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title(f"right forearm direction, {(result.get('quality_real') or {}).get('trace_speaker', '')}"
+                      " (seed 0)", fontsize=9)
+    axes[0].legend(fontsize=7, frameon=False, ncol=len(series))
+    _save(fig, path)
+    return True
+
+
 def denoiser_figure(result: dict, path: Path) -> bool:
     """Relative x0 error and speed ratio vs t for the prior and ours; False without the section."""
     import matplotlib
@@ -227,6 +272,9 @@ def write_bench_report(result: dict, out_dir: str | os.PathLike) -> Path:
         if denoiser_figure(clean, tmp / "figures" / "denoiser.png"):
             figs.append(("denoiser.png", "One-forward denoising of real test windows vs t: relative x0 error and "
                                          "speed of x̂0 over the real speed (dotted: ideal)."))
+        if trace_figure(clean, tmp / "figures" / "traces.png"):
+            figs.append(("traces.png", "The right forearm's direction over the first 6 s of one unseen speaker's "
+                                       "speech: real motion, DDPM-500 and DDIM with each η (seed 0)."))
         (tmp / "bench.md").write_text(bench_markdown(clean, figs), encoding="utf-8")
         (tmp / "bench.json").write_text(json.dumps(clean, indent=2) + "\n", encoding="utf-8")
         if not out.exists():

@@ -24,8 +24,9 @@ and ``arm_amplitude`` (:func:`~cospeech.eval.metrics.gesture_amplitude`:
 how far the motion moves within a window, all 126 / the 12 arm
 coordinates; unlike speed, not raised by frame-to-frame jitter), ``jitter``
 (:func:`~cospeech.eval.metrics.jitter_share`: the share of the motion's
-power above 2 Hz) and, for every row but the reference, ``bar``
-(:func:`bar_check`).
+power above 2 Hz), ``trace`` (the right forearm's direction over the
+first 6 s of the first person's speech, seed 0, for ``figures/traces.png``)
+and, for every row but the reference, ``bar`` (:func:`bar_check`).
 """
 
 from __future__ import annotations
@@ -122,6 +123,14 @@ def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, p
 
 
 MOTION_KEYS = ("speed", "amplitude", "arm_amplitude", "jitter", "beat")
+#: frames of the trace every row keeps for ``figures/traces.png`` (6 s at 15 fps)
+TRACE_FRAMES = 90
+
+
+def _trace(x: np.ndarray) -> list[list[float]]:
+    """The right forearm's direction (elbow -> wrist; x, y, z) over the first :data:`TRACE_FRAMES` frames."""
+    from ..skeleton import ARM_COLUMNS
+    return np.asarray(x[:TRACE_FRAMES])[:, ARM_COLUMNS[9:12]].astype(float).round(5).tolist()
 
 
 def _motion_stats(seqs_per_person, audios_per_person) -> dict[str, float]:
@@ -141,11 +150,13 @@ def _motion_stats(seqs_per_person, audios_per_person) -> dict[str, float]:
 
 
 def real_reference(ctx: QualityContext) -> dict:
-    """``{"sra": ceiling, "speed", "amplitude", "arm_amplitude", "jitter", "beat", "speakers", "chance"}`` of the real
-    evaluation motion."""
+    """``{"sra": ceiling, "speed", "amplitude", "arm_amplitude", "jitter", "beat", "speakers", "chance", "trace",
+    "trace_speaker"}`` of the real evaluation motion (``trace``: :func:`_trace` of the first person's first
+    evaluation segment, ``trace_speaker`` its speaker)."""
     people = ctx.test_set.people
     stats = _motion_stats([p.eval_motion for p in people], [p.eval_audio for p in people])
-    return {"sra": ctx.space.ceiling(), **stats, "speakers": len(people), "chance": ctx.test_set.chance}
+    return {"sra": ctx.space.ceiling(), **stats, "speakers": len(people), "chance": ctx.test_set.chance,
+            "trace": _trace(people[0].eval_motion[0]), "trace_speaker": people[0].name}
 
 
 #: The bar a fast sampler must meet against DDPM-500: FGD at most 10 % worse, SRA at most 3 points lower,
@@ -196,9 +207,12 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
     for sampler, steps, precision, eta in order:
         acc: dict[str, list[float]] = {k: [] for k in ("fgd", "fgd_to_ddpm", "sra", *MOTION_KEYS)}
         secs = wins = 0
+        trace = None
         for seed in range(seeds):
             seqs, dt, nw = _generate(ctx, sampler, steps, seed, precision, eta)
             secs, wins = secs + dt, wins + nw
+            if seed == 0:
+                trace = _trace(seqs[0][0])
             w = np.concatenate([windows_of(s, STRIDE) for s in seqs])
             lat = ctx.fgd.latents(w)
             acc["fgd"].append(frechet_distance_of(ctx.real_latents, lat))
@@ -213,7 +227,7 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
                "eta": eta,
                **{k: (float(np.mean(v)) if v else None) for k, v in acc.items()},
                "s_per_window": secs / max(wins, 1), "seeds": seeds, "windows": int(len(w)),
-               "reference": sampler == "ddpm"}
+               "reference": sampler == "ddpm", "trace": trace}
         row["bar"] = None if row["reference"] else bar_check(row, rows[0])
         say(f"quality {setting_name(row):22s}: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
             f"speed {row['speed']:.4f}, amplitude {row['amplitude']:.4f}, jitter {row['jitter']:.3f}, beat {row['beat']:.3f}"
