@@ -34,6 +34,8 @@ def test_evaluate_writes_the_report(world, runs, tmp_path, monkeypatch, capsys):
              "config": dict, "version": str}
     check_shape(m, shape, seeds=2)
     assert m["config"]["sections"] == ["main", "sweep", "robot"] and m["config"]["sampler"] == "ddim"
+    assert m["config"]["eta"] == 1.0  # the default sampler is stochastic DDIM
+    assert all(0 <= m["stats"][k]["jitter"] <= 1 for k in ("real", "prior", "ours"))
     assert (out / "report.html").is_file() and (out / "figures" / "sweep.png").is_file()
     printed = capsys.readouterr().out
     assert "report.html" in printed and "mocap ours" in printed
@@ -42,6 +44,8 @@ def test_evaluate_writes_the_report(world, runs, tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize("extra, message", [
     (["--seeds", "0"], "--seeds"),
     (["--steps", "0"], "--steps"),
+    (["--eta", "-0.5"], "--eta"),
+    (["--sampler", "dpm_solver_pp", "--eta", "1"], "goes with the ddim sampler"),
     (["--only", "main,plots"], "unknown section"),
     (["--ablation", "frozen_ce"], "NAME=RUN"),
     (["--ablation", "frozen_ce=/no/such/run"], "no such run"),
