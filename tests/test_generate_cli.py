@@ -67,8 +67,9 @@ def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
     assert video.stat().st_size > 1000
     np.testing.assert_allclose(load_recording(bvh).dirvec, m.dirvec, atol=1e-4)
     assert outputs(tmp_path) == ["m.bvh", "m.mp4", "m.npz"]
-    printed = capsys.readouterr().out.split()
-    assert printed == [str(out), str(video), str(bvh)]
+    io = capsys.readouterr()
+    assert io.out.split() == [str(out), str(video), str(bvh)]
+    assert "ddim 2 steps η=1;" in io.err
     # the API (whose default is the paper's DDPM-500) gives the same motion with the CLI's sampler
     api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=3,
                                 sampler_options={"eta": 1.0})

@@ -159,6 +159,7 @@ def run(args) -> int:
         print(p)
     print(f"{len(motion)} frames ({len(motion) / FPS:.2f} s) in {ginfo['n_windows']} windows, "
           f"{ginfo['guidance']} guidance g_a={ginfo['g_a']:g} g_s={ginfo['g_s']:g}, {args.sampler} "
-          f"{ginfo['steps']} steps; {secs:.1f} s (real-time factor {ginfo['real_time_factor']:.2f})",
+          f"{ginfo['steps']} steps{f' η={eta:g}' if eta else ''}; {secs:.1f} s "
+          f"(real-time factor {ginfo['real_time_factor']:.2f})",
           file=sys.stderr)
     return 0
