@@ -35,6 +35,14 @@ ARTEFACTS = ("figures", "bench.md", "bench.json")
 _DEFAULTS = {"precision": "fp32", "backend": "eager", "eta": 0.0}
 
 
+def _pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (no display needed)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
@@ -61,9 +69,7 @@ def _step_axis(ax, steps: list[int]) -> None:
 
 def latency_figure(result: dict, path: Path) -> bool:
     """ms per window vs steps (log-log); DDPM-500 as a marker at 500; False if nothing was measured."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     gen = result.get("generate") or []
     if not gen:
@@ -93,9 +99,7 @@ def latency_figure(result: dict, path: Path) -> bool:
 
 def quality_figure(result: dict, path: Path) -> bool:
     """FGD / SRA / speed / amplitude / jitter / FGD-to-DDPM vs steps; False without a quality section."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     rows = result.get("quality") or []
     if not rows:
@@ -141,9 +145,7 @@ def trace_rows(result: dict) -> list[tuple[str, dict]]:
 
 def trace_figure(result: dict, path: Path) -> bool:
     """x, y, z of the right forearm's direction vs time (real and :func:`trace_rows`); False without traces."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     real = (result.get("quality_real") or {}).get("trace")
@@ -170,9 +172,7 @@ def trace_figure(result: dict, path: Path) -> bool:
 
 def denoiser_figure(result: dict, path: Path) -> bool:
     """Relative x0 error and speed ratio vs t for the prior and ours; False without the section."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     rows = result.get("denoiser") or []
     if not rows:
