@@ -17,13 +17,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import parse_number_list
+from ..config import SAMPLERS, parse_number_list
 from ..errors import UserError
 
 #: Model sizes (config presets) in default measurement order.
 SIZES = ("paper", "tiny")
-#: Samplers in default measurement order (ddpm: all training steps, the paper's 500-step reference).
-SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
+#: (SAMPLERS, from cospeech.config, is also the default measurement order: ddpm, the paper's 500-step
+#: reference, first.)
 #: Sampler steps measured for ddim / dpm_solver_pp by default.
 STEPS = (5, 10, 20, 50)
 #: Denoiser arithmetic measured (``bf16`` only where the CPU has bfloat16 units, unless asked for).

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DEFAULT_SAMPLER, SAMPLERS, ddim_eta_options, sampling_choice
+from ..config import DEFAULT_SAMPLER, sampling_choice
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, STRIDE, WINDOW, audio_start, motion_windows
 from ..tts import DEFAULT_TTS_VOICES
@@ -102,17 +102,12 @@ class EvalConfig:
     def __post_init__(self):
         # None = the sampler's default (cospeech.config.DEFAULT_STEPS / DEFAULT_ETA), filled in here so
         # that metrics["config"] records what ran
-        if self.sampler in SAMPLERS:
-            steps, eta = sampling_choice(self.sampler, self.steps, self.eta, "eta", "steps")
-            object.__setattr__(self, "steps", steps)
-            object.__setattr__(self, "eta", eta)
+        # (sampling_choice also rejects an unknown sampler, steps < 1 and a bad η)
+        steps, eta = sampling_choice(self.sampler, self.steps, self.eta, "eta", "steps")
+        object.__setattr__(self, "steps", steps)
+        object.__setattr__(self, "eta", eta)
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise UserError(f"seeds must be distinct and at least one, got {list(self.seeds)}")
-        if self.sampler not in ("ddpm", "ddim", "dpm_solver_pp"):
-            raise UserError(f"unknown sampler {self.sampler!r} (ddpm, ddim, dpm_solver_pp)")
-        if self.steps is not None and self.steps < 1:
-            raise UserError(f"steps must be >= 1, got {self.steps}")
-        ddim_eta_options(self.eta, self.sampler, "eta")
         if self.precision not in ("fp32", "bf16"):
             raise UserError(f"unknown precision {self.precision!r} (fp32, bf16)")
         if self.primary not in self.domains:
