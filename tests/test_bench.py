@@ -194,8 +194,8 @@ def quality_inputs(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("benchq")
     preset = WorldPreset(name="benchtest", encoder_video=2, encoder_clips=1, encoder_seconds=3.0, prior_speakers=2,
-                         prior_clips=1, prior_seconds=3.0, test_mocap=2, test_quest=0, test_clips=2,
-                         test_seconds=12.0)
+                         prior_clips=1, prior_seconds=3.0, test_mocap=1, test_quest=0, test_clips=2,
+                         test_seconds=12.0, val_mocap=2, val_quest=0)
     make_world(root / "world", preset=preset, seed=3, workers=1, progress=False)
     cfg = build_config(overrides=SMALL)
     torch.manual_seed(0)

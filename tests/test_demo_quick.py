@@ -31,12 +31,15 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
         for cond in ("prior", "wrong", "ours"):
             assert len(main_d[cond]["sra"]) == 2 and all(0 <= v <= 1 for v in main_d[cond]["sra"])
     assert set(m["sweep"]["mocap"]) == {"4", "5", "6", "7"} and "ours" in m["robot"] and "tts" in m["main"]
-    # OUT/model is OUT/refined with g_s chosen on the identities refinement left out
+    # OUT/model is OUT/refined with g_s chosen by the rule on the world's validation people
     from cospeech import checkpoint as ckpt
+    from cospeech.data.corpus import Corpus
+    from cospeech.eval.operating_point import choose
     tuned, refined = ckpt.read_info(out / "model"), ckpt.read_info(out / "refined")
     op = json.loads((out / "model" / "guidance.json").read_text())
-    assert tuned.fingerprint == refined.fingerprint and tuned.config.diffusion.g_s == op["g_s"] in (2.0, 6.0)
-    assert len(refined.extra["val_speakers"]) == 3 == len(op["speakers"])
+    assert tuned.fingerprint == refined.fingerprint and tuned.config.diffusion.g_s == op["g_s"] == choose(op["curve"])
+    assert refined.extra["val_speakers"] == []
+    assert op["speakers"] == Corpus(out / "world").speakers(split="val", domain="mocap") and len(op["speakers"]) == 3
     assert set(op["curve"]["points"]) == {"2", "6"} and m["config"]["g_s"] == op["g_s"]
     assert m["demo"]["operating_point"]["g_s"] == op["g_s"] == m["config"]["operating_point"]["g_s"]
     assert (out / "model" / "guidance.png").is_file() and "## Operating point" in (out / "report.md").read_text()

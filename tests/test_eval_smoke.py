@@ -27,7 +27,8 @@ from test_eval_protocol import SMALL
 from test_eval_report import ISSUE_SHAPE, L, check_shape
 
 PRESET = WorldPreset(name="evaltest", encoder_video=2, encoder_clips=1, encoder_seconds=5.0, prior_speakers=2,
-                     prior_clips=1, prior_seconds=10.0, test_mocap=3, test_quest=3, test_clips=3, test_seconds=15.0)
+                     prior_clips=1, prior_seconds=10.0, test_mocap=3, test_quest=3, test_clips=3, test_seconds=15.0,
+                     val_mocap=0, val_quest=0)
 FAST = dict(steps=2, sweep=(5.0, 6.0), tts_voices=("en-us+m3", "en-us+f3"), tts_sentences=1, max_eval_seconds=4.0)
 
 

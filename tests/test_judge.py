@@ -71,6 +71,8 @@ def test_only_held_in_splits():
     assert held_in_splits() == ("encoder", "prior")
     with pytest.raises(UserError, match="test"):
         held_in_splits(["prior", "test"])
+    with pytest.raises(UserError, match="'val'"):  # the validation people are held out of every training split
+        held_in_splits(["encoder", "val"])
 
 
 def test_cli_refuses_the_test_split(corpus, tmp_path, capsys):

@@ -13,7 +13,7 @@ from cospeech.data.world.kinematics import pose_dirvec
 
 MINI = WorldPreset(name="mini", encoder_video=2, encoder_clips=1, encoder_seconds=4.0,
                    prior_speakers=1, prior_clips=1, prior_seconds=5.0,
-                   test_mocap=1, test_quest=1, test_clips=1, test_seconds=4.0)
+                   test_mocap=1, test_quest=1, test_clips=1, test_seconds=4.0, val_mocap=1, val_quest=0)
 
 
 @pytest.fixture(scope="session")
@@ -29,23 +29,51 @@ def test_deterministic_and_worker_independent(tmp_path):
     make_world(tmp_path / "c", preset=MINI, seed=4, workers=1, progress=False)
     a, b, c = Corpus(tmp_path / "a"), Corpus(tmp_path / "b"), Corpus(tmp_path / "c")
     ca, cb, cc = list(a.clips()), list(b.clips()), list(c.clips())
-    assert len(ca) == len(cb) == 6
+    assert len(ca) == len(cb) == 7
     for x, y in zip(ca, cb):
         assert (x.speaker, x.split, x.domain) == (y.speaker, y.split, y.domain)
         assert np.array_equal(x.dirvec, y.dirvec) and np.array_equal(x.audio, y.audio)
     assert not np.array_equal(ca[0].dirvec[:50], cc[0].dirvec[:50])
 
 
-def test_demo_world_is_tiny_plus_video_identities():
-    """The demo world keeps every tiny clip (same spec -> same synthesis) and only adds video identities."""
+def test_demo_world_extends_tiny_with_training_identities():
+    """The demo world keeps every tiny clip (same spec -> same synthesis) and adds only training
+    identities: more prior speakers and more video identities; its validation and test people are tiny's."""
     from cospeech.data.world.build import clip_specs
 
     tiny, demo = WORLD_PRESETS["tiny"], WORLD_PRESETS["demo"]
     a, b = {repr(c) for c in clip_specs(tiny, 0)}, {repr(c) for c in clip_specs(demo, 0)}
     assert a < b
     added = [c for c in clip_specs(demo, 0) if repr(c) not in a]
-    assert {c.split for c in added} == {"encoder"} and {c.domain for c in added} == {"video"}
-    assert len({c.style.speaker for c in added}) == demo.encoder_video - tiny.encoder_video == 120
+    assert {c.split for c in added} == {"encoder", "prior"}
+    assert {(c.domain, c.style.speaker.startswith("syn-m")) for c in added} == {("video", False), ("mocap", True)}
+    assert len({c.style.speaker for c in added if c.domain == "video"}) == demo.encoder_video - tiny.encoder_video
+    assert len({c.style.speaker for c in added if c.domain == "mocap"}) == demo.prior_speakers - tiny.prior_speakers
+
+
+def test_population_is_a_constant_shared_by_every_seed():
+    """The shape library is a versioned constant, and a world seed draws new people from the same
+    distributions: population statistics agree across seeds while the people differ."""
+    from cospeech.data.world.build import population
+    from cospeech.data.world.population import POPULATION_VERSION, SHAPE_LIBRARY
+
+    assert POPULATION_VERSION == 2 and SHAPE_LIBRARY.shape == (12, 12) and not SHAPE_LIBRARY.flags.writeable
+    # golden: any change to the constant must bump POPULATION_VERSION
+    assert float(np.abs(SHAPE_LIBRARY).sum()) == pytest.approx(47.815, abs=1e-3)
+    big = WorldPreset(name="pop", encoder_video=400, encoder_clips=1, encoder_seconds=4.0, prior_speakers=0,
+                      prior_clips=1, prior_seconds=4.0, test_mocap=0, test_quest=0, val_mocap=0, val_quest=0)
+    stats = {}
+    for seed in (0, 1):
+        styles = [st for st, _, _ in population(big, seed)]
+        stats[seed] = np.array([[st.amplitude, st.stroke_rate, st.stroke_time, st.width] for st in styles])
+    assert not np.allclose(stats[0], stats[1])  # other people
+    se = np.sqrt(stats[0].var(0) / 400 + stats[1].var(0) / 400)
+    assert (np.abs(stats[0].mean(0) - stats[1].mean(0)) < 4 * se).all()  # the same population
+
+
+def test_world_records_its_population_version(tiny_world):
+    w = tiny_world.meta["world"]
+    assert (w["version"], w["population"]) == (2, 2)
 
 
 def test_speaker_does_not_change_when_population_grows(tmp_path):
@@ -67,8 +95,13 @@ def test_tiny_splits_mirror_the_paper(tiny_world):
     # encoder split mixes video identities with (short clips of) the prior speakers
     assert set(prior) <= set(enc) and len(tiny_world.speakers(split="encoder", domain="video")) == p.encoder_video
     assert not set(tiny_world.speakers(split="test")) & set(enc)
+    # validation people: laid out like the test people, held out of every training split and of test
+    assert len(tiny_world.speakers(split="val", domain="mocap")) == 7
+    assert len(tiny_world.speakers(split="val", domain="quest")) == 5
+    val = set(tiny_world.speakers(split="val"))
+    assert not val & (set(enc) | set(prior) | set(tiny_world.speakers(split="test")))
     # test speakers have enough motion for enrollment plus disjoint evaluation windows
-    for spk in tiny_world.speakers(split="test"):
+    for spk in tiny_world.speakers(split=["test", "val"]):
         frames = sum(c.n_frames for c in tiny_world.clips(speaker=spk))
         assert frames >= 3 * 144
     assert tiny_world.meta["world"]["speakers"]["syn-t01"]["voice"]["name"]
@@ -102,10 +135,11 @@ def test_elbows_bend_the_anatomical_way():
 def test_calibration(tiny_world):
     j = jerk_by_domain(tiny_world)
     assert j["video"] > 3 * j["quest"] and j["quest"] > j["mocap"]
-    probe = identity_probe(tiny_world, split="test", domain="mocap")
-    assert probe["chance"] == pytest.approx(1 / 7)
+    # calibrated on the validation people only (the test split is for the final evaluation)
+    probe = identity_probe(tiny_world, split="val", domain="mocap")
+    assert probe["chance"] == pytest.approx(1 / 7) and probe["speakers"] == 7
     assert 2.5 * probe["chance"] < probe["accuracy"] < 0.95  # identifiable, not trivially
-    quest = identity_probe(tiny_world, split="test", domain="quest")
+    quest = identity_probe(tiny_world, split="val", domain="quest")
     assert 2.5 * quest["chance"] < quest["accuracy"] < probe["accuracy"] + 0.05
     assert energy_speed_correlation(tiny_world) > 0.1
 

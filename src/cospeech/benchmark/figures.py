@@ -229,7 +229,7 @@ def bench_markdown(result: dict, figures: list[tuple[str, str]]) -> str:
     if quality:
         real = result.get("quality_real") or {}
         out += ["## Quality vs sampler steps", "",
-                "Ours on the mocap test speakers, same speech and seeds for every setting; DDPM-500 (fp32) is "
+                "Ours on the mocap validation people, same speech and seeds for every setting; DDPM-500 (fp32) is "
                 f"the reference.  Real motion: SRA {_num(real.get('sra'), '.1%')} (the judge's ceiling), speed "
                 f"{_num(real.get('speed'), '.4f')}; chance SRA {_num(real.get('chance'), '.1%')}.", ""]
         out += _md_table(QUALITY_HEADER, [quality_cells(q) for q in quality])

@@ -3,9 +3,10 @@
 Needs trained runs: a personalized model (ours), an FGD autoencoder and a
 human-space SRA judge, in the layout of ``cospeech evaluate --models-dir``
 (``DIR/model``, ``DIR/fgd``, ``DIR/judge``: what ``cospeech demo`` writes),
-and a corpus with unseen test speakers.  The test set and the condition
-are the evaluation's "ours" on the ``mocap`` test speakers
-(:mod:`cospeech.eval.runner`): each speaker's enrollment (144 frames) gives
+and a corpus with validation people (split ``val``: settings are chosen
+from these rows, so they never score the test split).  The people and the
+condition are laid out like the evaluation's "ours" on the ``mocap`` test
+speakers (:mod:`cospeech.eval.runner`), on the ``mocap`` validation people: each one's enrollment (144 frames) gives
 s_i, their evaluation speech (capped at ``seconds`` per speaker) is
 generated with s_i and the model's guidance (g_a, g_s), and the windows
 are scored.  Every sampler setting generates for the same speech with the
@@ -85,15 +86,18 @@ def prepare(model: Path, data: Path, *, seconds: float) -> QualityContext:
     """Load and check everything the quality section needs (fast; before any measurement)."""
     from ..data.corpus import Corpus
     from ..eval.conditions import Space, enroll_styles, load_net
+    from ..eval.operating_point import VAL_DOMAIN, VAL_SPLIT
     from ..eval.protocol import build_test_set
     from ..eval.scorers import FGDScorer, Judge
 
     models = resolve_models(model)
     corpus = Corpus(data)
-    n = len(corpus.speakers(split="test", domain="mocap"))
+    # settings are chosen from these rows, so they score validation people, never the test split
+    n = len(corpus.speakers(split=VAL_SPLIT, domain=VAL_DOMAIN))
     if n < 2:
-        raise UserError(f"--data {data}: {n} mocap speaker(s) in split 'test'; SRA needs at least 2")
-    ts = build_test_set(corpus, "mocap", split="test", max_eval_seconds=seconds)
+        raise UserError(f"--data {data}: {n} {VAL_DOMAIN} speaker(s) in split {VAL_SPLIT!r} (the validation "
+                        "people); SRA needs at least 2")
+    ts = build_test_set(corpus, VAL_DOMAIN, split=VAL_SPLIT, max_eval_seconds=seconds)
     net = load_net(models.model, ("personalized",), "--model")
     fgd = FGDScorer(models.fgd)
     judge = Judge(models.judge, space="human")

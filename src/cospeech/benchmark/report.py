@@ -117,7 +117,7 @@ def format_table(result: dict) -> str:
     quality = result.get("quality") or []
     if quality:
         real = result.get("quality_real") or {}
-        out.append(f"Quality on the mocap test speakers (ours; same speech and seeds; DDPM-500 = reference; "
+        out.append(f"Quality on the mocap validation people (ours; same speech and seeds; DDPM-500 = reference; "
                    f"chance SRA {_num(real.get('chance'), '.1%')})")
         rows = [quality_cells(q) for q in quality]
         if real:

@@ -56,7 +56,7 @@ def run_benchmark(settings: BenchSettings, *, say: Callable[[str], None] | None 
         ctx = None
         if settings.model is not None:  # load and check the trained inputs before measuring anything
             ctx = quality.prepare(settings.model, settings.data, seconds=settings.quality_seconds)
-            say(f"loaded {settings.model} and {len(ctx.test_set.people)} test speakers of {settings.data}")
+            say(f"loaded {settings.model} and {len(ctx.test_set.people)} validation people of {settings.data}")
         s = settings
         result: dict = {"machine": machine_info(), "settings": {k: (str(v) if k in ("model", "data") and v else v)
                                                                  for k, v in asdict(s).items()},
@@ -88,11 +88,11 @@ def run_benchmark(settings: BenchSettings, *, say: Callable[[str], None] | None 
                                                         etas=s.quality_etas)
             result["quality_bar"] = quality.bar_summary(result["quality"])
             result["denoiser"] = fidelity.denoiser_fidelity(ctx, say=say)
-            result["notes"].append(f"quality: {len(ctx.test_set.people)} mocap test speakers, at most "
+            result["notes"].append(f"quality: {len(ctx.test_set.people)} mocap validation people, at most "
                                    f"{s.quality_seconds:g} s of speech each, {s.quality_seeds} seed(s)")
         else:
             result["quality"], result["quality_real"], result["quality_bar"], result["denoiser"] = [], None, None, []
-            result["notes"].append("quality not measured: it needs trained runs and test speakers "
+            result["notes"].append("quality not measured: it needs trained runs and validation people "
                                    "(--model MODELS_DIR --data CORPUS_DIR)")
         result["elapsed_s"] = time.perf_counter() - t_start
         return result

@@ -54,7 +54,7 @@ def register(subparsers) -> None:
     p.add_argument("--model", default=None, metavar="RUN_DIR",
                    help="trained runs for the quality section: a models directory (model/, fgd/, judge/, as "
                         "cospeech demo writes) or a personalized run with fgd/ and judge/ beside it")
-    p.add_argument("--data", default=None, metavar="CORPUS_DIR", help="corpus with test speakers (with --model)")
+    p.add_argument("--data", default=None, metavar="CORPUS_DIR", help="corpus with validation people, split val (with --model)")
     p.add_argument("--quality-seconds", type=float, default=None, metavar="S",
                    help="evaluation speech per test speaker in the quality section (default 12)")
     p.add_argument("--quality-seeds", type=int, default=None, metavar="N",

@@ -47,6 +47,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="stop after N optimizer steps in total (smoke tests, benchmarks)")
     p.add_argument("--checkpoint-every", type=int, default=500, metavar="N",
                    help="also checkpoint every N steps (default 500; 0 = only at epoch ends)")
+    p.add_argument("--snapshot-every", type=int, default=0, metavar="N",
+                   help="keep the model of every N-th step in RUN/snapshots/ for learning curves (default 0 = none)")
     p.add_argument("--log-every", type=int, default=10, metavar="N", help="steps per scalars.jsonl line (default 10)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"),
@@ -70,13 +72,13 @@ def run_recipe(args, recipe, cfg, *, on_step=None):
     from ..errors import UserError
     from ..training import train
 
-    for name in ("max_steps", "checkpoint_every", "log_every"):
+    for name in ("max_steps", "checkpoint_every", "log_every", "snapshot_every"):
         v = getattr(args, name)
         if v is not None and v < (1 if name == "log_every" else 0):
             raise UserError(f"--{name.replace('_', '-')} must be {'positive' if name == 'log_every' else '>= 0'}")
     res = train(recipe, cfg=cfg, run_dir=args.out, resume=args.resume, device=args.device,
                 progress=not args.quiet, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
-                max_steps=args.max_steps, on_step=on_step)
+                max_steps=args.max_steps, on_step=on_step, snapshot_every=args.snapshot_every)
     if res.model_path is not None and not args.quiet:
         loss = res.last.get("loss")
         print(f"trained {recipe.name}: {res.steps} steps ({res.steps_this_call} now, "

@@ -3,9 +3,11 @@
     cospeech tune-guidance --model runs/refined --data world --fgd runs/fgd \\
         --judge runs/judge --robot-judge runs/judge_robot --out runs/model
 
-The personalized run must have been refined with ``refine.val_speakers >= 2``
-(those identities of the held-in ``encoder`` split were left out of
-refinement).  For each g_s of ``--grid`` (and the prior, g_s = 0) the
+The validation people are the corpus's ``val`` split (``mocap`` people held
+out of every training split); for a corpus without one, the personalized
+run must have been refined with ``refine.val_speakers >= 2`` (those
+identities of the held-in ``encoder`` split were left out of refinement).
+The ``test`` split is never read.  For each g_s of ``--grid`` (and the prior, g_s = 0) the
 validation people's speech is generated ``--seeds`` times and scored; the
 paper's rule picks g_s (:mod:`cospeech.eval.operating_point`), and ``--out``
 becomes a copy of the run with that g_s as its default
@@ -21,8 +23,9 @@ from pathlib import Path
 from ..errors import UserError
 from .common import add_sampling_args, output_dir, sampling_from_args
 
-DESCRIPTION = ("Choose the style-guidance scale g_s of a personalized run on identities that refinement left "
-               "out (refine.val_speakers), and write a copy of the run with that g_s as its default.")
+DESCRIPTION = ("Choose the style-guidance scale g_s of a personalized run on validation people (the corpus's 'val' "
+               "split; else identities that refinement left out, refine.val_speakers), and write a copy of the "
+               "run with that g_s as its default.")
 
 
 def register(subparsers) -> None:
@@ -47,7 +50,8 @@ def run(args) -> int:
     from ..config import parse_number_list
     from ..data.corpus import Corpus
     from ..eval.conditions import load_net
-    from ..eval.operating_point import choose, guidance_curve, score_of, validation_set
+    from ..eval.operating_point import (VAL_DOMAIN, VAL_SPLIT, choose, guidance_curve, score_of,
+                                        validation_people)
     from ..eval.protocol import EvalConfig
     from ..eval.scorers import FGDScorer, Judge
     from ..eval.tuned_run import write_tuned_run
@@ -67,15 +71,17 @@ def run(args) -> int:
     out = output_dir(args.out)
     t0 = time.time()
     net = load_net(args.model, ("personalized",), "--model")
-    speakers = list(net.info.extra.get("val_speakers") or [])
-    if len(speakers) < 2:
-        raise UserError(f"--model {args.model}: refined with {len(speakers)} held-out identities; "
-                        "refine with --set refine.val_speakers=N (N >= 2) to tune g_s")
-    ts = validation_set(Corpus(args.data), speakers, max_eval_seconds=args.max_eval_seconds)
+    corpus = Corpus(args.data)
+    held_out = list(net.info.extra.get("val_speakers") or [])
+    if len(held_out) < 2 and len(corpus.speakers(split=VAL_SPLIT, domain=VAL_DOMAIN)) < 2:
+        raise UserError(f"--model {args.model}: {args.data} has no '{VAL_SPLIT}' people and the run was refined with "
+                        f"{len(held_out)} held-out identities; refine with --set refine.val_speakers=N (N >= 2)")
+    ts = validation_people(corpus, held_out, max_eval_seconds=args.max_eval_seconds)
+    speakers = [p.name for p in ts.people]
     cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta)
     g_a = net.info.config.diffusion.g_a
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  {m}", file=sys.stderr, flush=True))
-    say(f"{len(speakers)} held-out identities, g_s in {', '.join(f'{g:g}' for g in grid)}, {args.seeds} seed(s)")
+    say(f"{len(speakers)} validation people, g_s in {', '.join(f'{g:g}' for g in grid)}, {args.seeds} seed(s)")
     curve = guidance_curve(net, ts, fgd=FGDScorer(args.fgd), judge=Judge(args.judge, space="human"),
                            robot_judge=Judge(args.robot_judge, space="robot") if args.robot_judge else None,
                            grid=grid, cfg=cfg, g_a=g_a, tick=say)

@@ -1,12 +1,15 @@
 """The style-guidance operating point g_s, chosen on held-out validation identities.
 
 The paper fixes g_s = 6 from a sweep over {4, 5, 6, 7} on its test sets.
-Here g_s is chosen before any test speaker is looked at: on identities of
-the held-in ``encoder`` split that refinement left out
-(``refine.val_speakers``; who they are is :func:`cospeech.data.holdout.
-validation_speakers`, recorded in the run's ``extra["val_speakers"]``).  The
-adapter never saw them, so they behave like new users; the judges and the
-FGD autoencoder did see them, which only makes their recognition easier.
+Here g_s is chosen before any test speaker is looked at, on validation
+people: the ``mocap`` people of the corpus's ``val`` split (:data:`VAL_SPLIT`,
+held out of every training split: no model saw them), laid out like the
+test people (:func:`validation_people`).  A corpus without a ``val`` split
+falls back to identities of the held-in ``encoder`` split that refinement
+left out (``refine.val_speakers``; who they are is
+:func:`cospeech.data.holdout.validation_speakers`, recorded in the run's
+``extra["val_speakers"]``); the judges and the FGD autoencoder did see
+those, which only makes their recognition easier.
 
 **Validation set.**  For each validation identity (clips in corpus order):
 enrollment = frames [0, 144) of the first clip, prototypes = every clip but
@@ -30,18 +33,36 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .. import FPS
-from ..data.holdout import VAL_SPLIT
+from ..data.holdout import VAL_SPLIT as HELD_IN_SPLIT
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, WINDOW
 from .conditions import Net, Space, enroll_styles, fgd_of, generate_for
-from .protocol import EvalConfig, Span, TestSet, person_from_spans, windows_of
+from .protocol import EvalConfig, Span, TestSet, build_test_set, person_from_spans, windows_of
 from .scorers import FGDScorer, Judge
+
+#: the corpus split of the validation people (held out of every training split)
+VAL_SPLIT = "val"
+#: their capture domain (the main table's)
+VAL_DOMAIN = "mocap"
 
 #: g_s values tried by default (the paper's sweep, widened downwards: small models over-steer sooner)
 GRID = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
 
 
-def validation_set(corpus, speakers: Sequence[str], *, split: str = VAL_SPLIT,
+def validation_people(corpus, held_out: Sequence[str] = (), *,
+                      max_eval_seconds: float | None = None) -> TestSet:
+    """The validation :class:`TestSet`: the ``val``/``mocap`` people, partitioned like the test
+    people (:func:`~.protocol.build_test_set`), or, for a corpus without them, ``held_out`` (a run's
+    ``extra["val_speakers"]``) by :func:`validation_set`.  Never reads the ``test`` split."""
+    if corpus.speakers(split=VAL_SPLIT, domain=VAL_DOMAIN):
+        ts = build_test_set(corpus, VAL_DOMAIN, split=VAL_SPLIT, max_eval_seconds=max_eval_seconds)
+        if len(ts.people) < 2:
+            raise UserError(f"{corpus.path}: guidance validation needs >= 2 people in split {VAL_SPLIT!r}")
+        return TestSet("validation", ts.people)
+    return validation_set(corpus, held_out, max_eval_seconds=max_eval_seconds)
+
+
+def validation_set(corpus, speakers: Sequence[str], *, split: str = HELD_IN_SPLIT,
                    max_eval_seconds: float | None = None) -> TestSet:
     """A :class:`TestSet` of ``speakers`` (>= 2, each with >= 2 clips in ``split``)."""
     if len(speakers) < 2:

@@ -27,8 +27,9 @@ class DemoSettings:
     eta: float = DEFAULT_ETA[DEFAULT_SAMPLER]
     max_eval_seconds: float = 12.0
     sections: str = "main,tts,sweep,robot"
-    #: ``--set`` overrides of the refinement runs only (the held-out identities for choosing g_s)
-    refine_overrides: tuple[str, ...] = ("refine.val_speakers=12",)
+    #: ``--set`` overrides of the refinement runs only (g_s is chosen on the world's ``val`` people, whom
+    #: no model sees, so refinement keeps every held-in identity)
+    refine_overrides: tuple[str, ...] = ()
     #: ``cospeech tune-guidance`` options (the sampler options above are added)
     tune_args: tuple[str, ...] = ("--grid", "1,2,3,4,5,6,7", "--seeds", "2")
     video_seconds: float = 10.0
@@ -36,7 +37,7 @@ class DemoSettings:
 
 QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encoder_seconds=10.0,
                           prior_speakers=4, prior_clips=2, prior_seconds=20.0,
-                          test_mocap=3, test_quest=3, test_clips=2, test_seconds=16.0)
+                          test_mocap=3, test_quest=3, test_clips=2, test_seconds=16.0, val_mocap=3, val_quest=0)
 
 #: The full demo: the ``demo`` world (tiny + 120 video identities: 3.5x the held-in motion of tiny, so
 #: the held-in recipes run fewer epochs for about the same number of steps as on tiny).
@@ -51,5 +52,4 @@ QUICK = DemoSettings(
                      "style.hidden=48", "style.mid=32", "style.heads=2", "audio.channels=8"),
     epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2, "lora": 2},
     seeds=2, steps=3, max_eval_seconds=6.0, video_seconds=4.0,
-    refine_overrides=("refine.val_speakers=3",),
     tune_args=("--grid", "2,6", "--seeds", "1"))

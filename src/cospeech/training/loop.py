@@ -20,6 +20,8 @@ checkpoint kind of the result.  :func:`train` does the rest:
       RUN/state.pt           resume state (torch.save; atomic)
       RUN/model.safetensors  the model (EMA weights when EMA is on), a cospeech.checkpoint
       RUN/scalars.jsonl      one JSON line per log step
+      RUN/snapshots/step_NNNNNNN.safetensors
+                             the model at every ``snapshot_every`` steps (learning curves), if asked
       RUN/tensorboard/       event files, only if the tensorboard package is importable
 
 * checkpoints after every ``checkpoint_every`` steps, at each epoch end and
@@ -61,6 +63,7 @@ from .state import EMA, ScalarLog, capture_rng, restore_rng, seed_everything
 
 STATE_FILE = "state.pt"
 CONFIG_FILE = "config.json"
+SNAPSHOT_DIR = "snapshots"
 STATE_VERSION = 1
 #: Config fields that may differ between a run and its resumption.
 RESUMABLE_CHANGES = ("train.epochs", "train.num_workers")
@@ -188,7 +191,7 @@ def _select_trainable(model: nn.Module, names: Sequence[str] | None) -> dict[str
 
 def train(recipe: Recipe, *, cfg: Config, run_dir: str | Path, resume: bool = False, device: str | None = None,
           progress: bool = True, checkpoint_every: int = 0, log_every: int = 10, max_steps: int | None = None,
-          on_step: Callable[[StepInfo], None] | None = None) -> TrainResult:
+          on_step: Callable[[StepInfo], None] | None = None, snapshot_every: int = 0) -> TrainResult:
     """Train ``recipe`` for ``cfg.train.epochs`` epochs (or ``max_steps`` steps) into ``run_dir``.
 
     ``resume``: continue the run in ``run_dir`` from its ``state.pt`` (a
@@ -202,17 +205,23 @@ def train(recipe: Recipe, *, cfg: Config, run_dir: str | Path, resume: bool = Fa
     ``max_steps``: stop after this many steps in total (counting steps done
     before a resume).  ``on_step``: called after every step (tests,
     callbacks); an exception from it aborts the run, like a kill.
+    ``snapshot_every``: also keep the model of every N-th step as
+    ``RUN/snapshots/step_NNNNNNN.safetensors`` (a checkpoint is taken there
+    too; 0 = none), for learning curves over training length.
     """
     tc = cfg.train
-    if tc.epochs < 0 or tc.batch_size <= 0 or log_every <= 0 or checkpoint_every < 0:
-        raise UserError("train.epochs must be >= 0, train.batch_size > 0, log_every > 0, checkpoint_every >= 0")
+    if tc.epochs < 0 or tc.batch_size <= 0 or log_every <= 0 or checkpoint_every < 0 or snapshot_every < 0:
+        raise UserError("train.epochs must be >= 0, train.batch_size > 0, log_every > 0, checkpoint_every >= 0, "
+                        "snapshot_every >= 0")
     info = D.setup(device)
-    res = _train(recipe, cfg, Path(run_dir), info, resume, progress, checkpoint_every, log_every, max_steps, on_step)
+    res = _train(recipe, cfg, Path(run_dir), info, resume, progress, checkpoint_every, log_every, max_steps, on_step,
+                 snapshot_every)
     D.teardown(info)  # not after an exception: the other ranks may be inside a collective
     return res
 
 
-def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_every, max_steps, on_step):
+def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_every, max_steps, on_step,
+           snapshot_every=0):
     tc, dev = cfg.train, info.device
     if tc.batch_size % info.world_size:
         raise UserError(f"train.batch_size {tc.batch_size} is not divisible by the {info.world_size} processes")
@@ -297,8 +306,12 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
                         "ema": None if ema is None else ema.state_dict(), "rng": rng,
                         "world_size": info.world_size}, f)
         weights = ema.averaged_state(model) if ema is not None else model.state_dict()
-        ckpt.save(run_dir / ckpt.RUN_MODEL, weights, kind=recipe.kind, cfg=cfg, state=pos,
-                  extra={**recipe.extra, "recipe": recipe.name, "weights": "ema" if ema else "raw"})
+        meta = dict(kind=recipe.kind, cfg=cfg, state=pos,
+                    extra={**recipe.extra, "recipe": recipe.name, "weights": "ema" if ema else "raw"})
+        ckpt.save(run_dir / ckpt.RUN_MODEL, weights, **meta)
+        if snapshot_every and step % snapshot_every == 0 and step > 0:
+            (run_dir / SNAPSHOT_DIR).mkdir(exist_ok=True)
+            ckpt.save(run_dir / SNAPSHOT_DIR / f"step_{step:07d}.safetensors", weights, **meta)
 
     sums: dict[str, torch.Tensor] = {}
     n_acc, n_items, last, t_start, step0 = 0, 0, {}, time.perf_counter(), step
@@ -329,7 +342,8 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
                 n_acc += 1
                 if batch_pos == nb:
                     epoch, batch_pos = epoch + 1, 0
-                saved = batch_pos == 0 or step == total or (checkpoint_every > 0 and step % checkpoint_every == 0)
+                saved = (batch_pos == 0 or step == total or (checkpoint_every > 0 and step % checkpoint_every == 0)
+                         or (snapshot_every > 0 and step % snapshot_every == 0))
                 if step % log_every == 0 or saved:  # a checkpoint never holds weights of unchecked steps
                     keys = sorted(sums)
                     means = D.all_reduce_mean(torch.stack([sums[k] for k in keys]) / n_acc, info).tolist()

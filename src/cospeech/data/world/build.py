@@ -10,13 +10,23 @@ Splits mirror the paper (§IV-A):
 ``prior``
     fewer clean ``mocap`` speakers with longer clips: the diffusion prior
     and the joint refinement train on these only.
+``val``
+    validation people, held out of every training split and laid out like
+    ``test`` (``mocap`` and ``quest`` speakers): every setting (g_s, the
+    sampler, training length, the world's calibration) is chosen on them.
 ``test``
     unseen people: 7 ``mocap`` speakers (like 6 BEAT + 1 Trinity) and 10
-    ``quest`` speakers (like the paper's Quest 3 participants).
+    ``quest`` speakers (like the paper's Quest 3 participants), read only by
+    the final evaluation.
 
-Everything is deterministic from ``seed``: each speaker's style and each
-clip's text, voice and motion come from their own seeded generators, so a
-speaker does not change when the preset adds others.
+The population (:mod:`.population`: the shape library, the distributions of
+styles and voices, the take-to-take variation; :mod:`.domains`: the capture
+artefacts) is a constant of ``POPULATION_VERSION``; ``seed`` draws the
+people, texts, voices and takes from it, so a model trained on one seed's
+world personalizes the people of any other.  Everything is deterministic
+from ``seed``: each speaker's style and each clip's text, voice and motion
+come from their own seeded generators, so a speaker does not change when
+the preset adds others.
 """
 
 from __future__ import annotations
@@ -35,9 +45,10 @@ from ... import FPS, SAMPLE_RATE
 from ...errors import UserError
 from .domains import degrade
 from .performance import perform
-from .population import SpeakerStyle, clip_variation, sample_style, shape_library
+from .population import POPULATION_VERSION, SHAPE_LIBRARY, SpeakerStyle, clip_variation, sample_style
 
-WORLD_VERSION = 1
+#: 2: the population is a constant shared by every seed; a ``val`` split of held-out people
+WORLD_VERSION = 2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,16 +65,19 @@ class WorldPreset:
     test_quest: int = 10
     test_clips: int = 3
     test_seconds: float = 30.0
+    #: validation people (split ``val``), clips like the test people's
+    val_mocap: int = 7
+    val_quest: int = 5
 
 
 WORLD_PRESETS = {
     "tiny": WorldPreset(name="tiny", encoder_video=40, encoder_clips=2, encoder_seconds=10.0,
                         prior_speakers=8, prior_clips=4, prior_seconds=30.0,
                         test_clips=3, test_seconds=30.0),
-    # the demo's: tiny's speakers and clips (bit-identical) plus 120 more video identities for the style
-    # encoder, the adapter and the judges (an adapter learned from tiny's 48 identities caricatured new people)
-    "demo": WorldPreset(name="demo", encoder_video=160, encoder_clips=2, encoder_seconds=10.0,
-                        prior_speakers=8, prior_clips=4, prior_seconds=30.0,
+    # the shipped models' world (and the demo's): 4x tiny's prior speakers, 10x its video identities, so
+    # that the prior and the adapter see enough people to generalise to new ones
+    "demo": WorldPreset(name="demo", encoder_video=400, encoder_clips=2, encoder_seconds=10.0,
+                        prior_speakers=32, prior_clips=4, prior_seconds=30.0,
                         test_clips=3, test_seconds=30.0),
     "small": WorldPreset(name="small", encoder_video=200, encoder_clips=2, encoder_seconds=12.0,
                          prior_speakers=16, prior_clips=6, prior_seconds=40.0,
@@ -104,6 +118,12 @@ def population(preset: WorldPreset, seed: int) -> list[tuple[SpeakerStyle, str, 
     for i in range(preset.encoder_video):
         st = styled("video", i, f"syn-v{i + 1:04d}", "video")
         out.append((st, "video", [("encoder", preset.encoder_clips, preset.encoder_seconds)]))
+    for i in range(preset.val_mocap):
+        st = styled("val-mocap", i, f"syn-h{i + 1:02d}", "mocap")
+        out.append((st, "val-mocap", [("val", preset.test_clips, preset.test_seconds)]))
+    for i in range(preset.val_quest):
+        st = styled("val-quest", i, f"syn-r{i + 1:02d}", "quest")
+        out.append((st, "val-quest", [("val", preset.test_clips, preset.test_seconds)]))
     for i in range(preset.test_mocap):
         st = styled("test-mocap", i, f"syn-t{i + 1:02d}", "mocap")
         out.append((st, "test-mocap", [("test", preset.test_clips, preset.test_seconds)]))
@@ -167,7 +187,7 @@ def synthesize_clip(spec: ClipSpec) -> dict:
     energy = frame_energy(audio, SAMPLE_RATE, FPS, n_frames=T)
     # everyday recordings (offices, streets) vary more from take to take
     style = clip_variation(spec.style, rng, strength=1.6 if spec.domain == "quest" else 1.0)
-    perf = perform(style, energy, shape_library(spec.seed), rng)
+    perf = perform(style, energy, SHAPE_LIBRARY, rng)
     dirvec = degrade(perf.dirvec(), spec.domain, rng)
     return {"speaker": spec.style.speaker, "domain": spec.domain, "split": spec.split,
             "dirvec": dirvec, "audio": audio, "words": words,
@@ -211,7 +231,7 @@ def make_world(out: str | Path, *, preset: str | WorldPreset = "tiny", seed: int
         raise UserError(f"{out} exists and is not empty; choose a new directory")
     specs = clip_specs(p, seed)
     speakers = {st.speaker: style_summary(st) for st, _, _ in population(p, seed)}
-    meta = {"source": "synthetic", "world": {"version": WORLD_VERSION, "preset": dataclasses.asdict(p),
+    meta = {"source": "synthetic", "world": {"version": WORLD_VERSION, "population": POPULATION_VERSION, "preset": dataclasses.asdict(p),
                                              "seed": seed, "speakers": speakers}}
     workers = workers or min(len(os.sched_getaffinity(0)), 8)
     t0 = time.time()

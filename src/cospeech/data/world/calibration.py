@@ -51,7 +51,7 @@ def window_features(windows: np.ndarray) -> np.ndarray:
     return np.concatenate(feats, axis=1)
 
 
-def identity_probe(corpus, *, split: str = "test", domain: str = "mocap", seed: int = 0) -> dict:
+def identity_probe(corpus, *, split: str = "val", domain: str = "mocap", seed: int = 0) -> dict:
     """Speaker identification from hand-made window statistics on disjoint clips.
 
     For each speaker of (split, domain), the windows of its first clip build
@@ -103,7 +103,7 @@ def calibration_report(corpus) -> dict:
            "energy_speed_r": energy_speed_correlation(corpus)}
     for dom in ("mocap", "quest"):
         try:
-            out[f"identity_probe_{dom}"] = identity_probe(corpus, split="test", domain=dom)
+            out[f"identity_probe_{dom}"] = identity_probe(corpus, split="val", domain=dom)
         except ValueError:
             pass
     return out

@@ -15,8 +15,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-# Population scale of between-person variation; calibrated so that identity
-# is recognisable but not trivially so (see tests/test_world_calibration.py).
+#: Version of the population's constants (shape library, style distributions, voices, take-to-take
+#: variation); a world records it, and a model trained on one population version personalizes the
+#: people of any world seed drawn from it.
+POPULATION_VERSION = 2
 N_SHAPES = 12  # size of the population's library of gesture shapes
 
 
@@ -59,27 +61,26 @@ class SpeakerStyle:
     extra: dict = field(default_factory=dict)
 
 
-def shape_library(seed: int) -> np.ndarray:
-    """The population's gesture shapes: (N_SHAPES, 12) offsets from the centre.
-
-    Columns: 7 arm-angle offsets (ARM_DOF), then 5 finger-curl offsets.
-    Shapes are things like "raise and open", "sweep outward", "point",
-    "push forward", "cup", drawn once per world.
-    """
-    rng = np.random.default_rng([seed, 7001])
-    lib = np.zeros((N_SHAPES, 12))
-    lib[:, 0] = rng.normal(0.25, 0.30, N_SHAPES)  # flex
-    lib[:, 1] = rng.normal(0.10, 0.25, N_SHAPES)  # abduct
-    lib[:, 2] = rng.normal(0.0, 0.35, N_SHAPES)  # rotate
-    lib[:, 3] = rng.normal(-0.15, 0.35, N_SHAPES)  # elbow
-    lib[:, 4] = rng.normal(0.0, 0.5, N_SHAPES)  # pronate
-    lib[:, 5] = rng.normal(0.0, 0.35, N_SHAPES)  # wrist flex
-    lib[:, 6] = rng.normal(0.0, 0.2, N_SHAPES)  # deviation
-    lib[:, 7:] = rng.normal(0.0, 0.45, (N_SHAPES, 5))  # finger curls
-    pointing = rng.choice(N_SHAPES, 2, replace=False)
-    lib[pointing, 7] = -0.9  # index straight
-    lib[pointing, 8:11] = 0.8  # others curled
-    return lib
+#: The population's library of gesture shapes, (N_SHAPES, 12) offsets from a person's gesture-space centre:
+#: 7 arm-angle offsets (ARM_DOF: flex, abduct, rotate, elbow, pronate, wrist flex, deviation; rad), then
+#: 5 finger-curl offsets.  "Raise and open", "sweep outward", "point" (rows 3 and 8: index straight,
+#: the others curled), "push forward", "cup", ...  A constant of the population (POPULATION_VERSION),
+#: shared by every world seed, as human gesture forms are shared by people of every corpus.
+SHAPE_LIBRARY = np.array([
+    [-0.016, -0.130, 0.107, 0.007, -0.617, -0.216, -0.017, -0.615, 0.177, -0.407, 0.013, 0.726],
+    [0.921, 0.536, -0.354, -0.089, 0.633, -0.550, 0.063, 0.357, -0.665, 0.441, -0.548, 0.308],
+    [0.586, 0.483, -0.051, -0.087, -0.204, 0.239, -0.462, 0.219, -0.438, -0.022, 0.088, 0.135],
+    [0.253, 0.278, -0.093, -0.097, 0.443, -0.176, -0.033, -0.900, 0.800, 0.800, 0.800, -0.091],
+    [-0.373, 0.249, 0.757, -0.304, 0.089, 0.256, -0.054, -0.472, -0.025, 0.661, -0.174, 0.503],
+    [0.430, 0.184, 0.152, 0.205, -0.282, -0.201, -0.331, -0.026, -0.842, 0.210, 0.400, -0.741],
+    [0.312, 0.341, -0.153, 0.504, 0.933, 0.068, 0.247, 0.258, -0.499, -0.719, -0.298, -0.364],
+    [0.049, 0.506, 0.248, 0.132, -0.324, 0.187, 0.139, 0.286, -0.432, -0.468, -0.158, 0.402],
+    [0.838, -0.387, 0.014, 0.226, -0.251, -0.171, 0.268, -0.900, 0.800, 0.800, 0.800, 0.279],
+    [-0.036, -0.048, 0.183, -0.357, -0.048, 0.436, -0.448, -0.736, -0.303, 0.650, 0.214, -0.665],
+    [0.286, -0.165, 0.488, 0.080, 0.519, 0.208, -0.024, -0.101, 0.455, -0.245, 0.217, 0.370],
+    [0.124, 0.218, -0.157, 0.033, 0.221, 0.277, -0.116, 0.451, -0.011, 0.349, 0.414, 0.189],
+])
+SHAPE_LIBRARY.setflags(write=False)
 
 
 ENGLISH_VOICES = ("en-us", "en", "en-gb-scotland", "en-gb-x-rp", "en-029", "en-us-nyc")

@@ -85,10 +85,11 @@ def judge_config(cfg: Config, *, space: str = "human", kind: str | None = None,
 
 
 def held_in_splits(splits=None) -> tuple[str, ...]:
-    """The splits a judge may see (default :data:`SPLITS`); UserError for ``test``."""
+    """The splits a judge may see (default :data:`SPLITS`); UserError for ``test`` and ``val``."""
     out = tuple(dict.fromkeys(splits or SPLITS))
-    if "test" in out:
-        raise UserError("a judge trains on held-in identities only; the 'test' split is refused")
+    for held_out in ("test", "val"):
+        if held_out in out:
+            raise UserError(f"a judge trains on held-in identities only; the {held_out!r} split is refused")
     return out
 
 

@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# The shipped models' training manifest: every command, in order, exactly as run.
+#
+#   bash scripts/train_shipped.sh RUNS_DIR        (resumable: rerun the same line after a kill)
+#
+# Two lanes run side by side, one CPU thread each (on 2 cores this beats one job on 2 threads):
+#   lane A: the diffusion prior;
+#   lane B: the CE style encoder, the FGD autoencoder, the human and robot SRA judges;
+# then the joint refinement (prior frozen) and the choice of g_s on the validation people.
+# Step counts come from the environment (defaults below); each run keeps snapshots for the learning
+# curves (`python bench/learning_curves.py RUNS_DIR`).  Every command line and its wall time is
+# appended to RUNS_DIR/manifest.log.
+set -euo pipefail
+RUNS=${1:?usage: train_shipped.sh RUNS_DIR}
+CS=${COSPEECH:-.venv/bin/cospeech}
+PRIOR_STEPS=${PRIOR_STEPS:-6000}
+ENCODER_EPOCHS=${ENCODER_EPOCHS:-20}
+REFINE_STEPS=${REFINE_STEPS:-2000}
+FGD_EPOCHS=${FGD_EPOCHS:-10}
+JUDGE_EPOCHS=${JUDGE_EPOCHS:-20}
+WORLD_SEED=${WORLD_SEED:-0}
+mkdir -p "$RUNS"
+LOG="$RUNS/manifest.log"
+
+run() {  # run NAME CMD...: skip when RUNS/.done/NAME exists, else run with --resume and stamp it
+  local name=$1; shift
+  if [ -f "$RUNS/.done/$name" ]; then echo "[skip] $name" >>"$LOG"; return 0; fi
+  local t0; t0=$(date +%s)
+  echo "[start $(date -u +%FT%TZ)] $name: $*" >>"$LOG"
+  "$@" >"$RUNS/$name.log" 2>&1
+  mkdir -p "$RUNS/.done"; touch "$RUNS/.done/$name"
+  echo "[done  $(date -u +%FT%TZ)] $name: $(( $(date +%s) - t0 )) s" >>"$LOG"
+}
+
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+if [ ! -f "$RUNS/world/corpus.json" ]; then
+  run world "$CS" world make --out "$RUNS/world" --preset demo --seed "$WORLD_SEED"
+fi
+W="$RUNS/world"
+COMMON=(--checkpoint-every 250 --resume --quiet)
+
+(
+  run prior "$CS" train prior --data "$W" --out "$RUNS/prior" --epochs 100000 --max-steps "$PRIOR_STEPS" \
+      --set train.ema=0.999 --snapshot-every 500 "${COMMON[@]}"
+) &
+lane_a=$!
+(
+  run encoder "$CS" train encoder --data "$W" --out "$RUNS/encoder" --epochs "$ENCODER_EPOCHS" "${COMMON[@]}"
+  run fgd "$CS" train fgd --data "$W" --out "$RUNS/fgd" --epochs "$FGD_EPOCHS" "${COMMON[@]}"
+  run judge "$CS" train judge --data "$W" --out "$RUNS/judge" --space human --epochs "$JUDGE_EPOCHS" \
+      --set train.seed=1001 "${COMMON[@]}"
+  run judge_robot "$CS" train judge --data "$W" --out "$RUNS/judge_robot" --space robot --epochs "$JUDGE_EPOCHS" \
+      --set train.seed=1001 "${COMMON[@]}"
+) &
+lane_b=$!
+wait $lane_a; wait $lane_b
+
+export OMP_NUM_THREADS=2 MKL_NUM_THREADS=2
+run refined "$CS" train refine --prior "$RUNS/prior" --encoder "$RUNS/encoder" --data "$W" --out "$RUNS/refined" \
+    --epochs 100000 --max-steps "$REFINE_STEPS" --snapshot-every 250 "${COMMON[@]}"
+run model "$CS" tune-guidance --model "$RUNS/refined" --data "$W" --fgd "$RUNS/fgd" --judge "$RUNS/judge" \
+    --robot-judge "$RUNS/judge_robot" --out "$RUNS/model" --grid 1,2,3,4,5,6,7 --seeds 2 --quiet
+echo "[all done $(date -u +%FT%TZ)]" >>"$LOG"
