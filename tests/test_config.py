@@ -78,18 +78,19 @@ def test_ddim_eta_options_and_its_errors():
     from cospeech.eval.protocol import EvalConfig
     assert ddim_eta_options(0.0, "ddpm") is None and ddim_eta_options(0, "ddim") is None
     assert ddim_eta_options(1, "ddim") == {"eta": 1.0}
-    for eta, sampler in ((-0.5, "ddim"), (float("nan"), "ddim"), (float("inf"), "ddim"), (1.0, "dpm_solver_pp"),
+    for eta, sampler in ((-0.5, "ddim"), (float("nan"), "ddim"), (float("inf"), "ddim"), (1.0, "dpm_solver_pp"), (1.0, "dpm_solver_pp_sde"),
                          (0.3, "ddpm")):
         with pytest.raises(UserError, match="--eta must be a number >= 0 and goes with the ddim sampler"):
             ddim_eta_options(eta, sampler)
-    assert EvalConfig(eta=1.0).eta == 1.0
+    assert EvalConfig(sampler="ddim", eta=1.0).eta == 1.0
     with pytest.raises(UserError, match="^eta must be"):
         EvalConfig(sampler="ddpm", steps=None, eta=1.0)
 
 
 def test_sampling_choice_fills_in_each_samplers_defaults():
     from cospeech.config import DEFAULT_SAMPLER, sampling_choice
-    assert DEFAULT_SAMPLER == "ddim"
+    assert DEFAULT_SAMPLER == "dpm_solver_pp_sde"
+    assert sampling_choice(DEFAULT_SAMPLER) == (15, 0.0)
     assert sampling_choice("ddim") == (15, 1.0)
     assert sampling_choice("ddim", 10, 0) == (10, 0.0)
     assert sampling_choice("ddpm") == (None, 0.0)
@@ -109,6 +110,7 @@ def test_sampling_choice_errors(args, needle):
 def test_eval_config_records_the_samplers_defaults():
     from cospeech.eval.protocol import EvalConfig
     c = EvalConfig()
-    assert (c.sampler, c.steps, c.eta) == ("ddim", 15, 1.0)
+    assert (c.sampler, c.steps, c.eta) == ("dpm_solver_pp_sde", 15, 0.0)
+    assert (EvalConfig(sampler="ddim").steps, EvalConfig(sampler="ddim").eta) == (15, 1.0)
     assert (EvalConfig(sampler="ddpm").steps, EvalConfig(sampler="ddpm").eta) == (None, 0.0)
     assert EvalConfig(steps=10, eta=0.0).eta == 0.0

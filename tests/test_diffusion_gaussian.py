@@ -132,3 +132,46 @@ def test_float32_state(sched, x_T):
     out = dpm_solver_pp_sample(oracle, sched, x32, steps=20)
     assert out.dtype == torch.float32
     assert (out.double() - exact_flow(x_T)).pow(2).mean().sqrt().item() < 0.01
+
+
+def _law_of(name, sched, x_T, steps, eta=0.0):
+    from cospeech.diffusion import sample
+    kw = {"generator": torch.Generator().manual_seed(1)}
+    if name == "ddim":
+        kw["eta"] = eta
+    if name == "dpm_solver_pp":
+        kw = {}
+    out = sample(name, oracle, sched, x_T, steps=steps, **kw)
+    return out.mean().item(), out.std().item()
+
+
+def test_the_default_sampler_keeps_the_gesture(sched, x_T):
+    """The package's default reverse process keeps the target's spread like DDPM-500 does.
+
+    Few-step stochastic DDIM shrinks it (each big step uses the mean x0 estimate and drops
+    Var(x0 | x_t)); the default must not: its s.d. is within 3 % of the 500-step chain's, both ways.
+    """
+    from cospeech.config import DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_STEPS
+    m_ref, s_ref = _ddpm_law()
+    m, s = _law_of(DEFAULT_SAMPLER, sched, x_T, DEFAULT_STEPS[DEFAULT_SAMPLER], DEFAULT_ETA[DEFAULT_SAMPLER])
+    assert abs(s / s_ref - 1) < 0.03, (DEFAULT_SAMPLER, s, s_ref)
+    assert abs(m - m_ref) < 0.02
+    # what the old default did: DDIM-15, eta = 1 loses a fifth of the spread
+    assert _law_of("ddim", sched, x_T, 15, 1.0)[1] < 0.8 * s_ref
+
+
+def test_sde_dpm_solver_pp(sched, x_T):
+    from cospeech.diffusion import dpm_solver_pp_sde_sample
+    g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
+    # order 1 is exactly DDIM with eta = 1 (same noise draws)
+    a = dpm_solver_pp_sde_sample(oracle, sched, x_T[:4], steps=12, order=1, generator=g())
+    b = ddim_sample(oracle, sched, x_T[:4], steps=12, eta=1.0, generator=g())
+    assert torch.allclose(a, b, atol=1e-10)
+    # second order: the spread of 15 steps is the 500-step chain's; it is stochastic and reproducible
+    s15 = dpm_solver_pp_sde_sample(oracle, sched, x_T, steps=15, generator=g())
+    assert abs(s15.std().item() / _ddpm_law()[1] - 1) < 0.01 and abs(s15.mean().item() - MU) < 0.01
+    assert torch.equal(s15[:2], dpm_solver_pp_sde_sample(oracle, sched, x_T, steps=15, generator=g())[:2])
+    assert not torch.equal(s15[:2], dpm_solver_pp_sde_sample(oracle, sched, x_T, steps=15,
+                                                             generator=torch.Generator().manual_seed(2))[:2])
+    with pytest.raises(ValueError, match="order"):
+        dpm_solver_pp_sde_sample(oracle, sched, x_T, steps=5, order=3)

@@ -33,8 +33,8 @@ def test_evaluate_writes_the_report(world, runs, tmp_path, monkeypatch, capsys):
              "stats": {k: {"speed": "number", "jerk": "number"} for k in ("real", "prior", "ours")},
              "config": dict, "version": str}
     check_shape(m, shape, seeds=2)
-    assert m["config"]["sections"] == ["main", "sweep", "robot"] and m["config"]["sampler"] == "ddim"
-    assert m["config"]["eta"] == 1.0  # the default sampler is stochastic DDIM
+    assert m["config"]["sections"] == ["main", "sweep", "robot"] and m["config"]["sampler"] == "dpm_solver_pp_sde"
+    assert m["config"]["eta"] == 0.0  # the default sampler: SDE-DPM-Solver++ (no DDIM eta)
     assert all(0 <= m["stats"][k]["jitter"] <= 1 for k in ("real", "prior", "ours"))
     assert (out / "report.html").is_file() and (out / "figures" / "sweep.png").is_file()
     printed = capsys.readouterr().out

@@ -53,7 +53,7 @@ def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
     out, video, bvh = tmp_path / "m.npz", tmp_path / "m.mp4", tmp_path / "m.bvh"
     rc = cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"),
               "--model", str(env / "run"), "--out", str(out), "--video", str(video), "--bvh", str(bvh),
-              "--seed", "3", "--steps", "2", "--quiet"])  # the default sampler, DDIM with η = 1
+              "--seed", "3", "--steps", "2", "--quiet"])  # the default sampler, SDE-DPM-Solver++
     assert rc == 0
     m = load_motion(out)  # validates unit vectors
     assert m.dirvec.shape == (N * 15 // 16000, 126) == (46, 126) and m.fps == 15
@@ -63,16 +63,16 @@ def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
     assert rec["guidance"] == "composite" and rec["g_a"] == 1.15 and rec["g_s"] == 6.0 and rec["seed"] == 3
     assert rec["model_fingerprint"] == checkpoint.read_info(env / "run").fingerprint
     assert rec["style"] == str(env / "alice.style.npz") and rec["steps"] == 2
-    assert rec["sampler"] == DEFAULT_SAMPLER == "ddim" and rec["eta"] == DEFAULT_ETA["ddim"] == 1.0
+    assert rec["sampler"] == DEFAULT_SAMPLER == "dpm_solver_pp_sde" and rec["eta"] == DEFAULT_ETA[DEFAULT_SAMPLER] == 0
     assert video.stat().st_size > 1000
     np.testing.assert_allclose(load_recording(bvh).dirvec, m.dirvec, atol=1e-4)
     assert outputs(tmp_path) == ["m.bvh", "m.mp4", "m.npz"]
     io = capsys.readouterr()
     assert io.out.split() == [str(out), str(video), str(bvh)]
-    assert "ddim 2 steps η=1;" in io.err
+    assert "dpm_solver_pp_sde 2 steps;" in io.err
     # the API (whose default is the paper's DDPM-500) gives the same motion with the CLI's sampler
-    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=3,
-                                sampler_options={"eta": 1.0})
+    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="dpm_solver_pp_sde", steps=2,
+                                seed=3)
     assert np.array_equal(api, m.dirvec)
 
 
@@ -206,22 +206,22 @@ def test_api_checks_the_style_and_accepts_raw_embeddings(env):
         generate_personalized(net, audio, s, sampler="ddim", steps=2)
 
 
-def test_default_sampler_is_stochastic_ddim_15():
-    """The fastest setting that met the bar against DDPM-500 (cospeech.config.DEFAULT_SAMPLER), for
-    generate and robot play alike; another sampler gets its own defaults."""
+def test_default_sampler_is_sde_dpm_solver_pp_15():
+    """The default that keeps DDPM-500's spread (cospeech.config.DEFAULT_SAMPLER), for generate and
+    robot play alike; another sampler gets its own defaults."""
     from cospeech.cli import build_parser
     from cospeech.cli.common import sampling_from_args
 
     args = build_parser().parse_args(["generate", "--audio", "a.wav", "--style", "s.npz", "--model", "m",
                                       "--out", "o.npz"])
-    assert (args.sampler, args.steps, args.eta) == ("ddim", None, None)
-    assert sampling_from_args(args) == ("ddim", 15, 1.0)
+    assert (args.sampler, args.steps, args.eta) == ("dpm_solver_pp_sde", None, None)
+    assert sampling_from_args(args) == ("dpm_solver_pp_sde", 15, 0.0)
     robot = build_parser().parse_args(["robot", "play", "--url", "tcp://127.0.0.1:9559", "--model", "m",
                                        "--text", "hi"])
-    assert sampling_from_args(robot) == ("ddim", 15, 1.0)
+    assert sampling_from_args(robot) == ("dpm_solver_pp_sde", 15, 0.0)
     assert args.precision == "fp32" and robot.precision == "fp32"
-    for argv, want in ((["--sampler", "ddpm"], ("ddpm", None, 0.0)), (["--steps", "7"], ("ddim", 7, 1.0)),
-                       (["--eta", "0"], ("ddim", 15, 0.0)),
+    for argv, want in ((["--sampler", "ddpm"], ("ddpm", None, 0.0)), (["--steps", "7"], ("dpm_solver_pp_sde", 7, 0.0)),
+                       (["--sampler", "ddim"], ("ddim", 15, 1.0)), (["--sampler", "ddim", "--eta", "0"], ("ddim", 15, 0.0)),
                        (["--sampler", "dpm_solver_pp"], ("dpm_solver_pp", 10, 0.0))):
         a = build_parser().parse_args(["generate", "--audio", "a.wav", "--model", "m", "--out", "o.npz", *argv])
         assert sampling_from_args(a) == want

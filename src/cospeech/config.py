@@ -250,18 +250,17 @@ def _merge(obj: Any, updates: dict, prefix: str = "") -> Any:
 
 
 #: The reverse processes every command offers.
-SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp")
+SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp", "dpm_solver_pp_sde")
 #: The default reverse process of ``generate``, ``robot play``, ``tune-guidance``, ``evaluate`` and the
-#: demo: stochastic DDIM-15 (η = 1), the fastest setting that met the quality bar against the paper's
-#: DDPM-500 in ``cospeech bench`` on the demo models (FGD ×1.08, SRA +19.5 points, speed ×1.00; DDIM-12
-#: η = 1 moved 13 % faster than DDPM-500, DDIM-10 28 %).  Deterministic DDIM (η = 0) scores a higher SRA,
-#: but a fifth of its motion's power is jitter above 2 Hz (real motion: 2 %).  README: "Fast sampling
-#: and the default sampler".
-DEFAULT_SAMPLER = "ddim"
+#: demo: SDE-DPM-Solver++(2M) with 15 steps, a stochastic few-step sampler that keeps the spread of the
+#: paper's DDPM-500 (exact Gaussian oracle: s.d. 0.493 against DDPM-500's 0.495, where DDIM-15 with
+#: η = 1, the previous default, gives 0.393 and so shrinks every gesture; tests/test_diffusion_gaussian.py).
+#: Its quality against DDPM-500 on the validation people: ``cospeech bench --model ... --data ...``.
+DEFAULT_SAMPLER = "dpm_solver_pp_sde"
 #: Steps when none are given: ``None`` = ddpm's whole training schedule (500).
-DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10}
+DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10, "dpm_solver_pp_sde": 15}
 #: DDIM's η when none is given (the other samplers take none: 0).
-DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0}
+DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0, "dpm_solver_pp_sde": 0.0}
 
 
 def sampling_choice(sampler: str, steps: int | None = None, eta: float | None = None,

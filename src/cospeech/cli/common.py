@@ -21,11 +21,12 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
     and its steps and η; :func:`sampling_from_args` fills them in."""
     from ..config import DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_STEPS, SAMPLERS
     p.add_argument("--sampler", choices=SAMPLERS, default=DEFAULT_SAMPLER,
-                   help=f"reverse process: ddpm (all training steps, the paper's), ddim or dpm_solver_pp "
-                        f"(default {DEFAULT_SAMPLER})")
+                   help=f"reverse process: ddpm (all training steps, the paper's), ddim, dpm_solver_pp or "
+                        f"its stochastic dpm_solver_pp_sde (default {DEFAULT_SAMPLER})")
     p.add_argument("--steps", type=int, default=None, metavar="N",
-                   help=f"denoising steps per window for ddim / dpm_solver_pp (default {DEFAULT_STEPS['ddim']} / "
-                        f"{DEFAULT_STEPS['dpm_solver_pp']}; ddpm runs its whole schedule)")
+                   help=f"denoising steps per window for ddim / dpm_solver_pp / dpm_solver_pp_sde (default "
+                        f"{DEFAULT_STEPS['ddim']} / {DEFAULT_STEPS['dpm_solver_pp']} / "
+                        f"{DEFAULT_STEPS['dpm_solver_pp_sde']}; ddpm runs its whole schedule)")
     p.add_argument("--eta", type=float, default=None,
                    help=f"ddim only: noise per step, 0 deterministic, 1 = DDPM's ancestral noise "
                         f"(default {DEFAULT_ETA['ddim']:g})")

@@ -4,7 +4,7 @@
   (500 steps, beta 1e-4 .. 0.02, 0-based timesteps ``t in [0, T-1]``),
   forward process and the noise-prediction loss.
 * :mod:`.samplers` -- :func:`ddpm_sample` (500-step reference),
-  :func:`ddim_sample`, :func:`dpm_solver_pp_sample`, :data:`SAMPLERS`,
+  :func:`ddim_sample`, :func:`dpm_solver_pp_sample`, :func:`dpm_solver_pp_sde_sample`, :data:`SAMPLERS`,
   :func:`sample`; all are pure functions of ``model_fn(x_t, t) -> eps``.
 * :mod:`.guidance` -- wrappers building ``model_fn`` from a batched
   ``branch_fn``: :func:`composite_guidance` (the paper's
@@ -21,12 +21,12 @@ from .guidance import (BranchFn, audio_guidance, classifier_free, composite_guid
                        composite_weights, linear_combination_guidance)
 from .parameterization import PREDICTIONS, Parameterization, as_eps_model, diffusion_loss
 from .samplers import (SAMPLERS, Callback, ddim_sample, ddpm_sample, dpm_solver_pp_sample,
-                       sample, timestep_grid)
+                       dpm_solver_pp_sde_sample, sample, timestep_grid)
 from .schedule import EpsModel, NoiseSchedule, linear_schedule
 
 __all__ = [
     "NoiseSchedule", "linear_schedule", "EpsModel",
-    "ddpm_sample", "ddim_sample", "dpm_solver_pp_sample", "SAMPLERS", "sample",
+    "ddpm_sample", "ddim_sample", "dpm_solver_pp_sample", "dpm_solver_pp_sde_sample", "SAMPLERS", "sample",
     "timestep_grid", "Callback",
     "BranchFn", "linear_combination_guidance", "composite_guidance", "composite_weights",
     "audio_guidance", "classifier_free",

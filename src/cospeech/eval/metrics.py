@@ -186,3 +186,55 @@ def beat_consistency(dirvec: np.ndarray, audio: np.ndarray, sr: int = 16000, fps
         return 0.0
     d = np.abs(mb[:, None] - ab[None]).min(1)
     return float(np.exp(-d ** 2 / (2 * sigma ** 2)).mean())
+
+
+#: per-window speech energy below this share of the sequence's 95th-percentile energy counts as a pause
+PAUSE_LEVEL = 0.1
+
+
+def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0, sr: int = 16000,
+                           window: int = 15) -> dict:
+    """How strongly the motion follows the speech: per-window speed against speech energy.
+
+    ``sequences``: (T_k, D) motions at ``fps``; ``audios``: their (N_k,)
+    speech at ``sr`` Hz (aligned at t = 0); ``columns``: coordinates to keep
+    (e.g. :data:`~cospeech.skeleton.ARM_COLUMNS`).  Each pair is cut into
+    ``window``-frame windows (1 s at 15 Hz); per window, the mean speed
+    ||Δx|| per frame and the RMS of its speech.  Returns, pooled over every
+    window of every pair: ``r`` (Pearson correlation of speed and RMS),
+    ``speech_speed`` and ``pause_speed`` (mean speed of windows whose RMS
+    is above / below :data:`PAUSE_LEVEL` × the pair's 95th-percentile RMS),
+    ``pause_ratio`` (pause / speech speed; 0 = still in every pause, 1 =
+    the speech makes no difference) and ``windows`` / ``pause_windows``.
+    """
+    if len(sequences) != len(audios) or not len(sequences):
+        raise UserError(f"speech-motion coupling needs as many speech segments as motions (>= 1), got "
+                        f"{len(audios)} and {len(sequences)}")
+    if window < 2:
+        raise UserError(f"speech-motion coupling needs window >= 2 frames, got {window}")
+    speeds, rms, pause = [], [], []
+    for x, a in zip(sequences, audios):
+        x = np.asarray(x, dtype=np.float64)
+        a = np.asarray(a, dtype=np.float64).reshape(-1)
+        if x.ndim != 2:
+            raise UserError(f"speech-motion coupling needs (T, D) motions, got shape {x.shape}")
+        if columns is not None:
+            x = x[:, columns]
+        e = []
+        for s in range(0, len(x) - window + 1, window):
+            speeds.append(float(np.linalg.norm(np.diff(x[s:s + window], axis=0), axis=1).mean()))
+            seg = a[int(round(s / fps * sr)):int(round((s + window) / fps * sr))]
+            e.append(float(np.sqrt(np.mean(seg ** 2))) if seg.size else 0.0)
+        if e:
+            level = PAUSE_LEVEL * np.percentile(e, 95)
+            rms += e
+            pause += [v <= level for v in e]
+    if len(speeds) < 3:
+        raise UserError(f"speech-motion coupling needs >= 3 windows of {window} frames, got {len(speeds)}")
+    v, e, p = np.array(speeds), np.array(rms), np.array(pause)
+    r = float(np.corrcoef(v, e)[0, 1]) if v.std() > 0 and e.std() > 0 else 0.0
+    speech = float(v[~p].mean()) if (~p).any() else float("nan")
+    quiet = float(v[p].mean()) if p.any() else float("nan")
+    return {"r": r, "speech_speed": speech, "pause_speed": quiet,
+            "pause_ratio": quiet / speech if speech > 0 and p.any() else float("nan"),
+            "windows": int(len(v)), "pause_windows": int(p.sum())}

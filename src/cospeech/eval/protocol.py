@@ -69,7 +69,7 @@ class EvalConfig:
     the data split do not depend on them).  ``sampler``/``steps``/``eta``: the
     reverse process (``"ddpm"`` 500 steps is the paper's; steps and η None =
     the sampler's defaults, :data:`cospeech.config.DEFAULT_STEPS` and
-    ``DEFAULT_ETA``: DDIM-15 with η = 1 by default).  ``g_a``/``g_s``: guidance of "ours" (None: the model's
+    ``DEFAULT_ETA``: SDE-DPM-Solver++(2M), 15 steps, by default).  ``g_a``/``g_s``: guidance of "ours" (None: the model's
     config, the paper's 1.15 / 6).  ``sweep``: the g_s values of the
     trade-off plot.  ``primary``: the test set (domain) of the TTS, robot,
     stats, ablation and encoder-selection headline numbers.  ``tts_*``:
