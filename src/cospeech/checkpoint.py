@@ -25,7 +25,8 @@ model is tied to the mean it was trained with: consumers should use
 ``info.mean_dir_vec`` rather than the package constant.
 
 ``load`` also accepts a run directory (``cospeech train`` output) and then
-reads its ``model.safetensors``.
+reads its ``model.safetensors``, and the name of a model shipped with the
+package (:mod:`cospeech.pretrained`: ``"model"``, ``"prior"``, ...).
 """
 
 from __future__ import annotations
@@ -212,6 +213,10 @@ def save(path: str | os.PathLike, model: nn.Module | Mapping[str, torch.Tensor],
 
 
 def _resolve(path: str | os.PathLike) -> Path:
+    from . import pretrained
+
+    if pretrained.is_name(path):  # a shipped model's name ("model", "prior", ...), hash-checked
+        return pretrained.path(str(path))
     path = Path(path)
     if path.is_dir():
         if (path / RUN_MODEL).is_file():

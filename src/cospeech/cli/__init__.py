@@ -16,7 +16,7 @@ import sys
 from .. import __version__
 from ..errors import UserError
 
-COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget", "enroll", "generate", "style", "capture", "robot", "evaluate", "tune-guidance", "bench")
+COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget", "enroll", "generate", "style", "capture", "robot", "evaluate", "tune-guidance", "bench", "models")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -28,7 +28,8 @@ def register(subparsers) -> None:
                               description=DESCRIPTION)
     p.add_argument("recording", metavar="RECORDING",
                    help="motion .npz, CORPUS::CLIP_ID, .bvh (cospeech export, BEAT, Trinity) or Quest session folder")
-    p.add_argument("--model", required=True, metavar="RUN", help="personalized run directory or checkpoint")
+    p.add_argument("--model", default=None, metavar="RUN",
+                   help="personalized run directory, checkpoint or shipped model name (default: the shipped model)")
     p.add_argument("--out", required=True, metavar="NAME.style.npz", help="style file to write")
     p.add_argument("--start", type=float, default=None, metavar="SECONDS",
                    help="start of the 9.6 s span (default: the first valid span)")
@@ -38,8 +39,10 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from ..pretrained import resolve
     from ..style import enroll_style, load_model, save_style
 
+    args.model = resolve(args.model)
     out = output_path(args.out, ".npz")
     t0 = time.perf_counter()
     model, info = load_model(args.model, device=args.device, kinds=("personalized",))

@@ -38,7 +38,8 @@ def register(sub) -> None:
                                    "chance, real-motion ceiling, frozen prior, wrong style embedding and ours "
                                    "(own-voice and TTS speech), the g_s sweep, NAO robot space, encoder "
                                    "selection and ablations. Writes metrics.json, report.md, report.html, figures/.")
-    p.add_argument("--model", metavar="RUN", help="personalized run (ours)")
+    p.add_argument("--model", metavar="RUN", help="personalized run (ours); without it and --models-dir: the models "
+                                                  "shipped with cospeech")
     p.add_argument("--prior", metavar="PRIOR_RUN", help="prior run (default: the frozen prior inside --model)")
     p.add_argument("--fgd", metavar="FGD_RUN", help="FGD motion-autoencoder run")
     p.add_argument("--judge", metavar="JUDGE_RUN", help="human-space SRA judge run")
@@ -82,11 +83,18 @@ def run(args) -> int:
     out = output_dir(args.out)
     if not Path(args.data).is_dir():
         raise UserError(f"--data: no such corpus directory: {args.data}")
-    models = EvalModels.from_dir(args.models_dir) if args.models_dir else EvalModels()
+    from ..pretrained import is_name
+
+    if args.models_dir:
+        models = EvalModels.from_dir(args.models_dir)
+    elif args.model is None:
+        models = EvalModels.shipped()
+    else:
+        models = EvalModels()
     for key in ("model", "prior", "fgd", "judge", "robot_judge"):
         val = getattr(args, key)
         if val is not None:
-            if not Path(val).exists():
+            if not Path(val).exists() and not is_name(val):
                 raise UserError(f"--{key.replace('_', '-')}: no such run or checkpoint: {val}")
             setattr(models, key, val)
     models.encoders = {**models.encoders, **_mapping(args.encoders, "--encoders")}

@@ -48,7 +48,9 @@ def register(subparsers) -> None:
     src.add_argument("--text", metavar="TEXT", help="text to speak with the offline TTS")
     p.add_argument("--voice", default=None, help=f"TTS voice for --text (default {DEFAULT_VOICE})")
     p.add_argument("--style", metavar="NAME.style.npz", help="style file from cospeech enroll")
-    p.add_argument("--model", required=True, metavar="RUN", help="personalized (or prior / lora) run or checkpoint")
+    p.add_argument("--model", default=None, metavar="RUN",
+                   help="personalized (or prior / lora) run, checkpoint or shipped model name (default: the shipped "
+                        "model)")
     p.add_argument("--out", required=True, metavar="MOTION.npz", help="motion file to write")
     p.add_argument("--video", metavar="OUT.mp4", help="also render a stick-figure video (.mp4 with sound, or .gif)")
     p.add_argument("--bvh", metavar="OUT.bvh", help="also export a BVH")
@@ -116,8 +118,10 @@ def _write_all(outs: dict, motion: np.ndarray, audio: np.ndarray, record: dict, 
 
 def run(args) -> int:
     from ..checkpoint import read_info
+    from ..pretrained import resolve
     from ..style import check_compatible, generate_personalized, load_style
 
+    args.model = resolve(args.model)
     outs = _outputs(args)
     info = read_info(args.model)
     if info.kind not in MODEL_KINDS:

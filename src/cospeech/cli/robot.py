@@ -67,9 +67,11 @@ def register(subparsers) -> None:
     speech = pl.add_mutually_exclusive_group(required=True)
     speech.add_argument("--audio", default=None, metavar="WAV", help="speech audio file")
     speech.add_argument("--text", default=None, help="text to speak (offline TTS, or --robot-tts)")
-    gest = pl.add_mutually_exclusive_group(required=True)
+    gest = pl.add_mutually_exclusive_group()
     gest.add_argument("--traj", default=None, metavar="TRAJ.json", help="precomputed trajectory")
-    gest.add_argument("--model", default=None, metavar="RUN", help="checkpoint or run directory to generate with")
+    gest.add_argument("--model", default=None, metavar="RUN",
+                      help="checkpoint, run directory or shipped model name to generate with (default, without "
+                           "--traj: the shipped model)")
     _add_generation_args(pl)
     _add_speech_args(pl)
     pl.add_argument("--frames", type=int, default=30, help="keyframes per streamed window of --traj (default 30)")
@@ -92,7 +94,8 @@ def register(subparsers) -> None:
                                    "equation per window: margin = 2.27 s - (generation + retarget).")
     d.add_argument("--url", default=None, help="robot URL (omit with --dry-run)")
     d.add_argument("--dry-run", action="store_true", help="no robot: generate, retarget and time only")
-    d.add_argument("--model", required=True, metavar="RUN", help="checkpoint or run directory")
+    d.add_argument("--model", default=None, metavar="RUN",
+                   help="checkpoint, run directory or shipped model name (default: the shipped model)")
     d.add_argument("--text", default=None, help="one user turn (default: read turns from stdin)")
     d.add_argument("--llm-url", default=None, help="OpenAI-compatible base URL, e.g. http://127.0.0.1:8000/v1")
     d.add_argument("--llm-model", default="default", help="model name sent to the LLM endpoint")
@@ -210,6 +213,8 @@ def _source_factory(args):
         if args.threads < 1:
             raise UserError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
+    from ..pretrained import resolve
+    args.model = resolve(args.model)
     net, info = load_model(args.model, device=args.device, kinds=("personalized", "prior", "lora"))
     if not np.allclose(info.mean_dir_vec, MEAN_DIR_VEC, atol=1e-6):
         raise UserError(f"{info.path} was trained with its own normaliser mean_dir_vec; streaming generation "
@@ -287,8 +292,8 @@ def run_play(args) -> int:
     from ..io import load_trajectory
     from ..robot.nao import NaoPlayer, RobotError, check_windows, split_trajectory
 
-    if args.style and not args.model:
-        raise UserError("--style needs --model")
+    if args.style and args.traj:
+        raise UserError("--style needs a model to generate with, not --traj")
     if args.report:
         output_path(args.report, ".json")
     user, token = _credentials(args)

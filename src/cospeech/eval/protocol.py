@@ -146,6 +146,18 @@ class EvalModels:
     ablation: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
+    def shipped(cls) -> "EvalModels":
+        """The models shipped with the package (:mod:`cospeech.pretrained`), hash-checked."""
+        from .. import pretrained
+
+        have = pretrained.available()
+        if "model" not in have:
+            raise UserError("this cospeech ships no trained model; pass --models-dir or --model")
+        get = lambda n: str(pretrained.path(n)) if n in have else None  # noqa: E731
+        return cls(model=get("model"), prior=get("prior"), fgd=get("fgd"), judge=get("judge"),
+                   robot_judge=get("judge_robot"))
+
+    @classmethod
     def from_dir(cls, root: str | Path) -> "EvalModels":
         """The runs found in the conventional layout under ``root`` (see the module doc)."""
         root = Path(root)
