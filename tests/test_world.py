@@ -152,3 +152,15 @@ def test_world_cli_errors(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all("error" in e for e in err)
     assert not (tmp_path / "n").exists()
+
+
+def test_the_shipped_demo_world_holds_the_demo_worlds_test_people():
+    """`cospeech demo` synthesises only the unseen people, and they are the full demo world's (any seed)."""
+    from cospeech.data.world.build import clip_specs
+    from cospeech.pipeline.settings import FULL
+
+    for seed in (0, 3):
+        people = [repr(c) for c in clip_specs(FULL.world, seed)]
+        full = {repr(c) for c in clip_specs(WORLD_PRESETS["demo"], seed)}
+        assert set(people) <= full
+        assert {c.split for c in clip_specs(FULL.world, seed)} == {"test"} and len(people) == (7 + 10) * 3

@@ -1,10 +1,13 @@
 """``cospeech demo``: the project's main job, end to end on the synthetic world.
 
-World -> prior, CE encoder, joint refinement, FGD autoencoder, SRA judges
-(cached by content, so a second run is fast) -> enrollment of every unseen
-speaker -> own-voice and TTS generation, video grid and NAO robot video ->
-the paper's evaluation and report.  ``--quick`` runs every stage with
-smaller settings (CI).  See :mod:`cospeech.pipeline.demo`.
+World (its unseen people) -> the shipped models -> enrollment of every
+unseen speaker -> own-voice and TTS generation, video grid and NAO robot
+video -> the paper's evaluation and report.  ``--seed N`` draws other people
+from the same population.  ``--retrain`` first trains every model from
+scratch with the shipped recipe (prior, CE encoder, joint refinement, FGD
+autoencoder, SRA judges, g_s on the validation people; cached by content);
+``--quick`` trains small models with small settings (CI).  See
+:mod:`cospeech.pipeline.demo`.
 """
 
 from __future__ import annotations
@@ -15,21 +18,26 @@ import json
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the end-to-end demo on the synthetic world")
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
-    p.add_argument("--quick", action="store_true",
-                   help="small settings for CI (a few minutes); every stage still runs")
-    p.add_argument("--seed", type=int, default=0, help="world seed (the method must work for any)")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--retrain", action="store_true",
+                     help="train every model from scratch with the shipped recipe first (hours on a CPU)")
+    how.add_argument("--quick", action="store_true",
+                     help="train small models with small settings, for CI (a few minutes); every stage runs")
+    p.add_argument("--seed", type=int, default=0,
+                   help="world seed: other people of the same population (the shipped models must work for any)")
     p.add_argument("--ablations", action="store_true",
-                   help="also train the encoder-selection and ablation runs and add those tables to the report")
+                   help="with --retrain or --quick: also train the encoder-selection and ablation runs and add "
+                        "those tables to the report")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from ..pipeline.demo import run_demo
-    from ..pipeline.settings import FULL, QUICK
+    from ..pipeline.settings import FULL, QUICK, RETRAIN
 
-    metrics = run_demo(args.out, QUICK if args.quick else FULL, seed=args.seed, quiet=args.quiet,
-                       ablations=args.ablations)
+    settings = QUICK if args.quick else RETRAIN if args.retrain else FULL
+    metrics = run_demo(args.out, settings, seed=args.seed, quiet=args.quiet, ablations=args.ablations)
     main = metrics.get("main", {})
 
     def mean(d, *keys):

@@ -2,11 +2,14 @@
 
 Stages (each reported as it runs):
 
-1. world — synthesise (or reuse) the co-speech world;
-2. models — train the prior, the CE style encoder, the joint refinement
-   (encoder + adapter, prior frozen; ``refined``, with ``refine.val_speakers``
-   held-in identities left out), the FGD autoencoder and the human and robot
-   SRA judges, then choose g_s on the left-out identities (``model``:
+1. world — synthesise (or reuse) the co-speech world (with the shipped
+   models: only its unseen test people, the same people as in the full world
+   of that seed);
+2. models — the models shipped with the package (:mod:`cospeech.pretrained`,
+   no training), or, with settings that train (``--retrain``, ``--quick``):
+   the prior, the CE style encoder, the joint refinement (encoder + adapter,
+   prior frozen), the FGD autoencoder and the human and robot SRA judges,
+   then g_s chosen on the world's validation people (``model``:
    ``cospeech tune-guidance``); each run is cached under ``OUT/<name>/`` with
    a content key (world, recipe, settings, upstream runs), so a second demo
    reuses it;
@@ -90,32 +93,45 @@ def build_world(out: Path, s: DemoSettings, seed: int, *, quiet: bool) -> tuple[
     return world, wkey
 
 
+def shipped_runs() -> dict[str, Path]:
+    """The models shipped with the package, by the names the stages use (hash-checked)."""
+    from .. import pretrained
+
+    say("[2/5] using the shipped models (no training; `cospeech models list`)")
+    missing = [n for n in ("model", "prior", "fgd", "judge", "judge_robot") if n not in pretrained.available()]
+    if missing:
+        raise UserError(f"this cospeech ships no {', '.join(missing)} model(s); run `cospeech demo --retrain`")
+    return {n: pretrained.path(n) for n in ("model", "prior", "fgd", "judge", "judge_robot")}
+
+
 def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: bool) -> dict[str, Path]:
-    say("[2/5] training the models (tiny recipes; cached by content)")
+    say(f"[2/5] training the models ({s.name} recipe; cached by content)")
     sets = [a for o in s.model_overrides for a in ("--set", o)]
     data = ["--data", str(world)]
     ep = s.epochs
+
+    def args(name: str) -> list[str]:  # the recipe's length: epochs, then its own extra options
+        return ["--epochs", str(ep[name]), *s.train_args.get(name, ())]
+
     runs: dict[str, Path] = {}
-    k_prior = _key(wkey, "prior", sets, ep["prior"])
-    runs["prior"] = cached_run(out, "prior", k_prior, ["prior", *data, *sets, "--epochs", str(ep["prior"])], quiet=quiet)
+    k_prior = _key(wkey, "prior", sets, args("prior"))
+    runs["prior"] = cached_run(out, "prior", k_prior, ["prior", *data, *sets, *args("prior")], quiet=quiet)
     k_enc = _key(wkey, "encoder", sets, ep["encoder"])
-    runs["encoder"] = cached_run(out, "encoder", k_enc, ["encoder", *data, *sets, "--epochs", str(ep["encoder"])],
-                                 quiet=quiet)
+    runs["encoder"] = cached_run(out, "encoder", k_enc, ["encoder", *data, *sets, *args("encoder")], quiet=quiet)
     rsets = [*sets, *(a for o in s.refine_overrides for a in ("--set", o))]
-    k_refined = _key(k_prior, k_enc, "refine", rsets, ep["refine"])
+    k_refined = _key(k_prior, k_enc, "refine", rsets, args("refine"))
     runs["refined"] = cached_run(out, "refined", k_refined,
                                  ["refine", "--prior", str(runs["prior"]), "--encoder", str(runs["encoder"]),
-                                  *data, *rsets, "--epochs", str(ep["refine"])], quiet=quiet)
+                                  *data, *rsets, *args("refine")], quiet=quiet)
     runs["fgd"] = cached_run(out, "fgd", _key(wkey, "fgd", sets, ep["fgd"]),
-                             ["fgd", *data, *sets, "--epochs", str(ep["fgd"])], quiet=quiet)
+                             ["fgd", *data, *sets, *args("fgd")], quiet=quiet)
     # judges get their own seed, so their weights are independent of the style encoder's
     jsets = [*sets, "--set", "train.seed=1001"]
     runs["judge"] = cached_run(out, "judge", _key(wkey, "judge", jsets, ep["judge"]),
-                               ["judge", *data, *jsets, "--space", "human", "--epochs", str(ep["judge"])],
-                               quiet=quiet)
+                               ["judge", *data, *jsets, "--space", "human", *args("judge")], quiet=quiet)
     runs["judge_robot"] = cached_run(out, "judge_robot", _key(wkey, "judge_robot", jsets, ep["judge_robot"]),
-                                     ["judge", *data, *jsets, "--space", "robot", "--epochs",
-                                      str(ep["judge_robot"])], quiet=quiet)
+                                     ["judge", *data, *jsets, "--space", "robot", *args("judge_robot")],
+                                     quiet=quiet)
     # OUT/model: refined with g_s chosen on its held-out identities
     tune_args = [*s.tune_args, "--sampler", s.sampler, "--eta", f"{s.eta:g}",
                  *(("--steps", str(s.steps)) if s.sampler != "ddpm" else ())]
@@ -237,7 +253,10 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     world, wkey = build_world(out, s, seed, quiet=quiet)
-    runs = train_models(out, world, wkey, s, quiet=quiet)
+    if ablations and s.shipped:
+        raise UserError("--ablations trains the ablation runs from the demo's own prior and encoder: "
+                        "add --retrain (or --quick)")
+    runs = shipped_runs() if s.shipped else train_models(out, world, wkey, s, quiet=quiet)
     sections, ablation_s = s.sections, None
     if ablations:
         t_abl = time.time()
@@ -248,11 +267,16 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
     say(f"[5/5] evaluating ({sections}; {s.seeds} seeds, {s.sampler}-{s.steps}" + (f" η={s.eta:g})" if s.eta else ")"))
     cfg = EvalConfig(seeds=tuple(range(s.seeds)), sampler=s.sampler, steps=s.steps, eta=s.eta,
                      max_eval_seconds=s.max_eval_seconds)
-    metrics = run_evaluation(EvalModels.from_dir(out), Corpus(world), seeds=cfg.seeds, only=sections,
+    models = EvalModels.from_dir(out)
+    if s.shipped:
+        models = EvalModels(**{k: str(runs[n]) for k, n in (("model", "model"), ("prior", "prior"), ("fgd", "fgd"),
+                                                             ("judge", "judge"), ("robot_judge", "judge_robot"))})
+    metrics = run_evaluation(models, Corpus(world), seeds=cfg.seeds, only=sections,
                              sampler=s.sampler, steps=s.steps, config=cfg, progress=not quiet, log=say)
-    op = json.loads((runs["model"] / "guidance.json").read_text())
-    metrics["demo"] = {"settings": s.name, "seed": seed, "videos": videos,
-                       "operating_point": {k: op[k] for k in ("g_s", "previous_g_s", "speakers", "curve")},
+    from ..checkpoint import read_info
+    op = read_info(runs["model"]).extra.get("operating_point") or {}
+    metrics["demo"] = {"settings": s.name, "seed": seed, "videos": videos, "shipped": s.shipped,
+                       "operating_point": {k: op.get(k) for k in ("g_s", "previous_g_s", "speakers", "curve")},
                        "seconds": round(time.time() - t0, 1), "ablations": ablations,
                        "ablation_training_s": ablation_s}
     write_report(metrics, out)

@@ -1,7 +1,12 @@
-"""Sizes of the demo pipeline: the full CPU demo and the quick CI run.
+"""Sizes of the demo pipeline: the shipped-model demo, the full retraining, the quick CI run.
 
-``quick`` shrinks every stage (a smaller world, narrower models, a few
-epochs, 2 seeds, short evaluation spans) but runs every one of them, so CI
+``full`` (``cospeech demo``) evaluates the models shipped with the package
+on the unseen people of a world (any ``--seed``), with no training.
+``retrain`` (``cospeech demo --retrain``) trains every model from scratch
+with the shipped models' recipe (:data:`SHIPPED_RECIPE`, the one in
+``scripts/train_shipped.sh``) on the full ``demo`` world.  ``quick`` shrinks
+every stage (a smaller world, narrower models, a few epochs, 2 seeds, short
+evaluation spans) but runs every one of them, training included, so CI
 keeps the whole path from world to report working.
 """
 
@@ -20,6 +25,10 @@ class DemoSettings:
     #: ``--set`` overrides shared by every model (prior and personalized must agree).
     model_overrides: tuple[str, ...]
     epochs: dict = field(default_factory=dict)  # recipe -> epochs
+    #: recipe -> more ``cospeech train`` options (``--max-steps``, ``--set``)
+    train_args: dict = field(default_factory=dict)
+    #: evaluate the models shipped with the package instead of training (stage 2)
+    shipped: bool = False
     seeds: int = 5
     #: the reverse process of the videos, the g_s tuning and the evaluation (the package default)
     sampler: str = DEFAULT_SAMPLER
@@ -39,12 +48,27 @@ QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encod
                           prior_speakers=4, prior_clips=2, prior_seconds=20.0,
                           test_mocap=3, test_quest=3, test_clips=2, test_seconds=16.0, val_mocap=3, val_quest=0)
 
-#: The full demo: the ``demo`` world (tiny + 120 video identities: 3.5x the held-in motion of tiny, so
-#: the held-in recipes run fewer epochs for about the same number of steps as on tiny).
-FULL = DemoSettings(
-    name="full", world="demo", model_overrides=(),
-    epochs={"prior": 40, "encoder": 12, "refine": 8, "fgd": 10, "judge": 10, "judge_robot": 10, "lora": 60},
-    seeds=5, max_eval_seconds=12.0)
+#: The people the shipped-model demo needs: the unseen test people of the ``demo`` world (the same people:
+#: each one is drawn from its own seed), and none of its training identities.
+TEST_PEOPLE = WorldPreset(name="demo-test", encoder_video=0, encoder_clips=0, encoder_seconds=10.0,
+                          prior_speakers=0, prior_clips=0, prior_seconds=30.0, val_mocap=0, val_quest=0)
+
+#: The shipped models' recipe: ``cospeech train`` options per model, as ``scripts/train_shipped.sh`` ran them.
+SHIPPED_RECIPE = {
+    "prior": ("--max-steps", "6000", "--set", "train.ema=0.999"),
+    "refine": ("--max-steps", "900"),
+}
+
+#: ``cospeech demo``: the shipped models on a world's unseen people.
+FULL = DemoSettings(name="full", world=TEST_PEOPLE, model_overrides=(), shipped=True, seeds=5,
+                    max_eval_seconds=12.0)
+
+#: ``cospeech demo --retrain``: every model trained from scratch with the shipped recipe on the ``demo`` world.
+RETRAIN = DemoSettings(
+    name="retrain", world="demo", model_overrides=(),
+    epochs={"prior": 100000, "encoder": 20, "refine": 100000, "fgd": 10, "judge": 20, "judge_robot": 20,
+            "lora": 60},
+    train_args=SHIPPED_RECIPE, seeds=5, max_eval_seconds=12.0)
 
 QUICK = DemoSettings(
     name="quick", world=QUICK_WORLD,
