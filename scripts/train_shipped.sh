@@ -4,18 +4,20 @@
 #   bash scripts/train_shipped.sh RUNS_DIR        (resumable: rerun the same line after a kill)
 #
 # Two lanes run side by side, one CPU thread each (on 2 cores this beats one job on 2 threads):
-#   lane A: the diffusion prior;
+#   lane A: the diffusion prior (PRIOR_THREADS threads: 2 once lane B is done, see below);
 #   lane B: the CE style encoder, the FGD autoencoder, the human and robot SRA judges;
 # then the joint refinement (prior frozen) and the choice of g_s on the validation people.
-# Step counts come from the environment (defaults below); each run keeps snapshots for the learning
+# The run of the shipped models: lane B finished after 25 min, then lane A was restarted (exact resume
+# from its last checkpoint) with PRIOR_THREADS=2.  Step counts come from the environment (defaults below); each run keeps snapshots for the learning
 # curves (`python bench/learning_curves.py RUNS_DIR`).  Every command line and its wall time is
 # appended to RUNS_DIR/manifest.log.
 set -euo pipefail
 RUNS=${1:?usage: train_shipped.sh RUNS_DIR}
 CS=${COSPEECH:-.venv/bin/cospeech}
-PRIOR_STEPS=${PRIOR_STEPS:-6000}
+PRIOR_STEPS=${PRIOR_STEPS:-5000}
+PRIOR_THREADS=${PRIOR_THREADS:-1}
 ENCODER_EPOCHS=${ENCODER_EPOCHS:-20}
-REFINE_STEPS=${REFINE_STEPS:-2000}
+REFINE_STEPS=${REFINE_STEPS:-800}
 FGD_EPOCHS=${FGD_EPOCHS:-10}
 JUDGE_EPOCHS=${JUDGE_EPOCHS:-20}
 WORLD_SEED=${WORLD_SEED:-0}
@@ -33,13 +35,12 @@ run() {  # run NAME CMD...: skip when RUNS/.done/NAME exists, else run with --re
 }
 
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-if [ ! -f "$RUNS/world/corpus.json" ]; then
-  run world "$CS" world make --out "$RUNS/world" --preset demo --seed "$WORLD_SEED"
-fi
+run world "$CS" world make --out "$RUNS/world" --preset demo --seed "$WORLD_SEED"
 W="$RUNS/world"
 COMMON=(--checkpoint-every 250 --resume --quiet)
 
 (
+  export OMP_NUM_THREADS=$PRIOR_THREADS MKL_NUM_THREADS=$PRIOR_THREADS
   run prior "$CS" train prior --data "$W" --out "$RUNS/prior" --epochs 100000 --max-steps "$PRIOR_STEPS" \
       --set train.ema=0.999 --snapshot-every 500 "${COMMON[@]}"
 ) &

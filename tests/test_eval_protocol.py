@@ -115,7 +115,9 @@ def test_fgd_scorer_normalises_and_measures():
         ref = ae.encode(torch.from_numpy(a - MEAN_DIR_VEC)).numpy()
     assert z.shape == (40, 16) and np.allclose(z, ref, atol=1e-5)
     assert s.fgd(a, a) == pytest.approx(0.0, abs=1e-6)
-    assert s.fgd(a, b) > s.fgd(a, a[::-1]) - 1e-9 and s.fgd(a, b) > 0
+    same = np.stack([smooth_dirvec(34, seed=200 + i) for i in range(40)])  # other draws, same distribution
+    assert s.fgd(a, a[::-1]) == pytest.approx(0.0, abs=1e-6)  # order does not matter: the same set
+    assert s.fgd(a, b) > 3 * s.fgd(a, same) > 0
     with pytest.raises(UserError):
         s.latents(a[:, :30])
     with pytest.raises(UserError, match="encode"):

@@ -158,6 +158,25 @@ def test_identification_of_unseen_speakers(corpus, human_run, robot_run, space):
     mean = info.mean_dir_vec if space == "human" else np.asarray(info.extra["mean"])
     r = judge_identification(model, corpus, space=space, mean=mean, split="test", domain="mocap")
     assert r["speakers"] == 3 and r["chance"] == pytest.approx(1 / 3)
-    assert 0.0 <= r["window_acc"] <= 1.0 and r["windows"] == 3 * 7 and set(r["per_speaker"]) == {"t0", "t1", "t2"}
+    assert r["windows"] == 3 * 7 and set(r["per_speaker"]) == {"t0", "t1", "t2"}
+    # 7 query windows per speaker: the pooled rate is the mean of the per-speaker rates
+    assert r["window_acc"] == pytest.approx(np.mean(list(r["per_speaker"].values())))
     with pytest.raises(UserError):
         judge_identification(model, corpus, space=space, mean=mean, split="prior", domain="video")
+
+
+def test_identification_golden_cases(human_run, tmp_path):
+    """People who each hold their own still pose are always found (every window, hence the prototype,
+    embeds the same); two people holding the same pose tie, and the tie goes to the first: 1/2 for them."""
+    path = tmp_path / "twins"
+    rng = np.random.default_rng(0)
+    poses = [skeleton.normalize_vectors(skeleton.MEAN_DIR_VEC + 0.3 * rng.normal(size=126)) for _ in range(3)]
+    with CorpusWriter(path) as w:
+        for name, k in (("a", 0), ("b", 1), ("c", 2), ("d", 2)):  # c and d: the same pose
+            d = np.repeat(poses[k][None], 100, axis=0).astype(np.float32)
+            for _ in range(2):
+                w.add(speaker=name, domain="mocap", split="test", dirvec=d, audio=np.zeros(106667, np.float32))
+    model, info = checkpoint.load(human_run)
+    r = judge_identification(model, path, space="human", mean=info.mean_dir_vec, split="test", domain="mocap")
+    assert r["per_speaker"] == {"a": 1.0, "b": 1.0, "c": 1.0, "d": 0.0}
+    assert r["window_acc"] == pytest.approx(0.75) and r["chance"] == 0.25

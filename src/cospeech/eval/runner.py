@@ -75,12 +75,18 @@ class _Stats:
 
     def __init__(self):
         self.v = {"speed": [], "amplitude": [], "arm_amplitude": [], "jitter": [], "jerk": [], "beat": [],
-                  "diversity": []}
+                  "diversity": [], "speech_r": [], "pause_ratio": []}
         self.secs = self.wins = 0.0
 
     def add(self, seqs_per_person, audios_per_person, stride: int) -> None:
         from ..skeleton import ARM_COLUMNS
-        from .metrics import beat_consistency, gesture_amplitude, jerk, jitter_share, l1_diversity, mean_speed
+        from .metrics import (beat_consistency, gesture_amplitude, jerk, jitter_share, l1_diversity, mean_speed,
+                              speech_motion_coupling)
+        pairs = [(x, a) for seqs, auds in zip(seqs_per_person, audios_per_person) for x, a in zip(seqs, auds)]
+        if sum(len(x) // 15 for x, _ in pairs) >= 3:  # the speech drives the motion: arm speed vs speech energy
+            c = speech_motion_coupling([x for x, _ in pairs], [a for _, a in pairs], ARM_COLUMNS)
+            self.v["speech_r"].append(c["r"])
+            self.v["pause_ratio"].append(c["pause_ratio"])
         for seqs, auds in zip(seqs_per_person, audios_per_person):
             for x, a in zip(seqs, auds):
                 self.v["speed"].append(mean_speed(x))

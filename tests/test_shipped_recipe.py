@@ -1,0 +1,24 @@
+"""`cospeech demo --retrain` runs the recipe of the shipped models: the manifest script's numbers."""
+
+import re
+from pathlib import Path
+
+from cospeech.pipeline.settings import RETRAIN, SHIPPED_RECIPE
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "train_shipped.sh"
+
+
+def _defaults() -> dict[str, str]:
+    return dict(re.findall(r"^(\w+)=\$\{\1:-([^}]*)\}$", SCRIPT.read_text(), flags=re.M))
+
+
+def test_retrain_matches_the_manifest_script():
+    d = _defaults()
+    assert SHIPPED_RECIPE["prior"] == ("--max-steps", d["PRIOR_STEPS"], "--set", "train.ema=0.999")
+    assert "--set train.ema=0.999" in SCRIPT.read_text()
+    assert SHIPPED_RECIPE["refine"] == ("--max-steps", d["REFINE_STEPS"])
+    for name, key in (("encoder", "ENCODER_EPOCHS"), ("fgd", "FGD_EPOCHS"), ("judge", "JUDGE_EPOCHS"),
+                      ("judge_robot", "JUDGE_EPOCHS")):
+        assert RETRAIN.epochs[name] == int(d[key]), name
+    assert RETRAIN.world == "demo" and "--preset demo" in SCRIPT.read_text()
+    assert RETRAIN.train_args == SHIPPED_RECIPE and not RETRAIN.shipped
