@@ -219,7 +219,7 @@ def test_default_sampler_is_sde_dpm_solver_pp_15():
     robot = build_parser().parse_args(["robot", "play", "--url", "tcp://127.0.0.1:9559", "--model", "m",
                                        "--text", "hi"])
     assert sampling_from_args(robot) == ("dpm_solver_pp_sde", 15, 0.0)
-    assert args.precision == "fp32" and robot.precision == "fp32"
+    assert args.precision == "auto" and robot.precision == "auto"
     for argv, want in ((["--sampler", "ddpm"], ("ddpm", None, 0.0)), (["--steps", "7"], ("dpm_solver_pp_sde", 7, 0.0)),
                        (["--sampler", "ddim"], ("ddim", 15, 1.0)), (["--sampler", "ddim", "--eta", "0"], ("ddim", 15, 0.0)),
                        (["--sampler", "dpm_solver_pp"], ("dpm_solver_pp", 10, 0.0))):
@@ -239,3 +239,17 @@ def test_precision_bf16_is_recorded_and_matches_the_api(env, tmp_path):
     assert np.array_equal(api, m.dirvec)
     fp32 = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=1)
     assert 0 < np.abs(api - fp32).max() < 0.1
+
+
+def test_auto_precision_is_bf16_only_with_bf16_units(monkeypatch):
+    """bf16 only where the CPU has native units (oneDNN's own check also says yes on AVX-512 CPUs without
+    them, where bf16 ran 3x slower); the flags decide."""
+    import cospeech.generation.window as W
+    assert W.bf16_supported({"avx512f", "avx512_bf16"}) and W.bf16_supported({"amx_bf16", "amx_tile"})
+    assert not W.bf16_supported({"avx512f", "avx512_vnni", "avx2"}) and not W.bf16_supported(set())
+    monkeypatch.setattr(W, "cpu_flags", lambda path="/proc/cpuinfo": {"avx512f"})
+    assert W.resolve_precision("auto") == "fp32" and W.resolve_precision("bf16") == "bf16"
+    monkeypatch.setattr(W, "cpu_flags", lambda path="/proc/cpuinfo": {"avx512f", "amx_bf16"})
+    assert W.resolve_precision("auto") == "bf16"
+    with pytest.raises(UserError, match="unknown precision"):
+        W.resolve_precision("fp8")

@@ -12,7 +12,7 @@ from test_generate import FAST, STYLE, TWO_AND_HALF, make_personalized, make_pri
 
 
 def test_precision_choices_and_bad_value():
-    assert PRECISIONS == CLI_PRECISIONS == ("fp32", "bf16")
+    assert PRECISIONS == ("fp32", "bf16") and CLI_PRECISIONS == ("auto", *PRECISIONS)  # auto: resolve_precision
     from cospeech.eval.protocol import EvalConfig  # keeps its own copy of the names: it must agree
     assert all(EvalConfig(precision=p).precision == p for p in PRECISIONS)
     with pytest.raises(UserError, match="unknown precision"):

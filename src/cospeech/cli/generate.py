@@ -32,7 +32,7 @@ from ..errors import UserError
 from .common import add_sampling_args, output_path, sampling_from_args
 
 #: ``--precision`` choices (a torch-free copy of :data:`cospeech.generation.PRECISIONS`: the CLI starts without torch).
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16")
 #: Checkpoint kinds that generate: personalized (with a style), the prior and the per-user LoRA baseline.
 MODEL_KINDS = ("personalized", "prior", "lora")
 DEFAULT_VOICE = "en-us"
@@ -57,9 +57,9 @@ def register(subparsers) -> None:
     p.add_argument("--gs", type=float, default=None, help="style guidance g_s (default: the model's, paper 6)")
     p.add_argument("--ga", type=float, default=None, help="audio guidance g_a (default: the model's, paper 1.15)")
     add_sampling_args(p)
-    p.add_argument("--precision", choices=PRECISIONS, default="fp32",
-                   help="fp32, or bf16: the denoiser on a bfloat16 copy, about 2x faster on CPUs with "
-                        "AVX512-BF16/AMX (default fp32)")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="auto (bf16 where the CPU has AVX512-BF16/AMX units, else fp32; the default), fp32, or "
+                        "bf16: the denoiser on a bfloat16 copy (about 2x faster with those units, 3x slower without)")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the denoiser (the first window waits for the compiler; pays with bf16)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0; same inputs, same output)")
@@ -121,7 +121,9 @@ def run(args) -> int:
     from ..pretrained import resolve
     from ..style import check_compatible, generate_personalized, load_style
 
+    from ..generation import resolve_precision
     args.model = resolve(args.model)
+    precision = resolve_precision(args.precision)
     outs = _outputs(args)
     info = read_info(args.model)
     if info.kind not in MODEL_KINDS:
@@ -146,14 +148,14 @@ def run(args) -> int:
     motion, ginfo = generate_personalized(args.model, audio, style, g_a=args.ga, g_s=args.gs,
                                           sampler=args.sampler, steps=steps, seed=args.seed,
                                           device=args.device, progress=not args.quiet, return_info=True,
-                                          precision=args.precision, compile=args.compile,
+                                          precision=precision, compile=args.compile,
                                           sampler_options=options)
     secs = time.perf_counter() - t0
     record = {"cospeech_version": __version__, "model": str(info.path), "model_kind": info.kind,
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "sampler": args.sampler, "steps": ginfo["steps"], "eta": eta, "precision": args.precision,
+              "sampler": args.sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
               "seed": args.seed,
               **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (

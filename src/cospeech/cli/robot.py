@@ -127,8 +127,8 @@ def _add_generation_args(p) -> None:
     p.add_argument("--style", default=None, metavar="NAME.style.npz",
                    help="style file (cospeech enroll) of the --model's personalized checkpoint")
     add_sampling_args(p)
-    p.add_argument("--precision", choices=PRECISIONS, default="fp32",
-                   help="fp32, or bf16 (the denoiser on a bfloat16 copy; about 2x faster on AVX512-BF16/AMX CPUs)")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="auto (bf16 where the CPU has AVX512-BF16/AMX units, else fp32), fp32 or bf16")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the denoiser: the first window waits for the compiler, later ones are faster")
     p.add_argument("--seed", type=int, default=0)
@@ -213,6 +213,7 @@ def _source_factory(args):
         if args.threads < 1:
             raise UserError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
+    from ..generation import resolve_precision
     from ..pretrained import resolve
     args.model = resolve(args.model)
     net, info = load_model(args.model, device=args.device, kinds=("personalized", "prior", "lora"))
@@ -242,7 +243,7 @@ def _source_factory(args):
 
     def factory():
         return WindowStream(denoiser, style=s, sampler=args.sampler, steps=steps, g_a=g_a, g_s=g_s,
-                            seed=args.seed, device=args.device, schedule=schedule, precision=args.precision,
+                            seed=args.seed, device=args.device, schedule=schedule, precision=resolve_precision(args.precision),
                             compile=args.compile, sampler_options=options)
     factory()  # validate the options before anything moves
     return factory

@@ -47,7 +47,9 @@ and the guidance set-up; :class:`WindowInfo`) and :mod:`.stream`
 """
 
 from .stream import WindowStream, generate
-from .window import PRECISIONS, HOP, WindowGenerator, WindowInfo, bf16_supported, n_frames_for, n_windows_for
+from .window import (PRECISIONS, HOP, WindowGenerator, WindowInfo, bf16_supported, n_frames_for, n_windows_for,
+                     resolve_precision)
 
-__all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "WindowStream", "bf16_supported", "generate",
+__all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "WindowStream", "bf16_supported", "resolve_precision",
+           "generate",
            "n_frames_for", "n_windows_for"]

@@ -29,7 +29,8 @@ from ..models import Denoiser, PersonalizedDenoiser
 from ..skeleton import DIM, normalize, normalize_vectors
 from ..timebase import SEED_FRAMES, WINDOW
 
-__all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported", "n_frames_for", "n_windows_for"]
+__all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported", "n_frames_for", "n_windows_for",
+           "resolve_precision"]
 
 #: arithmetic of the denoiser's forwards: ``fp32`` (the trained weights as they are) or ``bf16``
 #: (a bfloat16 copy of the prior's weights; the sampler's own arithmetic stays float32).
@@ -67,12 +68,38 @@ class WindowInfo:
     forwards: int
 
 
-def bf16_supported() -> bool:
-    """Whether this CPU has native bfloat16 matrix units (AVX512-BF16 or AMX), where ``bf16`` pays."""
+#: CPU flags of native bfloat16 arithmetic (Linux ``/proc/cpuinfo`` names)
+BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+def cpu_flags(path: str = "/proc/cpuinfo") -> set[str]:
+    """The CPU's feature flags (empty where the platform does not list them)."""
     try:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):  # a build without oneDNN
-        return False
+        with open(path) as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def bf16_supported(flags: set[str] | None = None) -> bool:
+    """Whether this CPU has native bfloat16 units (AVX512-BF16 or AMX), the only place ``bf16`` pays.
+
+    Decided from the CPU flags, not from oneDNN: ``torch.ops.mkldnn._is_mkldnn_bf16_supported()``
+    also says True on AVX-512 CPUs without them, where bf16 ran 2.4-3.2x *slower* than fp32.
+    """
+    return bool(set(BF16_FLAGS) & (cpu_flags() if flags is None else set(flags)))
+
+
+def resolve_precision(precision: str) -> str:
+    """``"auto"`` -> ``"bf16"`` where :func:`bf16_supported`, else ``"fp32"``; other values unchanged."""
+    if precision == "auto":
+        return "bf16" if bf16_supported() else "fp32"
+    if precision not in PRECISIONS:
+        raise UserError(f"unknown precision {precision!r} (choose from auto, {', '.join(PRECISIONS)})")
+    return precision
 
 
 #: prior -> {(precision, compiled, device): (weights version, network)}.  bf16 entries die with their

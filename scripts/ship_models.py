@@ -1,0 +1,63 @@
+"""Copy the final runs of scripts/train_shipped.sh into the package and write its manifest.
+
+    .venv/bin/python scripts/ship_models.py RUNS_DIR
+
+RUNS/{model,prior,fgd,judge,judge_robot}/model.safetensors -> src/cospeech/assets/models/<name>.safetensors
+(bit for bit) and src/cospeech/assets/models/models.json (cospeech.pretrained: SHA-256, kind,
+parameters, fingerprint, what each is, how it was trained: steps and wall time from the run).
+"""
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from cospeech import checkpoint, pretrained
+from cospeech.data.world.build import WORLD_VERSION
+from cospeech.data.world.population import POPULATION_VERSION
+
+DESCRIPTIONS = {
+    "model": "personalized: frozen prior + style encoder E_phi + zero-initialised adapters, tuned g_s",
+    "prior": "audio-conditioned diffusion prior (x0-prediction, 500-step schedule)",
+    "fgd": "motion autoencoder for the Frechet gesture distance",
+    "judge": "SRA judge, human space (speaker classifier, independent of E_phi)",
+    "judge_robot": "SRA judge, NAO robot space (8 arm joints)",
+}
+SOURCE = {"model": "model", "prior": "prior", "fgd": "fgd", "judge": "judge", "judge_robot": "judge_robot"}
+
+
+def training_record(run: Path) -> dict:
+    info = checkpoint.read_info(run)
+    rec = {"steps": info.state.get("step"), "epochs": info.state.get("epoch"), "recipe": info.extra.get("recipe")}
+    scal = run / "scalars.jsonl"
+    if scal.is_file():
+        last = json.loads(scal.read_text().splitlines()[-1])
+        rec["wall_hours"] = round(last["time"] / 3600, 3)
+    cfg = run / "config.json"
+    if cfg.is_file():
+        rec["world_size"] = json.loads(cfg.read_text()).get("world_size")
+    return rec
+
+
+def main() -> int:
+    runs = Path(sys.argv[1])
+    dest = pretrained.ROOT
+    dest.mkdir(parents=True, exist_ok=True)
+    entries = {}
+    for name, src in SOURCE.items():
+        f = checkpoint.read_info(runs / src).path
+        shutil.copyfile(f, dest / f"{name}.safetensors")
+        # the tuned run is a copy of the refined one: its training is the refinement's
+        trained = runs / ("refined" if name == "model" else src)
+        entries[name] = {"file": f"{name}.safetensors", "description": DESCRIPTIONS[name],
+                         "training": training_record(trained)}
+    world = json.loads((runs / "world" / "corpus.json").read_text()).get("meta", {}).get("world", {})
+    pretrained.write_manifest(dest, entries, world={"preset": world.get("preset", {}).get("name", "demo"),
+                                                    "seed": world.get("seed", 0), "version": WORLD_VERSION},
+                              population=POPULATION_VERSION, recipe="scripts/train_shipped.sh")
+    size = sum((dest / e["file"]).stat().st_size for e in entries.values())
+    print(f"shipped {len(entries)} models, {size / 1e6:.1f} MB -> {dest}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
