@@ -227,7 +227,8 @@ def test_quality_section_compares_samplers_with_ddpm(quality_inputs, tmp_path):
     for x in q:
         assert x["fgd"] >= 0 and 0 <= x["sra"] <= 1 and _positive(x["speed"]) and 0 <= x["beat"] <= 1
         assert _positive(x["s_per_window"]) and _positive(x["amplitude"]) and _positive(x["arm_amplitude"])
-    assert q[0]["bar"] is None and set(q[1]["bar"]) == {"fgd_ratio", "sra_points", "speed_ratio", "passes"}
+    assert q[0]["bar"] is None and set(q[1]["bar"]) == {"fgd_ratio", "sra_points", "speed_ratio", "amplitude_ratio",
+                                                                 "passes"}
     assert q[1]["bar"]["speed_ratio"] == pytest.approx(q[1]["speed"] / q[0]["speed"])
     passing = [{"sampler": "ddim", "steps": 2, "precision": "fp32"}] if q[1]["bar"]["passes"] else []
     assert r["quality_bar"]["passing"] == passing

@@ -88,19 +88,23 @@ def test_a_mean_pose_denoiser_has_no_motion_and_no_skill():
         assert r["speed_ratio"] == 0.0 and r["amplitude_ratio"] == 0.0 and r["x0_rel_mse"] >= 1.0
 
 
-def _row(fgd, sra, speed, steps=10, s=0.01):
+def _row(fgd, sra, speed, steps=10, s=0.01, amp=0.05):
     return {"sampler": "ddim", "steps": steps, "precision": "fp32", "fgd": fgd, "sra": sra, "speed": speed,
-            "s_per_window": s}
+            "arm_amplitude": amp, "s_per_window": s}
 
 
 @pytest.mark.parametrize("row, passes", [
     (_row(40.0, 0.60, 0.50), True),
-    (_row(43.9, 0.571, 0.549), True),  # just inside every bound
-    (_row(20.0, 0.90, 0.451), True),  # better FGD and SRA never fail; speed 9.8 % slower
+    (_row(43.9, 0.571, 0.549, amp=0.0549), True),  # just inside every bound, above
+    (_row(36.1, 0.629, 0.451, amp=0.0451), True),  # just inside every bound, below
     (_row(44.1, 0.60, 0.50), False),  # FGD 10.25 % worse
+    (_row(35.9, 0.60, 0.50), False),  # FGD 10.25 % better: not the same distribution either
     (_row(40.0, 0.565, 0.50), False),  # 3.5 points lower
+    (_row(40.0, 0.79, 0.50), False),  # 19 points higher: it does not reproduce the reference
     (_row(40.0, 0.60, 0.56), False),  # 12 % faster
     (_row(40.0, 0.60, 0.44), False),  # 12 % slower
+    (_row(40.0, 0.60, 0.50, amp=0.04), False),  # gestures 20 % smaller
+    (_row(40.0, 0.60, 0.50, amp=0.056), False),  # 12 % larger
     (_row(40.0, None, 0.50), False),
 ])
 def test_bar_check_golden(row, passes):
@@ -111,6 +115,7 @@ def test_bar_check_golden(row, passes):
         assert b["fgd_ratio"] == pytest.approx(row["fgd"] / 40.0)
         assert b["sra_points"] == pytest.approx(100 * (row["sra"] - 0.60))
         assert b["speed_ratio"] == pytest.approx(row["speed"] / 0.50)
+        assert b["amplitude_ratio"] == pytest.approx(row["arm_amplitude"] / 0.05)
 
 
 def test_bar_summary_picks_the_fewest_steps_then_the_faster():

@@ -163,28 +163,28 @@ def real_reference(ctx: QualityContext) -> dict:
             "trace": _trace(people[0].eval_motion[0]), "trace_speaker": people[0].name}
 
 
-#: The bar a fast sampler must meet against DDPM-500: FGD at most 10 % worse, SRA at most 3 points lower,
-#: mean speed within 10 % either way (faster motion is no better: few-step samplers can add jitter).
-BAR = {"fgd_rel": 0.10, "sra_points": 3.0, "speed_rel": 0.10}
+#: The bar a fast sampler must meet against DDPM-500, both ways: it must *reproduce* the reference, so
+#: FGD, mean speed and arm amplitude within 10 % either way and SRA within 3 points either way (a setting
+#: 19 points better on SRA than DDPM-500 samples another distribution; faster motion can be jitter).
+BAR = {"fgd_rel": 0.10, "sra_points": 3.0, "speed_rel": 0.10, "amplitude_rel": 0.10}
 
 
 def bar_check(row: dict, ref: dict, bar: dict = BAR) -> dict:
     """How ``row`` compares with the reference row ``ref`` (DDPM-500) and whether it meets ``bar``.
 
-    ``fgd_ratio`` and ``speed_ratio``: row / reference; ``sra_points``: row − reference in
-    percentage points; ``passes``: FGD no more than ``fgd_rel`` worse, SRA no more than
-    ``sra_points`` lower, speed within ``speed_rel`` either way (a missing value fails).  Being
-    better than the reference on FGD or SRA never fails a setting: the bar asks that fast
-    sampling keep the quality, and a lower FGD or a higher SRA keeps it.
+    ``fgd_ratio``, ``speed_ratio`` and ``amplitude_ratio`` (arm amplitude): row / reference;
+    ``sra_points``: row − reference in percentage points; ``passes``: each ratio within its
+    relative bound either way and SRA within ``sra_points`` either way (a missing value fails).
     """
     def ratio(k):
         return row[k] / ref[k] if row.get(k) is not None and ref.get(k) else None
 
-    fgd, speed = ratio("fgd"), ratio("speed")
+    fgd, speed, amp = ratio("fgd"), ratio("speed"), ratio("arm_amplitude")
     pts = 100.0 * (row["sra"] - ref["sra"]) if row.get("sra") is not None and ref.get("sra") is not None else None
-    ok = (fgd is not None and fgd - 1.0 <= bar["fgd_rel"] and speed is not None
-          and abs(speed - 1.0) <= bar["speed_rel"] and pts is not None and pts >= -bar["sra_points"])
-    return {"fgd_ratio": fgd, "sra_points": pts, "speed_ratio": speed, "passes": bool(ok)}
+    ok = (fgd is not None and abs(fgd - 1.0) <= bar["fgd_rel"] and speed is not None
+          and abs(speed - 1.0) <= bar["speed_rel"] and amp is not None and abs(amp - 1.0) <= bar["amplitude_rel"]
+          and pts is not None and abs(pts) <= bar["sra_points"])
+    return {"fgd_ratio": fgd, "sra_points": pts, "speed_ratio": speed, "amplitude_ratio": amp, "passes": bool(ok)}
 
 
 def setting_name(row: dict) -> str:

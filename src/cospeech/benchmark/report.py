@@ -47,7 +47,8 @@ def _verdict(bar) -> str:
     if not bar:
         return "reference"
     return (f"{'meets' if bar['passes'] else 'misses'} (FGD ×{_num(bar['fgd_ratio'], '.2f')}, "
-            f"SRA {_num(bar['sra_points'], '+.1f')} pts, speed ×{_num(bar['speed_ratio'], '.2f')})")
+            f"SRA {_num(bar['sra_points'], '+.1f')} pts, speed ×{_num(bar['speed_ratio'], '.2f')}, "
+            f"arm amp. ×{_num(bar.get('amplitude_ratio'), '.2f')})")
 
 
 def quality_cells(q: dict) -> list[str]:
@@ -62,8 +63,9 @@ def bar_line(summary) -> str:
     if not summary:
         return ""
     b = summary["bar"]
-    rule = (f"bar against DDPM-500: FGD at most {100 * b['fgd_rel']:.0f} % worse, SRA at most {b['sra_points']:g} "
-            f"points lower, speed within {100 * b['speed_rel']:.0f} %")
+    rule = (f"bar against DDPM-500, both ways: FGD within {100 * b['fgd_rel']:.0f} %, SRA within "
+            f"{b['sra_points']:g} points, speed within {100 * b['speed_rel']:.0f} %, arm amplitude within "
+            f"{100 * b.get('amplitude_rel', 0):.0f} %")
     best = summary.get("fastest_passing")
     if best is None:
         return f"{rule}: no fast setting meets it"
