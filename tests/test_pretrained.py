@@ -101,3 +101,27 @@ def test_no_shipped_models(tmp_path, monkeypatch, capsys):
     assert cli(["models", "list"]) == 0 and "ships no trained models" in capsys.readouterr().out
     assert cli(["enroll", str(tmp_path / "x.npz"), "--out", str(tmp_path / "s.style.npz")]) == 2
     assert "ships no trained model" in capsys.readouterr().err
+
+
+def test_the_python_api(shipped, tmp_path):
+    """GesturePipeline: load by name (default: the shipped model), enroll, generate for text or audio, retarget."""
+    from cospeech import GesturePipeline
+    from cospeech.io import load_motion
+
+    pipe = GesturePipeline.load(steps=2)
+    assert pipe.sampler == "dpm_solver_pp_sde" and pipe.steps == 2 and pipe.g_s == 6.0
+    alice = pipe.enroll(tmp_path / "alice.npz")
+    out = pipe.generate(text="Hello there, nice to meet you.", style=alice, seed=1)
+    assert out.motion.shape[1] == 126 and len(out.motion) == len(out.audio) * 15 // 16000
+    again = pipe.generate(text="Hello there, nice to meet you.", style=alice, seed=1)
+    assert np.array_equal(out.motion, again.motion)  # seeded
+    prior = pipe.generate(text="Hello there, nice to meet you.", style=None, seed=1)
+    assert not np.array_equal(out.motion, prior.motion)
+    traj = pipe.retarget(out)
+    assert traj.angles.shape == (len(out.motion), 8)
+    out.save(tmp_path / "m.npz")
+    assert np.array_equal(load_motion(tmp_path / "m.npz").dirvec, out.motion)
+    wav = pipe.generate(tmp_path / "talk.wav", style=alice)
+    assert len(wav.motion) == 50_000 * 15 // 16000
+    with pytest.raises(UserError, match="exactly one"):
+        pipe.generate(style=alice)

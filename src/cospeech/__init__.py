@@ -13,3 +13,11 @@ __version__ = "0.1.0"
 FPS = 15
 #: Audio sample rate used everywhere inside the toolkit (Hz).
 SAMPLE_RATE = 16000
+
+
+def __getattr__(name):
+    # the short API, imported on first use so that `import cospeech` stays light (no torch)
+    if name in ("GesturePipeline", "Generation"):
+        from . import api
+        return getattr(api, name)
+    raise AttributeError(f"module 'cospeech' has no attribute {name!r}")

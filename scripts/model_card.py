@@ -1,0 +1,170 @@
+"""Write docs/MODEL_CARD.md from the JSON that produced its numbers (nothing in it is typed by hand).
+
+    .venv/bin/python scripts/model_card.py [--docs docs]
+
+Reads: src/cospeech/assets/models/models.json (the shipped models), docs/shipped/world.json (the
+training world's summary), docs/shipped/curves.json (bench/learning_curves.py on the validation
+people), docs/shipped/quality.json (cospeech bench --model ... --json: the samplers on the validation
+people), docs/shipped/eval_seed<N>/metrics.json (cospeech demo --seed N: the shipped models on the
+unseen test people of world N).  Missing inputs are left out with a note.
+"""
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cospeech import pretrained
+
+
+def mean(x):
+    return None if not x else float(np.mean(x))
+
+
+def sd(x):
+    return None if not x or len(x) < 2 else float(np.std(x, ddof=1))
+
+
+def pct(x, s=None):
+    if x is None:
+        return "—"
+    return f"{100 * x:.1f}" + (f" ± {100 * s:.1f}" if s is not None else "")
+
+
+def num(x, fmt=".3g"):
+    return "—" if x is None else format(x, fmt)
+
+
+def table(header, rows):
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return out
+
+
+def models_section(man):
+    rows = []
+    for name in pretrained.NAMES:
+        e = man["models"].get(name)
+        if not e:
+            continue
+        t = e.get("training") or {}
+        size = (pretrained.root() / e["file"]).stat().st_size / 1e6
+        rows.append([f"`{name}`", e["kind"], f"{e['parameters']:,}", f"{size:.1f}", num(t.get("steps"), "d")
+                     if t.get("steps") is not None else "—", num(t.get("wall_hours"), ".2f"), e["description"]])
+    own = sum(man["models"][n]["parameters"] for n in man["models"] if n != "model")
+    own += man["models"]["model"]["parameters"] - man["models"]["prior"]["parameters"]
+    return ["## The models", "",
+            *table(["name", "kind", "parameters", "MB", "optimizer steps", "wall hours", "what"], rows), "",
+            f"{own:,} distinct parameters in all (`model` holds the prior). Recipe: `{man.get('recipe')}`; "
+            f"training world: preset `{man['world']['preset']}`, seed {man['world']['seed']}, world version "
+            f"{man['world']['version']}, population version {man.get('population')}. Wall hours are on the "
+            "2-core CPU that trained them (the prior's last stretch on 2 threads, the rest on 1 thread each).", ""]
+
+
+def world_section(w):
+    rows = [[k, v["speakers"], v["clips"], f"{v['minutes']:.1f}"] for k, v in w["splits"].items()]
+    return ["## Training data", "", "The synthetic co-speech world (`cospeech world make --preset demo --seed 0`); "
+            "the models never saw the `val` or `test` people, and only the final evaluation reads `test`.", "",
+            *table(["split", "people", "clips", "minutes"], rows), ""]
+
+
+def curves_section(c):
+    out = ["## Learning curves (validation people)", "", "![learning curves](shipped/curves.png)", "",
+           "Each snapshot scored on the 7 `val` mocap people (12 s of speech each, the default sampler, 1 seed); "
+           f"their real motion: arm amplitude {c['real']['arm_amplitude']:.4f}, speed {c['real']['speed']:.3f}, "
+           f"jitter {pct(c['real']['jitter'])} %, speech–speed r {c['real']['coupling_r']:.2f}. Priors are scored "
+           "alone (audio guidance); refinement snapshots as ours (enrolled style, g_s of the run). Early prior "
+           "snapshots carry the EMA's lag (decay 0.999).", ""]
+    for name, rows in c["curves"].items():
+        out += [f"**{name}**", "", *table(
+            ["step", "hours", "val loss", "arm amp. / real", "speed / real", "jitter %", "speech r / real", "FGD",
+             "SRA %"],
+            [[r["step"], num(r.get("hours"), ".2f"), num(r.get("val_loss"), ".4f"), num(r["arm_amplitude_ratio"], ".2f"),
+              num(r["speed_ratio"], ".2f"), pct(r["jitter"]), num(r.get("coupling_r_ratio"), ".2f"), num(r.get("fgd")),
+              pct(r.get("sra"))] for r in rows]), ""]
+    return out
+
+
+def quality_section(q):
+    rows = []
+    for r in q["quality"]:
+        b = r.get("bar") or {}
+        rows.append([f"{r['sampler']}-{r['steps']}" + (f" η={r['eta']:g}" if r.get("eta") else ""),
+                     num(r["fgd"]), pct(r["sra"]), num(r["speed"], ".3f"), num(r["arm_amplitude"], ".4f"),
+                     pct(r["jitter"]), num(r["s_per_window"] * 1000, ".0f"),
+                     "reference" if r.get("reference") else ("meets" if b.get("passes") else "misses")])
+    real = q.get("quality_real") or {}
+    return ["## Samplers (validation people)", "",
+            "`cospeech bench --model RUNS --data WORLD` on the `val` mocap people: every setting generates the same "
+            "speech with the same seeds. The bar is two-sided against DDPM-500: FGD, speed and arm amplitude "
+            "within 10 %, SRA within 3 points.", "",
+            *table(["setting", "FGD", "SRA %", "speed", "arm amp.", "jitter %", "ms / window", "bar"], rows), "",
+            f"Real motion of the same people: speed {num(real.get('speed'), '.3f')}, arm amplitude "
+            f"{num(real.get('arm_amplitude'), '.4f')}, jitter {pct(real.get('jitter'))} %, SRA ceiling "
+            f"{pct(real.get('sra'))} %.", ""]
+
+
+def eval_rows(metrics_by_seed):
+    rows = []
+    for seed, m in metrics_by_seed:
+        mc, st, rb = m["main"]["mocap"], m["stats"], m.get("robot", {})
+        tts = m["main"].get("tts", {})
+        real = st["real"]
+        rows.append([seed, pct(mc["chance"]), pct(mean(mc["ceiling"]["sra"])),
+                     pct(mean(mc["prior"]["sra"]), sd(mc["prior"]["sra"])), pct(mean(mc["ours"]["sra"]), sd(mc["ours"]["sra"])),
+                     pct(mean(mc["wrong"]["sra"])), pct(mean(mc["wrong"]["owner"])),
+                     f"{num(mean(mc['ours']['fgd']))} / {num(mean(mc['prior']['fgd']))}",
+                     pct(mean(tts.get("ours", {}).get("sra"))),
+                     f"{pct(mean(rb.get('ours', {}).get('sra')))} / {pct(mean(rb.get('prior', {}).get('sra')))}",
+                     num(st["ours"]["arm_amplitude"] / real["arm_amplitude"], ".2f"),
+                     num(st["ours"]["speed"] / real["speed"], ".2f"),
+                     f"{pct(st['ours']['jitter'])} / {pct(real['jitter'])}",
+                     f"{num(st['ours'].get('speech_r'), '.2f')} / {num(real.get('speech_r'), '.2f')}"])
+    return rows
+
+
+def eval_section(metrics_by_seed):
+    return ["## Test metrics (unseen people, shipped models, not retrained)", "",
+            "`cospeech demo --seed N`: the 7 unseen mocap people of world N (12 s of speech each, 5 seeds, the "
+            "default sampler, the model's tuned g_s). SRA in %, mean ± s.d. over seeds; FGD ours / prior; "
+            "robot: NAO-space SRA ours / prior; motion ratios to the same people's real motion.", "",
+            *table(["world", "chance", "ceiling", "prior", "ours", "wrong", "owner", "FGD", "TTS ours",
+                    "robot", "arm amp. ×", "speed ×", "jitter % ours / real", "speech r ours / real"],
+                   eval_rows(metrics_by_seed)), ""]
+
+
+LIMITS = ["## Limits", "",
+          "* Trained on the synthetic world only: its people, voices (espeak-ng) and capture domains. They are a "
+          "test bed for the method, not a model of human gesture; for real people train the `paper` recipe on "
+          "BEAT / TED-Expressive (`cospeech train ... --config paper`, see the README).",
+          "* The `tiny` architecture (CPU-sized); latency figures for the paper size are in the benchmarks.",
+          "* A person is described by 9.6 s of motion; styles outside the population's range are not represented.",
+          ""]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--docs", type=Path, default=Path("docs"))
+    a = p.parse_args()
+    d = a.docs / "shipped"
+    out = ["# Model card: the shipped cospeech models", "",
+           "Generated by `scripts/model_card.py` from the JSON files in `docs/shipped/` and the package's "
+           "`models.json`; do not edit by hand.", ""]
+    man = pretrained.manifest()
+    if man["models"]:
+        out += models_section(man)
+    for name, fn in (("world.json", world_section), ("curves.json", curves_section), ("quality.json", quality_section)):
+        f = d / name
+        out += fn(json.loads(f.read_text())) if f.is_file() else [f"*({name} not measured yet)*", ""]
+    evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
+                   for f in d.glob("eval_seed*/metrics.json"))
+    out += eval_section(evals) if evals else ["*(no test evaluation yet)*", ""]
+    out += LIMITS
+    (a.docs / "MODEL_CARD.md").write_text("\n".join(out))
+    print(f"wrote {a.docs / 'MODEL_CARD.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

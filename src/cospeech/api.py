@@ -1,0 +1,99 @@
+"""The short Python API: load a model, enroll a person, generate for speech, retarget to a NAO.
+
+    from cospeech import GesturePipeline
+
+    pipe = GesturePipeline.load()                      # the shipped model (or a run directory / checkpoint)
+    alice = pipe.enroll("alice.bvh")                   # 9.6 s of motion -> a Style, one forward pass
+    motion = pipe.generate(text="Nice to meet you.", style=alice)   # (T, 126) unit dirvecs at 15 Hz
+    robot = pipe.retarget(motion)                      # NAO arm Trajectory: 8 joints, radians
+
+Each call is a thin door onto the module that does the work
+(:func:`cospeech.style.enroll_style`, :func:`cospeech.style.generate_personalized`,
+:func:`cospeech.robot.retarget`); the pipeline holds the loaded network and
+its defaults (the package's sampler, the model's tuned g_s and g_a), so
+nothing is loaded twice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import SAMPLE_RATE
+from .config import DEFAULT_SAMPLER, ddim_eta_options, sampling_choice
+from .errors import UserError
+
+
+@dataclass
+class Generation:
+    """What :meth:`GesturePipeline.generate` returns: the motion and the speech it goes with."""
+
+    motion: np.ndarray  # (T, 126) float32 unit dirvecs at 15 Hz
+    audio: np.ndarray  # (N,) float32 speech at 16 kHz, N = ceil(T * 16000 / 15) or more
+    sr: int = SAMPLE_RATE
+
+    def save(self, path) -> Any:
+        """Write a motion ``.npz`` with its audio (``cospeech render`` / ``export`` read it)."""
+        from .io import save_motion
+        return save_motion(path, self.motion, audio=self.audio, sr=self.sr)
+
+
+class GesturePipeline:
+    """A personalized gesture model, loaded once: enroll people, generate for their speech, retarget."""
+
+    def __init__(self, model, info, *, sampler: str = DEFAULT_SAMPLER, steps: int | None = None,
+                 eta: float | None = None, device: str = "cpu") -> None:
+        self.model, self.info, self.device = model, info, device
+        self.sampler = sampler
+        self.steps, self.eta = sampling_choice(sampler, steps, eta, "eta", "steps")
+
+    @classmethod
+    def load(cls, model: str | None = None, **options) -> "GesturePipeline":
+        """``model``: a run directory, a checkpoint or a shipped model's name (default: the shipped
+        ``model``).  ``options``: ``sampler``, ``steps``, ``eta``, ``device``."""
+        from .pretrained import resolve
+        from .style import load_model
+
+        net, info = load_model(resolve(model), device=options.get("device", "cpu"), kinds=("personalized",))
+        return cls(net, info, **options)
+
+    @property
+    def g_s(self) -> float:
+        """The model's style guidance (tuned on validation people for the shipped model)."""
+        return float(self.info.config.diffusion.g_s)
+
+    def enroll(self, recording, *, start_s: float | None = None, speaker: str | None = None):
+        """A person's :class:`~cospeech.style.Style` from 144 frames (9.6 s) of ``recording``: a motion
+        ``.npz``, a ``.bvh``, a Quest session folder, ``CORPUS::CLIP_ID`` or a (T, 126) array."""
+        from .style import enroll_style
+        return enroll_style(self.model, recording, start_s=start_s, speaker=speaker, info=self.info,
+                            device=self.device)
+
+    def generate(self, audio=None, *, text: str | None = None, voice: str = "en-us", style=None,
+                 g_s: float | None = None, g_a: float | None = None, seed: int = 0) -> Generation:
+        """Gestures for ``audio`` (a path, or 16 kHz float samples) or for ``text`` spoken by the offline
+        TTS ``voice``; with ``style`` (a Style, a style file or None for the prior's motion)."""
+        from .audio import load_audio
+        from .style import generate_personalized
+
+        if (audio is None) == (text is None):
+            raise UserError("generate needs exactly one of audio= or text=")
+        if text is not None:
+            from .tts import speak
+            audio, _ = speak(text, voice)
+        elif not isinstance(audio, np.ndarray):
+            audio = load_audio(audio)
+        motion = generate_personalized(self.model, audio, style, g_a=g_a, g_s=g_s, sampler=self.sampler,
+                                       steps=self.steps, seed=seed, info=self.info, device=self.device,
+                                       sampler_options=ddim_eta_options(self.eta, self.sampler, "eta"))
+        return Generation(motion=motion, audio=np.asarray(audio, dtype=np.float32))
+
+    @staticmethod
+    def retarget(motion):
+        """NAO arm angles of a motion (or a :class:`Generation`): a :class:`~cospeech.io.Trajectory`
+        (8 joints, radians, 15 Hz; smoothed, within the joint and velocity limits)."""
+        from .robot import retarget
+        x = motion.motion if isinstance(motion, Generation) else motion
+        return retarget(np.asarray(x), check=False)
