@@ -63,7 +63,7 @@ def models_section(man):
 
 
 def world_section(w):
-    rows = [[k, v["speakers"], v["clips"], f"{v['minutes']:.1f}"] for k, v in w["splits"].items()]
+    rows = [[k, v["speakers"], v["clips"], f"{60 * v['hours']:.1f}"] for k, v in w["splits"].items()]
     return ["## Training data", "", "The synthetic co-speech world (`cospeech world make --preset demo --seed 0`); "
             "the models never saw the `val` or `test` people, and only the final evaluation reads `test`.", "",
             *table(["split", "people", "clips", "minutes"], rows), ""]

@@ -55,8 +55,8 @@ TEST_PEOPLE = WorldPreset(name="demo-test", encoder_video=0, encoder_clips=0, en
 
 #: The shipped models' recipe: ``cospeech train`` options per model, as ``scripts/train_shipped.sh`` ran them.
 SHIPPED_RECIPE = {
-    "prior": ("--max-steps", "5000", "--set", "train.ema=0.999"),
-    "refine": ("--max-steps", "800"),
+    "prior": ("--max-steps", "4500", "--set", "train.ema=0.999"),
+    "refine": ("--max-steps", "700"),
 }
 
 #: ``cospeech demo``: the shipped models on a world's unseen people.
