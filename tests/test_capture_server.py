@@ -378,3 +378,126 @@ def test_serve_command_prints_token_and_stops_on_ctrl_c(tmp_path):
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=20)
     assert p.returncode == 0 and "stopped" in out, err
+
+
+@pytest.mark.slow
+def test_concurrent_uploads_with_dropped_chunks(tmp_path):
+    """Load: 8 takes of 60 s uploaded at once, ~5 % of chunks dropped mid-body and retried."""
+    import threading
+    import wave
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cospeech.capture.convert import convert_session
+
+    n_takes, seconds, rate, sr = 8, 60, 30, 48000
+    # one motion, 60 s plus a frame per take; take k uploads frames k .. k + 60 s (its own times)
+    P = skeleton.dirvec_to_positions(known_motion(seconds * 15 + n_takes, seed=11))
+    lines = [(json.dumps(f, separators=(",", ":")) + "\n").encode() for f in xr_frames(P, rate=rate)]
+    n_frames = seconds * rate
+    assert len(lines) >= n_frames + n_takes
+    takes = []
+    for k in range(n_takes):
+        mine = lines[k:k + n_frames]
+        motion = [b"".join(mine[i:i + rate]) for i in range(0, n_frames, rate)]  # 1 s chunks
+        tone = 110.0 * (k + 1) * np.arange(seconds * sr + sr // 2) / sr  # 60.5 s, a tone of its own
+        pcm = (0.2 * np.sin(2 * np.pi * tone) * 32767).astype("<i2").tobytes()
+        audio = [pcm[i:i + 2 * sr] for i in range(0, len(pcm), 2 * sr)]  # 1 s chunks
+        order = [("motion", i, c) for i, c in enumerate(motion)] + [("audio", i, c) for i, c in enumerate(audio)]
+        order.sort(key=lambda x: (x[1], x[0] == "audio"))  # as the page: motion and audio interleaved
+        drop = {i for i in range(len(order)) if (i + 7 * k) % 20 == 0}  # 1 chunk in 20, spread over the takes
+        takes.append({"motion": motion, "audio": audio, "order": order, "drop": drop})
+    n_chunks = sum(len(t["order"]) for t in takes)
+    n_dropped = sum(len(t["drop"]) for t in takes)
+    assert 0.04 < n_dropped / n_chunks < 0.06
+
+    srv = start(tmp_path / "takes")
+    port = srv.server_address[1]
+    deadline = time.monotonic() + 50
+    stop = threading.Event()
+    latencies, stats = [], {"dropped": 0, "bytes": 0, "retried_stored": 0}
+    lock = threading.Lock()
+
+    def conn():
+        return http.client.HTTPConnection("127.0.0.1", port, timeout=20)
+
+    def request(c, method, path, body=None):
+        assert time.monotonic() < deadline, "load test over its time budget"
+        c.request(method, path, body=body, headers={"Authorization": f"Bearer {TOKEN}",
+                                                    "Content-Type": "application/octet-stream"})
+        r = c.getresponse()
+        return r.status, json.loads(r.read())
+
+    def drop_mid_body(path, body):
+        s = socket.create_connection(("127.0.0.1", port), timeout=20)
+        s.sendall((f"PUT {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n"
+                   f"Content-Length: {len(body)}\r\n\r\n").encode() + body[:len(body) // 2])
+        s.close()
+
+    def upload(k):
+        take, c = takes[k], conn()
+        st, j = request(c, "POST", "/api/sessions", json.dumps(client_meta()).encode())
+        assert st == 201, j
+        sid = take["sid"] = j["id"]
+        for i, (kind, n, body) in enumerate(take["order"]):
+            path = f"/api/sessions/{sid}/{kind}/{n}"
+            dropped = i in take["drop"]
+            if dropped:
+                drop_mid_body(path, body)
+            st, j = request(c, "PUT", path, body)
+            assert st == 200, (k, kind, n, j)
+            with lock:
+                stats["bytes"] += len(body)
+                stats["dropped"] += dropped
+                stats["retried_stored"] += dropped and j["stored"]
+        st, j = request(c, "POST", f"/api/sessions/{sid}/finish",
+                        json.dumps({"motion_chunks": len(take["motion"]), "audio_chunks": len(take["audio"])}))
+        assert st == 200 and j["frames"] == n_frames, j
+        c.close()
+        return sid
+
+    def probe():
+        while not stop.is_set() and time.monotonic() < deadline:
+            t0 = time.monotonic()
+            c = conn()
+            c.request("GET", "/")
+            r = c.getresponse()
+            ok = r.status == 200 and b"Co-speech capture" in r.read()
+            c.close()
+            latencies.append((time.monotonic() - t0, ok))
+            stop.wait(0.1)
+
+    try:
+        prober = threading.Thread(target=probe, daemon=True)
+        t0 = time.monotonic()
+        prober.start()
+        with ThreadPoolExecutor(n_takes) as pool:
+            futures = [pool.submit(upload, k) for k in range(n_takes)]
+            sids = [f.result(timeout=max(1.0, deadline - time.monotonic())) for f in futures]
+        wall = time.monotonic() - t0
+        stop.set()
+        prober.join(timeout=20)
+        assert srv.store.list() and all(s["state"] == "finished" for s in srv.store.list())
+    finally:
+        stop.set()
+        srv.shutdown()
+        srv.server_close()
+
+    mb = stats["bytes"] / 1e6
+    lat = np.array([t for t, _ in latencies])
+    print(f"\ncapture load: {n_takes} takes x {seconds} s, {n_chunks} chunks ({stats['dropped']} dropped "
+          f"mid-body and retried), {mb:.1f} MB in {wall:.1f} s: {mb / wall:.2f} MB/s, "
+          f"{n_chunks / wall:.1f} chunks/s; GET / during the load: {len(lat)} answered, "
+          f"median {1000 * np.median(lat):.0f} ms, max {1000 * lat.max():.0f} ms")
+    assert stats["dropped"] == n_dropped and stats["retried_stored"] == n_dropped  # nothing of a broken body kept
+    assert all(ok for _, ok in latencies) and len(lat) >= 5
+    assert np.median(lat) < 0.5 and lat.max() < 5.0, lat
+    assert len(set(sids)) == n_takes
+    for k, sid in enumerate(sids):
+        folder = srv.store.root / sid
+        assert (folder / "motion.jsonl").read_bytes() == b"".join(takes[k]["motion"])
+        with wave.open(str(folder / "audio.wav"), "rb") as w:
+            assert w.getframerate() == sr and w.readframes(w.getnframes()) == b"".join(takes[k]["audio"])
+        take = convert_session(load_session(folder))
+        assert abs(len(take.dirvec) - seconds * 15) <= 2 and np.isfinite(take.dirvec).all()
+        skeleton.check_ted_frame(take.dirvec)
+    assert not list(srv.store.partial.iterdir())

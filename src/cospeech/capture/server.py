@@ -1,4 +1,4 @@
-"""``cospeech capture serve``: the capture page and the upload API (stdlib only).
+"""``cospeech capture serve``: the capture page and the upload API (Starlette on uvicorn).
 
 HTTP API (JSON answers; every ``/api`` call needs ``Authorization: Bearer
 TOKEN``, else 401; errors are ``{"error": "message"}``):
@@ -27,28 +27,54 @@ TOKEN``, else 401; errors are ``{"error": "message"}``):
     ``{"excluded": [[s, e], ...]}`` for a finished take.
 
 Statuses: 400 invalid content (the message says where), 401 bad token, 404
-unknown take or path, 409 conflicting chunk / finished take / missing
-chunks, 411 no Content-Length, 413 chunk over 16 MiB or per-take cap
-reached.  A chunk is stored only when its whole body arrived and validated.
-Re-sending a stored chunk unchanged answers 200 (``"stored": false``).
+unknown take or path, 408 a request body that stalled (no byte for 60 s),
+409 conflicting chunk / finished take / missing chunks, 411 no
+Content-Length, 413 chunk over 16 MiB or per-take cap reached.  A chunk is
+stored only when its whole body arrived and validated.  Re-sending a stored
+chunk unchanged answers 200 (``"stored": false``).
 
 Pages: ``/`` (the capture page, no token needed: it holds no data) and
 ``/sessions?token=TOKEN`` (an HTML list of takes).
+
+How it runs: :class:`CaptureApp` is an ASGI application built on
+Starlette's :class:`~starlette.requests.Request` and
+:class:`~starlette.responses.Response`; it routes on the raw request path
+with the :data:`ROUTES` table itself (no percent-decoding before the id
+check, no slash redirects, the token checked before 404/405).  Request
+bodies are streamed: a body whose ``Content-Length`` is over the cap is
+refused before any of it is read, and the server never holds more of a body
+than the cap.  The blocking store work (validation, fsync, finish) runs in
+Starlette's thread pool, so the event loop keeps answering other requests
+during uploads.  :class:`CaptureServer` binds the listening socket itself
+(so port 0 reports its port at once) and runs uvicorn (h11, asyncio) on it,
+in the caller's thread or a background one.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hmac
 import html
 import json
+import logging
 import re
 import secrets
 import socket
 import sys
 import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+import time
+import weakref
+from http import HTTPStatus
+from http.server import DEFAULT_ERROR_CONTENT_TYPE, DEFAULT_ERROR_MESSAGE
 from importlib import resources
 from urllib.parse import parse_qs, urlsplit
+
+import h11
+import uvicorn
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import Request
+from starlette.responses import Response
+from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from .store import MAX_CHUNK_BYTES, MAX_TAKE_BYTES, StoreError, TakeStore
 
@@ -67,161 +93,265 @@ ROUTES = [("POST", re.compile(r"^/api/sessions$"), "create"),
           ("PUT", re.compile(f"^{_TAKE}/(motion|audio)/([0-9]{{1,7}})$"), "chunk"),
           ("POST", re.compile(f"^{_TAKE}/finish$"), "finish"),
           ("PUT", re.compile(f"^{_TAKE}/review$"), "review")]
+#: Methods answered (HEAD as GET); any other is 501.
+METHODS = ("GET", "HEAD", "PUT", "POST", "DELETE")
+#: Seconds a connection may send nothing while the server waits for its request
+#: head or body (then it is dropped), and the idle keep-alive time.
+STALL_TIMEOUT_S = 60
+#: Seconds :meth:`CaptureServer.shutdown` lets requests in flight finish.
+SHUTDOWN_GRACE_S = 5
+SERVER_HEADER = f"cospeech-capture Python/{sys.version.split()[0]}"
+#: Largest request head (request line + headers) accepted, bytes.
+MAX_HEAD_BYTES = 64 * 1024
 
 
 class _Dropped(Exception):
     """The client went away before its whole body arrived."""
 
 
+class _Stalled(Exception):
+    """The client sent no byte of its body for ``STALL_TIMEOUT_S``."""
+
+
 def _static(name: str) -> bytes:
     return resources.files("cospeech.capture").joinpath("static", name).read_bytes()
 
 
-class Handler(BaseHTTPRequestHandler):
-    protocol_version = "HTTP/1.1"
-    server_version = "cospeech-capture"
-    timeout = 60  # seconds a stalled upload may hang before it is dropped
+class _Call:
+    """One request being answered: the Starlette request and its routing state."""
+
+    def __init__(self, scope, receive):
+        self.request = Request(scope, receive)
+        self.method = scope["method"]
+        query = scope.get("query_string") or b""
+        target = scope.get("raw_path", scope["path"].encode()).decode("latin-1")
+        if query:
+            target += "?" + query.decode("latin-1")
+        self.requestline = f"{self.method} {target} HTTP/{scope.get('http_version', '1.1')}"
+        if target.startswith("//"):  # as http.server: no scheme-relative paths
+            target = "/" + target.lstrip("/")
+        url = urlsplit(target)  # the raw path: ids are checked before any percent-decoding
+        self.path, self.query = url.path, parse_qs(url.query)
+        client = scope.get("client")
+        self.client = client[0] if client else "-"
+        self.body_read = False
+        self.close = False  # answer with Connection: close (an unread body)
+
+
+class CaptureApp:
+    """The ASGI application: the page, the static files and the upload API.
+
+    ``server`` supplies ``store``, ``token`` and ``quiet``; they are looked
+    up per request (tests replace ``server.store``'s methods).
+    """
+
+    def __init__(self, server: "CaptureServer"):
+        self.server = server
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":  # lifespan and websockets are off
+            return
+        call = _Call(scope, receive)
+        response = await self._dispatch(call)
+        if response is not None:
+            await response(scope, receive, send)
 
     # -- plumbing -------------------------------------------------------------
-    def log_message(self, fmt, *args):
+    def _log(self, call: _Call, fmt: str, *args) -> None:
         if not self.server.quiet:
-            sys.stderr.write(f"[capture] {self.address_string()} {fmt % args}\n".replace(
-                self.server.token, "<token>"))
+            sys.stderr.write(f"[capture] {call.client} {fmt % args}\n".replace(self.server.token, "<token>"))
 
-    def _send(self, status: int, body: bytes, ctype: str, extra: dict | None = None):
-        self.send_response(status)
-        self.send_header("Content-Type", ctype)
-        self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store")
-        self.send_header("X-Content-Type-Options", "nosniff")
-        self.send_header("Referrer-Policy", "no-referrer")
-        for k, v in (extra or {}).items():
-            self.send_header(k, v)
-        if self.close_connection:
-            self.send_header("Connection", "close")
-        self.end_headers()
-        if self.command != "HEAD":
-            self.wfile.write(body)
+    def _send(self, call: _Call, status: int, body: bytes, ctype: str, extra: dict | None = None) -> Response:
+        headers = {"Content-Type": ctype, "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
+                   "Referrer-Policy": "no-referrer", **(extra or {})}
+        if call.close:
+            headers["Connection"] = "close"
+        self._log(call, '"%s" %s %s', call.requestline, status, "-")
+        return Response(body, status_code=status, headers=headers)
 
-    def _json(self, status: int, obj):
-        self._send(status, json.dumps(obj).encode(), "application/json")
+    def _json(self, call: _Call, status: int, obj) -> Response:
+        return self._send(call, status, json.dumps(obj).encode(), "application/json")
 
-    def _error(self, status: int, message: str, *, body_unread: bool = False):
+    def _error(self, call: _Call, status: int, message: str, *, body_unread: bool = False) -> Response:
         if body_unread:
-            self.close_connection = True  # the unread body would corrupt the next request
+            call.close = True  # the unread body would corrupt the next request
         extra = {"WWW-Authenticate": 'Bearer realm="cospeech-capture"'} if status == 401 else None
-        self._send(status, json.dumps({"error": message}).encode(), "application/json", extra)
+        return self._send(call, status, json.dumps({"error": message}).encode(), "application/json", extra)
 
-    def _authorised(self, query: dict | None = None) -> bool:
-        got = self.headers.get("Authorization", "")
+    def _unsupported(self, call: _Call) -> Response:
+        """http.server's answer to a method it has no handler for."""
+        message = f"Unsupported method ({call.method!r})"
+        self._log(call, "code %d, message %s", 501, message)
+        self._log(call, '"%s" %s %s', call.requestline, 501, "-")
+        body = DEFAULT_ERROR_MESSAGE % {"code": 501, "message": html.escape(message, quote=False),
+                                        "explain": HTTPStatus.NOT_IMPLEMENTED.description}
+        return Response(body.encode("UTF-8", "replace"), status_code=501,
+                        headers={"Connection": "close", "Content-Type": DEFAULT_ERROR_CONTENT_TYPE})
+
+    def _authorised(self, call: _Call, query: dict | None = None) -> bool:
+        got = call.request.headers.get("authorization", "")
         token = got[7:].strip() if got.startswith("Bearer ") else ""
         if not token and query is not None:
             token = (query.get("token") or [""])[0]
         return hmac.compare_digest(token.encode(), self.server.token.encode())
 
-    def _body(self, limit: int) -> bytes:
-        if self.headers.get("Transfer-Encoding"):
+    async def _body(self, call: _Call, limit: int) -> bytes:
+        """The request body, streamed; refused (413) before reading when it is over ``limit``."""
+        headers = call.request.headers
+        if headers.get("transfer-encoding"):
             raise StoreError(411, "send a Content-Length (chunked transfer encoding is not accepted)")
         try:
-            n = int(self.headers.get("Content-Length", ""))
+            n = int(headers.get("content-length", ""))
         except ValueError:
             raise StoreError(411, "Content-Length required") from None
         if n < 0:
             raise StoreError(400, "negative Content-Length")
         if n > limit:
             raise StoreError(413, f"body of {n} bytes exceeds the limit of {limit} bytes")
-        buf = bytearray()
-        try:
-            while len(buf) < n:
-                part = self.rfile.read(min(1 << 20, n - len(buf)))
-                if not part:
-                    raise _Dropped()
-                buf += part
-        except (OSError, TimeoutError):
-            raise _Dropped() from None
-        self._body_read = True
-        return bytes(buf)
+        parts, got, more = [], 0, True
+        while more:
+            try:
+                message = await asyncio.wait_for(call.request.receive(), STALL_TIMEOUT_S)
+            except asyncio.TimeoutError:
+                raise _Stalled() from None
+            if message["type"] == "http.disconnect":
+                raise _Dropped()
+            part = message.get("body", b"")
+            got += len(part)
+            if got > n:  # never: the server frames the body by its Content-Length
+                raise StoreError(413, f"body of more than {n} bytes exceeds its Content-Length")
+            if part:
+                parts.append(part)
+            more = message.get("more_body", False)
+        if got < n:
+            raise _Dropped()
+        call.body_read = True
+        return b"".join(parts)
 
     # -- dispatch -------------------------------------------------------------
-    def do_GET(self):
-        self._dispatch("GET")
-
-    def do_HEAD(self):
-        self._dispatch("GET")
-
-    def do_PUT(self):
-        self._dispatch("PUT")
-
-    def do_POST(self):
-        self._dispatch("POST")
-
-    def do_DELETE(self):
-        self._dispatch("DELETE")
-
-    def _dispatch(self, method: str):
-        url = urlsplit(self.path)
-        path, query = url.path, parse_qs(url.query)
+    async def _dispatch(self, call: _Call) -> Response | None:
+        if call.method not in METHODS:
+            return self._unsupported(call)
+        method = "GET" if call.method == "HEAD" else call.method
+        path, query = call.path, call.query
+        headers = call.request.headers
         has_body = method in ("PUT", "POST", "DELETE") and (
-            self.headers.get("Content-Length", "0") != "0" or "Transfer-Encoding" in self.headers)
-        self._body_read = False
+            headers.get("content-length", "0") != "0" or "transfer-encoding" in headers)
         try:
             if not path.startswith("/api/"):
-                return self._page(method, path, query)
-            if not self._authorised():
-                return self._error(401, "missing or wrong bearer token (Authorization: Bearer TOKEN)",
+                return await self._page(call, method, path, query)
+            if not self._authorised(call):
+                return self._error(call, 401, "missing or wrong bearer token (Authorization: Bearer TOKEN)",
                                    body_unread=has_body)
             for m, rx, name in ROUTES:
                 match = rx.match(path)
                 if match and m == method:
-                    return getattr(self, f"_api_{name}")(*match.groups())
+                    return await getattr(self, f"_api_{name}")(call, *match.groups())
             known = any(rx.match(path) for _, rx, _ in ROUTES)
-            self._error(405 if known else 404, f"{method} {path[:100]} is not an API call",
-                        body_unread=has_body)
+            return self._error(call, 405 if known else 404, f"{method} {path[:100]} is not an API call",
+                               body_unread=has_body)
         except _Dropped:
-            self.close_connection = True
-            self.log_message("connection dropped mid-upload: %s %s discarded", method, path[:100])
+            self._log(call, "connection dropped mid-upload: %s %s discarded", method, path[:100])
+            return None  # nobody to answer
+        except _Stalled:
+            self._log(call, "connection dropped mid-upload: %s %s discarded", method, path[:100])
+            return self._error(call, 408, f"no byte of the body arrived for {STALL_TIMEOUT_S} s; "
+                                          "nothing was stored, send it again", body_unread=True)
         except StoreError as e:
-            self._error(e.status, str(e), body_unread=has_body and not self._body_read)
+            return self._error(call, e.status, str(e), body_unread=has_body and not call.body_read)
         except Exception as e:  # a bug: answer 500, keep serving
-            self.log_message("internal error: %s: %s", type(e).__name__, e)
-            self._error(500, f"internal error ({type(e).__name__}); the take's stored chunks are intact",
-                        body_unread=has_body and not self._body_read)
+            self._log(call, "internal error: %s: %s", type(e).__name__, e)
+            return self._error(call, 500, f"internal error ({type(e).__name__}); the take's stored chunks "
+                                          "are intact", body_unread=has_body and not call.body_read)
 
-    def _page(self, method: str, path: str, query: dict):
+    async def _page(self, call: _Call, method: str, path: str, query: dict) -> Response:
         if method != "GET":
-            return self._error(405, "pages are GET only", body_unread=True)
+            return self._error(call, 405, "pages are GET only", body_unread=True)
         if path == "/sessions":
-            if not self._authorised(query):
-                return self._send(401, b"<p>Open /sessions?token=TOKEN (printed by the server).</p>",
+            if not self._authorised(call, query):
+                return self._send(call, 401, b"<p>Open /sessions?token=TOKEN (printed by the server).</p>",
                                   "text/html; charset=utf-8")
-            return self._send(200, sessions_page(self.server.store.list()), "text/html; charset=utf-8",
+            takes = await run_in_threadpool(self.server.store.list)
+            return self._send(call, 200, sessions_page(takes), "text/html; charset=utf-8",
                               {"Content-Security-Policy": CSP})
         name = "index.html" if path == "/" else path[1:]
         if name not in STATIC_FILES:
-            return self._error(404, "not found")
+            return self._error(call, 404, "not found")
         ctype = STATIC_TYPES[name[name.rindex("."):]]
-        self._send(200, _static(name), ctype, {"Content-Security-Policy": CSP})
+        return self._send(call, 200, await run_in_threadpool(_static, name), ctype,
+                          {"Content-Security-Policy": CSP})
 
     # -- API ------------------------------------------------------------------
-    def _api_create(self):
-        self._json(201, self.server.store.create(self._body(MAX_JSON_BYTES)))
+    async def _api_create(self, call: _Call) -> Response:
+        body = await self._body(call, MAX_JSON_BYTES)
+        return self._json(call, 201, await run_in_threadpool(self.server.store.create, body))
 
-    def _api_list(self):
-        self._json(200, {"sessions": self.server.store.list()})
+    async def _api_list(self, call: _Call) -> Response:
+        return self._json(call, 200, {"sessions": await run_in_threadpool(self.server.store.list)})
 
-    def _api_status(self, sid):
-        self._json(200, self.server.store.status(sid))
+    async def _api_status(self, call: _Call, sid) -> Response:
+        return self._json(call, 200, await run_in_threadpool(self.server.store.status, sid))
 
-    def _api_chunk(self, sid, kind, n):
+    async def _api_chunk(self, call: _Call, sid, kind, n) -> Response:
         store = self.server.store
-        store.status(sid)  # 404/409 before reading a large body
-        self._json(200, store.put_chunk(sid, kind, int(n), self._body(store.max_chunk_bytes)))
+        await run_in_threadpool(store.status, sid)  # 404/409 before reading a large body
+        data = await self._body(call, store.max_chunk_bytes)
+        return self._json(call, 200, await run_in_threadpool(store.put_chunk, sid, kind, int(n), data))
 
-    def _api_finish(self, sid):
-        self._json(200, self.server.store.finish(sid, self._body(MAX_JSON_BYTES)))
+    async def _api_finish(self, call: _Call, sid) -> Response:
+        body = await self._body(call, MAX_JSON_BYTES)
+        return self._json(call, 200, await run_in_threadpool(self.server.store.finish, sid, body))
 
-    def _api_review(self, sid):
-        self._json(200, self.server.store.set_review(sid, self._body(MAX_JSON_BYTES)))
+    async def _api_review(self, call: _Call, sid) -> Response:
+        body = await self._body(call, MAX_JSON_BYTES)
+        return self._json(call, 200, await run_in_threadpool(self.server.store.set_review, sid, body))
+
+
+class _Protocol(H11Protocol):
+    """uvicorn's h11 protocol, plus a timeout on a request head that stalls.
+
+    uvicorn times out idle keep-alive connections only; a client that opens a
+    connection and sends nothing, or part of a request head, would hold it
+    for ever.  Such a connection is closed after ``STALL_TIMEOUT_S`` without
+    a byte, as the socket timeout of the old ``http.server`` did.
+    """
+
+    _head_timer = None
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self._watch_head()
+
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        self._watch_head()
+
+    def connection_lost(self, exc) -> None:
+        self._unwatch_head()
+        super().connection_lost(exc)
+
+    def _unwatch_head(self) -> None:
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+
+    def _waiting_for_head(self) -> bool:
+        return self.conn.their_state is h11.IDLE and not self.transport.is_closing()
+
+    def _watch_head(self) -> None:
+        self._unwatch_head()
+        if self._waiting_for_head() and getattr(self, "timeout_keep_alive_task", None) is None:
+            self._head_timer = self.loop.call_later(STALL_TIMEOUT_S, self._head_stalled)
+
+    def _head_stalled(self) -> None:
+        self._head_timer = None
+        if self._waiting_for_head():
+            self.transport.close()
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        if self.transport.is_closing():  # an idle connection: do not wait for a TLS close_notify
+            self.transport.abort()
 
 
 def sessions_page(takes: list[dict]) -> bytes:
@@ -243,11 +373,49 @@ def sessions_page(takes: list[dict]) -> bytes:
     return body.encode()
 
 
-class CaptureServer(ThreadingHTTPServer):
-    """The capture server: ``store`` on disk, ``token`` for the API."""
+#: Servers serving now; uvicorn's own messages are printed while one of them is not quiet.
+_SERVING: "weakref.WeakSet[CaptureServer]" = weakref.WeakSet()
 
-    daemon_threads = True
-    allow_reuse_address = True
+
+class _UvicornLog(logging.Handler):
+    """uvicorn's warnings and errors (malformed requests, ...) as ``[capture]`` lines on stderr."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.setFormatter(logging.Formatter("[capture] %(message)s"))
+
+    def filter(self, record) -> bool:
+        return any(not s.quiet for s in list(_SERVING)) and super().filter(record)
+
+    def emit(self, record) -> None:
+        try:
+            text = self.format(record)
+            for s in list(_SERVING):
+                text = text.replace(s.token, "<token>")
+            sys.stderr.write(text + "\n")
+        except Exception:
+            self.handleError(record)
+
+
+def _route_uvicorn_log() -> None:
+    log = logging.getLogger("uvicorn.error")
+    if not any(isinstance(h, _UvicornLog) for h in log.handlers):
+        log.addHandler(_UvicornLog())
+        log.propagate = False
+        if log.level == logging.NOTSET:
+            log.setLevel(logging.WARNING)
+
+
+class CaptureServer:
+    """The capture server: ``store`` on disk, ``token`` for the API.
+
+    The listening socket is bound when the server is made (``server_address``
+    holds the real port when port 0 was asked).  :meth:`serve_forever` serves
+    until Ctrl-C (KeyboardInterrupt propagates, as from ``http.server``);
+    :meth:`start_background` serves from a daemon thread; :meth:`shutdown`
+    stops serving (requests in flight get ``SHUTDOWN_GRACE_S`` to finish) and
+    :meth:`server_close` releases the socket.
+    """
 
     def __init__(self, store: TakeStore, *, host: str = "127.0.0.1", port: int = 8443,
                  token: str | None = None, ssl_context=None, quiet: bool = False):
@@ -255,10 +423,29 @@ class CaptureServer(ThreadingHTTPServer):
         self.store, self.quiet = store, quiet
         self.token = token or secrets.token_urlsafe(18)
         self.scheme = "https" if ssl_context else "http"
-        super().__init__((host, port), Handler)
-        if ssl_context is not None:  # handshake lazily, in the handler's thread
-            self.socket = ssl_context.wrap_socket(self.socket, server_side=True,
-                                                  do_handshake_on_connect=False)
+        self.app = CaptureApp(self)
+        self.socket = socket.socket(self.address_family, socket.SOCK_STREAM)
+        try:
+            self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.socket.bind((host, port))
+            self.server_address = self.socket.getsockname()
+            self.socket.listen(128)  # connections queue here until uvicorn accepts them
+        except BaseException:
+            self.socket.close()
+            raise
+        self.config = uvicorn.Config(
+            self.app, host=host, port=self.server_address[1], http=_Protocol, loop="asyncio", ws="none",
+            lifespan="off", interface="asgi3", log_config=None, access_log=False, proxy_headers=False,
+            server_header=False, headers=[("Server", SERVER_HEADER)], timeout_keep_alive=STALL_TIMEOUT_S,
+            timeout_graceful_shutdown=SHUTDOWN_GRACE_S, h11_max_incomplete_event_size=MAX_HEAD_BYTES)
+        self.config.load()
+        # TLS: the context of .tls.server_context (TLS >= 1.2, OpenSSL's default ciphers), handed to
+        # uvicorn as it is, rather than the one uvicorn would build from ssl_certfile/ssl_keyfile.
+        self.config.ssl = ssl_context
+        _route_uvicorn_log()
+        self._lock = threading.Lock()
+        self._uvicorn: uvicorn.Server | None = None
+        self._thread: threading.Thread | None = None
 
     @property
     def url(self) -> str:
@@ -266,10 +453,52 @@ class CaptureServer(ThreadingHTTPServer):
         host = "localhost" if host in ("127.0.0.1", "0.0.0.0", "::1", "::") else host
         return f"{self.scheme}://{host}:{port}/"
 
+    def _run(self, server: uvicorn.Server, sock: socket.socket) -> None:
+        _SERVING.add(self)
+        try:
+            server.run(sockets=[sock])
+        finally:
+            _SERVING.discard(self)
+            sock.close()
+
     def start_background(self) -> threading.Thread:
-        th = threading.Thread(target=self.serve_forever, name="capture-server", daemon=True)
-        th.start()
+        """Serve from a daemon thread; returns once the server accepts connections."""
+        with self._lock:
+            if self._thread is not None and self._thread.is_alive():
+                raise RuntimeError("the capture server is already serving")
+            server = uvicorn.Server(self.config)
+            # uvicorn closes the socket it served on; ours stays bound until server_close()
+            th = threading.Thread(target=self._run, args=(server, self.socket.dup()), name="capture-server",
+                                  daemon=True)
+            self._uvicorn, self._thread = server, th
+            th.start()
+        while not server.started and th.is_alive():
+            time.sleep(0.005)
         return th
+
+    def serve_forever(self, poll_interval: float = 0.5) -> None:
+        """Serve until :meth:`shutdown` or Ctrl-C (the KeyboardInterrupt propagates)."""
+        th = self.start_background()
+        try:
+            while th.is_alive():
+                th.join(poll_interval)
+        except BaseException:
+            self.shutdown()
+            raise
+
+    def shutdown(self) -> None:
+        """Stop serving; blocks until the server has stopped."""
+        with self._lock:
+            server, th = self._uvicorn, self._thread
+        if server is None or th is None:
+            return
+        server.should_exit = True
+        if th is not threading.current_thread():
+            th.join()
+
+    def server_close(self) -> None:
+        """Release the listening socket."""
+        self.socket.close()
 
 
 def is_loopback(host: str) -> bool:
