@@ -57,7 +57,8 @@ def test_quick_json_has_every_section_with_positive_finite_values(quick):
     gen = r["generate"]
     assert {(g["size"], g["sampler"], g["steps"]) for g in gen} == {
         ("tiny", "ddpm", 500), ("tiny", "ddim", 5), ("tiny", "ddim", 10),
-        ("tiny", "dpm_solver_pp", 5), ("tiny", "dpm_solver_pp", 10)}
+        ("tiny", "dpm_solver_pp", 5), ("tiny", "dpm_solver_pp", 10), ("tiny", "dpm_solver_pp_sde", 5),
+        ("tiny", "dpm_solver_pp_sde", 10)}
     for g in gen:
         assert g["branches"] == 3  # style given: [ε0; ε1; ε2] in one forward
         assert _positive(g["median_s"]) and _positive(g["rtf"]) and g["min_s"] <= g["median_s"]
@@ -103,8 +104,8 @@ def test_quick_fills_only_unset_settings():
     assert s.settings == [("ddim", 3, "fp32", "eager")]
     full = settings_from_args(build_parser().parse_args(["bench", "--recipes", "none"]))
     assert full.sizes == ("paper", "tiny") and full.repeats == 20 and full.ddpm_repeats == 3 and full.recipes == ()
-    # ddpm once (the fp32 reference); ddim and dpm_solver_pp at 4 step counts in each precision
-    assert full.settings[0] == ("ddpm", None, "fp32", "eager") and len(full.settings) == 1 + 2 * 4 * len(full.precisions)
+    # ddpm once (the fp32 reference); ddim, dpm_solver_pp and dpm_solver_pp_sde at 4 step counts in each precision
+    assert full.settings[0] == ("ddpm", None, "fp32", "eager") and len(full.settings) == 1 + 3 * 4 * len(full.precisions)
     from cospeech.generation import bf16_supported
     assert full.precisions == (("fp32", "bf16") if bf16_supported() else ("fp32",))
     one = settings_from_args(build_parser().parse_args(["bench", "--precisions", "bf16", "--samplers", "ddpm,ddim",

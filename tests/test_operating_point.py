@@ -139,8 +139,9 @@ def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
     io = capsys.readouterr()
     assert "g_s = " in io.out and "g_s=5:" in io.err  # result line; progress per g_s
     rec = json.loads((out / "guidance.json").read_text())
-    # the package's default sampler (stochastic DDIM) with the steps given
-    assert {k: rec["settings"][k] for k in ("sampler", "steps", "eta")} == {"sampler": "ddim", "steps": 2, "eta": 1.0}
+    # the package's default sampler (SDE-DPM-Solver++) with the steps given
+    assert {k: rec["settings"][k] for k in ("sampler", "steps", "eta")} == {"sampler": "dpm_solver_pp_sde", "steps": 2,
+                                                                             "eta": 0.0}
     info, src = checkpoint.read_info(out), checkpoint.read_info(runs["refined"])
     assert rec["g_s"] in (2.0, 5.0) and info.config.diffusion.g_s == rec["g_s"] and rec["previous_g_s"] == 6.0
     assert rec["g_s"] == choose(rec["curve"]) and set(rec["curve"]["points"]) == {"2", "5"}
