@@ -53,3 +53,20 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture
+def splits_read(monkeypatch):
+    """The ``split`` filters of every :meth:`Corpus.select` call made while the test runs, flattened
+    (``None`` for "every split")."""
+    from cospeech.data.corpus import Corpus
+
+    asked: list = []
+    real_select = Corpus.select
+
+    def spy(self, split=None, domain=None, speaker=None):
+        asked.extend((split,) if split is None or isinstance(split, str) else split)
+        return real_select(self, split, domain, speaker)
+
+    monkeypatch.setattr(Corpus, "select", spy)
+    return asked

@@ -8,7 +8,6 @@ import pytest
 import cospeech.cli
 from cospeech import checkpoint
 from cospeech.benchmark.curves import ValidationBench, learning_curve, plot_curves, snapshots, step_hours
-from cospeech.data.corpus import Corpus
 from cospeech.data.world import WorldPreset, make_world
 from cospeech.errors import UserError
 from cospeech.eval.metrics import speech_motion_coupling
@@ -93,19 +92,11 @@ def test_snapshot_every_must_be_non_negative(run, capsys):
     assert rc == 2 and "--snapshot-every" in capsys.readouterr().err and not (run / "x").exists()
 
 
-def test_learning_curve_scores_the_validation_people_only(run, tmp_path, monkeypatch):
-    asked = []
-    real_select = Corpus.select
-
-    def spy(self, split=None, domain=None, speaker=None):
-        asked.append(split)
-        return real_select(self, split, domain, speaker)
-
-    monkeypatch.setattr(Corpus, "select", spy)
+def test_learning_curve_scores_the_validation_people_only(run, tmp_path, splits_read):
     bench = ValidationBench.build(run / "world", seconds=4.0)
     assert [p.name for p in bench.test_set.people] == ["syn-h01", "syn-h02"]
     rows = learning_curve(run / "prior", bench)
-    assert set(asked) == {"val"}  # never the test split (nor the training splits)
+    assert set(splits_read) == {"val"}  # never the test split (nor the training splits)
     assert [r["step"] for r in rows] == [2, 4, 6] and all(r["kind"] == "prior" and r["g_s"] == 0 for r in rows)
     for r in rows:
         assert np.isfinite(r["val_loss"]) and r["arm_amplitude"] > 0

@@ -192,7 +192,7 @@ def test_refine_rejects_too_many_held_out_identities(runs, tmp_path, capsys):
     assert rc == 2 and "identities to spare" in capsys.readouterr().err
 
 
-def test_tune_guidance_uses_the_val_people_and_never_reads_the_test_split(runs, tmp_path, monkeypatch):
+def test_tune_guidance_uses_the_val_people_and_never_reads_the_test_split(runs, tmp_path, splits_read):
     """A corpus with a ``val`` split: g_s is chosen on its mocap people (not on the run's held-out
     identities), and no read of the corpus asks for the ``test`` split."""
     import shutil
@@ -204,19 +204,10 @@ def test_tune_guidance_uses_the_val_people_and_never_reads_the_test_split(runs, 
                 for take in range(2):
                     d, a = _clip(180, base + k, take)
                     w.add(speaker=f"{split}{k}", domain="mocap", split=split, dirvec=d, audio=a)
-    asked = []
-    real_select = Corpus.select
-
-    def spy(self, split=None, domain=None, speaker=None):
-        asked.append(split)
-        return real_select(self, split, domain, speaker)
-
-    monkeypatch.setattr(Corpus, "select", spy)
     out = tmp_path / "tuned"
     rc = cospeech.cli.main(["tune-guidance", "--model", str(runs["refined"]), "--data", str(data),
                             "--fgd", str(runs["fgd"]), "--judge", str(runs["judge"]), "--out", str(out),
                             "--steps", "2", "--seeds", "1", "--grid", "2", "--quiet"])
     assert rc == 0
     assert json.loads((out / "guidance.json").read_text())["speakers"] == ["val0", "val1", "val2"]
-    flat = [s for a in asked for s in ((a,) if isinstance(a, str) or a is None else a)]
-    assert "val" in flat and "test" not in flat and None not in flat
+    assert "val" in splits_read and "test" not in splits_read and None not in splits_read

@@ -205,37 +205,7 @@ def dpm_solver_pp_sample(model_fn: EpsModel, schedule: NoiseSchedule, x_T: Tenso
     the final step (diffusers' ``lower_order_final``) only adds error (0.077).
     Returns ``(B, ...)`` in ``x_T``'s dtype.
     """
-    _check(schedule, x_T)
-    if order not in (1, 2):
-        raise ValueError(f"order must be 1 or 2, got {order}")
-    grid = timestep_grid(schedule.steps, steps, spacing)
-    wd = _work_dtype(x_T)
-    x = x_T.to(wd)
-    d_prev: Optional[Tensor] = None
-    h_prev = 0.0
-    for i, s in enumerate(grid):
-        t = grid[i + 1] if i + 1 < len(grid) else -1
-        ab_s = _abar(schedule, s)
-        eps = _call(model_fn, x, s, x_T.dtype)
-        d = (x - math.sqrt(1.0 - ab_s) * eps) / math.sqrt(ab_s)
-        if t < 0:
-            x = d
-        else:
-            ab_t = _abar(schedule, t)
-            lam_s = 0.5 * (math.log(ab_s) - math.log1p(-ab_s))
-            lam_t = 0.5 * (math.log(ab_t) - math.log1p(-ab_t))
-            h = lam_t - lam_s
-            if order == 2 and d_prev is not None:
-                d_hat = d + (0.5 * h / h_prev) * (d - d_prev)
-            else:
-                d_hat = d
-            x = (math.sqrt((1.0 - ab_t) / (1.0 - ab_s)) * x
-                 - math.sqrt(ab_t) * math.expm1(-h) * d_hat)
-            h_prev = h
-        d_prev = d
-        if callback is not None:
-            callback(i, s, x, d)
-    return x.to(x_T.dtype)
+    return _dpm_solver_pp(model_fn, schedule, x_T, steps=steps, order=order, spacing=spacing, callback=callback)
 
 
 # ------------------------------------------------------ DPM-Solver++ SDE
@@ -263,6 +233,16 @@ def dpm_solver_pp_sde_sample(model_fn: EpsModel, schedule: NoiseSchedule, x_T: T
     overshoots slightly with more steps: 0.51 at 20, 0.52 at 25.)
     Returns ``(B, ...)`` in ``x_T``'s dtype.
     """
+    return _dpm_solver_pp(model_fn, schedule, x_T, steps=steps, order=order, spacing=spacing, callback=callback,
+                          sde=True, generator=generator)
+
+
+def _dpm_solver_pp(model_fn: EpsModel, schedule: NoiseSchedule, x_T: Tensor, *, steps: int, order: int,
+                   spacing: str, callback: Optional[Callback], sde: bool = False,
+                   generator: Optional[torch.Generator] = None) -> Tensor:
+    """The multistep loop of :func:`dpm_solver_pp_sample` (``sde=False``) and
+    :func:`dpm_solver_pp_sde_sample` (``sde=True``): the same grid, data prediction
+    and 2M correction; only the update from ``s`` to ``t`` differs."""
     _check(schedule, x_T)
     if order not in (1, 2):
         raise ValueError(f"order must be 1 or 2, got {order}")
@@ -283,11 +263,18 @@ def dpm_solver_pp_sde_sample(model_fn: EpsModel, schedule: NoiseSchedule, x_T: T
             lam_s = 0.5 * (math.log(ab_s) - math.log1p(-ab_s))
             lam_t = 0.5 * (math.log(ab_t) - math.log1p(-ab_t))
             h = lam_t - lam_s
-            d_hat = d + (0.5 * h / h_prev) * (d - d_prev) if order == 2 and d_prev is not None else d
-            decay = -math.expm1(-2.0 * h)  # 1 - e^{-2h}
-            x = (math.sqrt((1.0 - ab_t) / (1.0 - ab_s)) * math.exp(-h) * x
-                 + math.sqrt(ab_t) * decay * d_hat
-                 + math.sqrt((1.0 - ab_t) * decay) * _randn_like(x, generator))
+            if order == 2 and d_prev is not None:
+                d_hat = d + (0.5 * h / h_prev) * (d - d_prev)
+            else:
+                d_hat = d
+            if sde:
+                decay = -math.expm1(-2.0 * h)  # 1 - e^{-2h}
+                x = (math.sqrt((1.0 - ab_t) / (1.0 - ab_s)) * math.exp(-h) * x
+                     + math.sqrt(ab_t) * decay * d_hat
+                     + math.sqrt((1.0 - ab_t) * decay) * _randn_like(x, generator))
+            else:
+                x = (math.sqrt((1.0 - ab_t) / (1.0 - ab_s)) * x
+                     - math.sqrt(ab_t) * math.expm1(-h) * d_hat)
             h_prev = h
         d_prev = d
         if callback is not None:

@@ -118,18 +118,15 @@ def population(preset: WorldPreset, seed: int) -> list[tuple[SpeakerStyle, str, 
     for i in range(preset.encoder_video):
         st = styled("video", i, f"syn-v{i + 1:04d}", "video")
         out.append((st, "video", [("encoder", preset.encoder_clips, preset.encoder_seconds)]))
-    for i in range(preset.val_mocap):
-        st = styled("val-mocap", i, f"syn-h{i + 1:02d}", "mocap")
-        out.append((st, "val-mocap", [("val", preset.test_clips, preset.test_seconds)]))
-    for i in range(preset.val_quest):
-        st = styled("val-quest", i, f"syn-r{i + 1:02d}", "quest")
-        out.append((st, "val-quest", [("val", preset.test_clips, preset.test_seconds)]))
-    for i in range(preset.test_mocap):
-        st = styled("test-mocap", i, f"syn-t{i + 1:02d}", "mocap")
-        out.append((st, "test-mocap", [("test", preset.test_clips, preset.test_seconds)]))
-    for i in range(preset.test_quest):
-        st = styled("test-quest", i, f"syn-q{i + 1:02d}", "quest")
-        out.append((st, "test-quest", [("test", preset.test_clips, preset.test_seconds)]))
+    # held-out people (role, name prefix, count, domain, split), all with the test people's clips
+    held_out = (("val-mocap", "syn-h", preset.val_mocap, "mocap", "val"),
+                ("val-quest", "syn-r", preset.val_quest, "quest", "val"),
+                ("test-mocap", "syn-t", preset.test_mocap, "mocap", "test"),
+                ("test-quest", "syn-q", preset.test_quest, "quest", "test"))
+    for role, prefix, count, domain, split in held_out:
+        for i in range(count):
+            st = styled(role, i, f"{prefix}{i + 1:02d}", domain)
+            out.append((st, role, [(split, preset.test_clips, preset.test_seconds)]))
     return out
 
 
