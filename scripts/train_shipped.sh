@@ -8,7 +8,10 @@
 #   lane B: the CE style encoder, the FGD autoencoder, the human and robot SRA judges;
 # then the joint refinement (prior frozen) and the choice of g_s on the validation people.
 # The run of the shipped models: lane B finished after 25 min, then lane A was restarted (exact resume
-# from its last checkpoint) with PRIOR_THREADS=2.  Step counts come from the environment (defaults below); each run keeps snapshots for the learning
+# from its last checkpoint) with PRIOR_THREADS=2.  The shipped prior is the run's raw weights at step
+# 4500 (state.pt), not its EMA copy (model_ema.safetensors): on the validation people the EMA weights
+# moved half as much at the same validation loss (RUNS/manifest.log), so refinement used the raw weights
+# (what a run without EMA trains: SHIPPED_RECIPE in cospeech.pipeline.settings).  Step counts come from the environment (defaults below); each run keeps snapshots for the learning
 # curves (`python bench/learning_curves.py RUNS_DIR`).  Every command line and its wall time is
 # appended to RUNS_DIR/manifest.log.
 set -euo pipefail

@@ -54,8 +54,10 @@ TEST_PEOPLE = WorldPreset(name="demo-test", encoder_video=0, encoder_clips=0, en
                           prior_speakers=0, prior_clips=0, prior_seconds=30.0, val_mocap=0, val_quest=0)
 
 #: The shipped models' recipe: ``cospeech train`` options per model, as ``scripts/train_shipped.sh`` ran them.
+#: The shipped prior is the run's raw weights (its EMA copy, decay 0.999, moved half as much on the
+#: validation people at the same validation loss), which is what a run without EMA trains.
 SHIPPED_RECIPE = {
-    "prior": ("--max-steps", "4500", "--set", "train.ema=0.999"),
+    "prior": ("--max-steps", "4500"),
     "refine": ("--max-steps", "700"),
 }
 
