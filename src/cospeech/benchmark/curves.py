@@ -50,17 +50,21 @@ LOSS_WINDOWS = 256
 
 
 def snapshots(run: str | Path) -> list[tuple[int, Path]]:
-    """``[(step, checkpoint)]`` of a run: its snapshots, then its final model (when not a snapshot), by step."""
+    """``[(step, checkpoint)]`` of a run, by step: its snapshots, then its final model unless a snapshot
+    of the same step holds the same weights (a final model whose weights were replaced, e.g. by the
+    raw weights of an EMA run, is listed after that snapshot)."""
     run = Path(run)
-    out = {int(m.group(1)): p for p in sorted((run / "snapshots").glob("step_*.safetensors"))
-           if (m := _STEP.search(p.name))}
+    out = [(int(m.group(1)), p) for p in sorted((run / "snapshots").glob("step_*.safetensors"))
+           if (m := _STEP.search(p.name))]
     final = run / ckpt.RUN_MODEL
     if final.is_file():
-        step = int((ckpt.read_info(final).state or {}).get("step", -1))
-        out.setdefault(step, final)
+        info = ckpt.read_info(final)
+        step = int((info.state or {}).get("step", -1))
+        if not any(s == step and ckpt.read_info(p).fingerprint == info.fingerprint for s, p in out):
+            out.append((step, final))
     if not out:
         raise UserError(f"{run}: no snapshots and no {ckpt.RUN_MODEL}")
-    return sorted(out.items())
+    return sorted(out, key=lambda sp: (sp[0], sp[1] == final))
 
 
 def step_hours(run: str | Path) -> dict[int, float]:
@@ -146,7 +150,8 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
     styled = kind == "personalized"
     gs = (diff.g_s if g_s is None else g_s) if styled else 0.0
     styles = enroll_styles(net, bench.test_set) if styled else None
-    row: dict = {"kind": kind, "val_loss": val_loss(net, bench), "g_s": gs}
+    row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
+                 "g_s": gs}
     per_seed = []
     for seed in cfg.seeds:
         seqs = []

@@ -44,9 +44,10 @@ def cmd_list(args) -> int:
     print(f"{'name':<12} {'kind':<13} {'parameters':>11} {'MB':>6}  description")
     for r in rows:
         print(f"{r['name']:<12} {r['kind']:<13} {r['parameters']:>11,} {r['bytes'] / 1e6:>6.1f}  {r['description']}")
-    total = sum(r["parameters"] for r in rows if r["name"] != "model")
-    print(f"{len(rows)} models; {sum(r['bytes'] for r in rows) / 1e6:.1f} MB on disk; "
-          f"{total:,} parameters apart from 'model', which holds the prior")
+    by = {r["name"]: r["parameters"] for r in rows}
+    distinct = sum(by.values()) - (by["prior"] if "model" in by and "prior" in by else 0)  # model holds the prior
+    print(f"{len(rows)} models; {sum(r['bytes'] for r in rows) / 1e6:.1f} MB on disk; {distinct:,} distinct "
+          "parameters ('model' holds the prior)")
     return 0
 
 
