@@ -74,13 +74,14 @@ def curves_section(c):
            "Each snapshot scored on the 7 `val` mocap people (12 s of speech each, the default sampler, 1 seed); "
            f"their real motion: arm amplitude {c['real']['arm_amplitude']:.4f}, speed {c['real']['speed']:.3f}, "
            f"jitter {pct(c['real']['jitter'])} %, speech–speed r {c['real']['coupling_r']:.2f}. Priors are scored "
-           "alone (audio guidance); refinement snapshots as ours (enrolled style, g_s of the run). Early prior "
-           "snapshots carry the EMA's lag (decay 0.999).", ""]
+           "alone (audio guidance); refinement snapshots as ours (enrolled style, the tuned g_s). The prior's "
+           "snapshots are its EMA weights (decay 0.999, which lag early on); the shipped prior is the raw "
+           "weights of the last step (`weights` = raw): at the same loss they move twice as much.", ""]
     for name, rows in c["curves"].items():
         out += [f"**{name}**", "", *table(
-            ["step", "hours", "val loss", "arm amp. / real", "speed / real", "jitter %", "speech r / real", "FGD",
-             "SRA %"],
-            [[r["step"], num(r.get("hours"), ".2f"), num(r.get("val_loss"), ".4f"), num(r["arm_amplitude_ratio"], ".2f"),
+            ["step", "weights", "hours", "val loss", "arm amp. / real", "speed / real", "jitter %", "speech r / real",
+             "FGD", "SRA %"],
+            [[r["step"], r.get("weights") or "—", num(r.get("hours"), ".2f"), num(r.get("val_loss"), ".4f"), num(r["arm_amplitude_ratio"], ".2f"),
               num(r["speed_ratio"], ".2f"), pct(r["jitter"]), num(r.get("coupling_r_ratio"), ".2f"), num(r.get("fgd")),
               pct(r.get("sra"))] for r in rows]), ""]
     return out
