@@ -132,7 +132,10 @@ def eval_section(metrics_by_seed):
             "robot: NAO-space SRA ours / prior; motion ratios to the same people's real motion.", "",
             *table(["world", "chance", "ceiling", "prior", "ours", "wrong", "owner", "FGD", "TTS ours",
                     "robot", "arm amp. ×", "speed ×", "jitter % ours / real", "speech r ours / real"],
-                   eval_rows(metrics_by_seed)), ""]
+                   eval_rows(metrics_by_seed)), "",
+            "Wall time of each `cospeech demo --seed N` (world, enrollment, videos, 5-seed evaluation): "
+            + ", ".join(f"world {seed} {m['demo']['seconds']:.0f} s" for seed, m in metrics_by_seed)
+            + " (world 0 alone on 2 cores; worlds 1 and 2 side by side on one thread each).", ""]
 
 
 LIMITS = ["## Limits", "",
