@@ -307,3 +307,15 @@ def test_missing_and_non_corpus_dirs(tmp_path):
         Corpus(tmp_path / "x")
     with pytest.raises(CorpusError, match="non-empty directory"):
         CorpusWriter(tmp_path / "x")
+
+
+def test_the_documented_public_names():
+    """`from cospeech.data import Corpus` (the documented name) works, without importing torch."""
+    import subprocess
+    import sys
+    code = ("import sys; from cospeech.data import Clip, Corpus, CorpusError, CorpusWriter; "
+            "import cospeech.data.corpus as c; assert Corpus is c.Corpus and CorpusWriter is c.CorpusWriter; "
+            "print('torch' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
