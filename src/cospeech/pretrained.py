@@ -110,9 +110,9 @@ def resolve(value, what: str = "--model"):
 
 def describe() -> list[dict]:
     """One record per shipped model: name, file, size, kind, parameters, description, training."""
-    out = []
-    for name in available():
-        e = manifest()["models"][name]
+    out, entries = [], manifest()["models"]
+    for name in (n for n in NAMES if n in entries):
+        e = entries[name]
         f = root() / e["file"]
         out.append({"name": name, "file": str(f), "bytes": f.stat().st_size if f.is_file() else None,
                     **{k: e.get(k) for k in ("kind", "parameters", "sha256", "description", "training")}})

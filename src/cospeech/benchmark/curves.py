@@ -152,6 +152,8 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
     styles = enroll_styles(net, bench.test_set) if styled else None
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
                  "g_s": gs}
+    # the judge's prototypes of the validation people: once, not once per seed
+    space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
     per_seed = []
     for seed in cfg.seeds:
         seqs = []
@@ -161,8 +163,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
         st = _motion_stats(seqs, bench.audios)
         if bench.fgd is not None:
             st["fgd"] = fgd_of(bench.fgd, bench.real_latents, [windows_of([s]) for s in seqs])
-        if bench.judge is not None and styled:
-            space = Space(bench.judge, bench.test_set, stride=cfg.stride)
+        if space is not None:
             k, per_person = 0, []
             for p in bench.test_set.people:
                 per_person.append(seqs[k:k + len(p.eval_audio)])
