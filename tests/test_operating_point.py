@@ -10,7 +10,7 @@ from cospeech import checkpoint, skeleton
 from cospeech.data.corpus import Corpus, CorpusWriter
 from cospeech.data.holdout import validation_speakers
 from cospeech.errors import UserError
-from cospeech.eval.operating_point import choose, score_of, validation_set
+from cospeech.eval.operating_point import at_human_scale, choose, choose_pair, score_of, validation_set
 
 TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2", "audio.channels=8",
         "audio.out_dim=8", "style.hidden=16", "style.mid=16", "style.heads=2", "style.embed_dim=16",
@@ -70,6 +70,42 @@ def test_choose_follows_the_rule():
     assert choose(_curve({"2": (0.6, 0.5, 12.0), "4": (0.8, 0.4, 11.0)})) == 4.0
     with pytest.raises(UserError):
         choose({"chance": 0.5, "prior": {"sra": [0], "fgd": [1]}, "points": {}})
+
+
+def _scaled(curve, scale, g_a=1.0):
+    """``curve`` with each point's arm amplitude and speed set to ``scale[g]`` × real's."""
+    curve = {**curve, "g_a": g_a, "real": {"arm_amplitude": 0.1, "speed": 0.5}}
+    for g, row in curve["points"].items():
+        row["arm_amplitude"], row["speed"] = [0.1 * scale[g][0]] * 2, [0.5 * scale[g][1]] * 2
+    return curve
+
+
+def test_the_human_scale_bound_excludes_shrunken_points():
+    pts = {"2": (0.6, 0.5, 9.0), "4": (0.8, 0.4, 9.5)}
+    scale = {"2": (0.9, 1.1), "4": (0.5, 0.9)}  # g_s = 4 wins on SRA but moves half as much as real
+    assert choose(_scaled(_curve(pts), scale)) == 4.0  # the paper's rule does not see it
+    assert choose(_scaled(_curve(pts), scale), scale_tolerance=0.25) == 2.0
+    assert choose(_scaled(_curve(pts), scale), scale_tolerance=0.6) == 4.0  # 0.5x is within +-60 %
+    # the bound is two-sided: moving 1.3x real is out at +-25 %
+    assert not at_human_scale({"arm_amplitude": [0.13], "speed": [0.5]}, {"arm_amplitude": 0.1, "speed": 0.5}, 0.25)
+    assert at_human_scale({"arm_amplitude": [0.12], "speed": [0.4]}, {"arm_amplitude": 0.1, "speed": 0.5}, 0.25)
+    # no point at human scale: the paper's rule unchanged
+    assert choose(_scaled(_curve(pts), {"2": (0.1, 1), "4": (0.2, 1)}), scale_tolerance=0.25) == 4.0
+    with pytest.raises(UserError, match="tolerance"):
+        choose(_scaled(_curve(pts), scale), scale_tolerance=0.0)
+
+
+def test_choose_pair_picks_audio_and_style_guidance_together():
+    low = _scaled(_curve({"2": (0.6, 0.6, 9.0), "4": (0.9, 0.7, 9.0)}), {"2": (0.6, 0.6), "4": (0.5, 0.5)}, 1.0)
+    high = _scaled(_curve({"2": (0.5, 0.5, 7.5), "4": (0.7, 0.7, 9.0)}, prior_fgd=8.0),
+                   {"2": (1.0, 1.0), "4": (0.9, 1.1)}, 3.0)
+    curves = {1.0: low, 3.0: high}
+    assert choose_pair(curves) == (1.0, 4.0)  # best SRA anywhere (FGD kept against each g_a's own prior)
+    # high's g_s = 4 breaks its own prior's FGD (9.0 > 8.0): only g_s = 2 of g_a = 3 is eligible and in scale
+    assert choose_pair(curves, scale_tolerance=0.25) == (3.0, 2.0)
+    # ties: the smaller g_s, then the smaller g_a
+    same = {a: _scaled(_curve({"2": (0.6, 0.6, 9.0)}), {"2": (1.0, 1.0)}, a) for a in (2.0, 1.0)}
+    assert choose_pair(same) == (1.0, 2.0)
 
 
 def _clip(T, who, take):
@@ -146,7 +182,7 @@ def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
     assert rec["g_s"] in (2.0, 5.0) and info.config.diffusion.g_s == rec["g_s"] and rec["previous_g_s"] == 6.0
     assert rec["g_s"] == choose(rec["curve"]) and set(rec["curve"]["points"]) == {"2", "5"}
     for row in (rec["curve"]["prior"], *rec["curve"]["points"].values()):
-        assert set(row) == {"sra", "robot_sra", "fgd"} and all(0 <= v <= 1 for v in row["sra"] + row["robot_sra"])
+        assert set(row) == {"sra", "robot_sra", "fgd", "arm_amplitude", "speed"} and all(0 <= v <= 1 for v in row["sra"] + row["robot_sra"])
     assert info.fingerprint == src.fingerprint and info.extra["operating_point"]["speakers"] == rec["speakers"]
     assert json.loads((out / "config.json").read_text())["diffusion"]["g_s"] == rec["g_s"]
     assert (out / "guidance.png").stat().st_size > 5000
@@ -160,7 +196,24 @@ def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
     assert sorted(p.name for p in runs["root"].iterdir() if p.name.startswith(".")) == []
 
 
+def test_tune_guidance_chooses_g_a_with_g_s(runs, capsys):
+    from cospeech.eval.operating_point import choose_pair
+    out = runs["root"] / "tuned_ga"
+    assert _tune(runs, out, "--grid", "2", "--g-a-grid", "1,3", "--scale-tolerance", "0.5") == 0
+    assert "g_a=3 g_s=2:" in capsys.readouterr().err  # progress per pair
+    rec = json.loads((out / "guidance.json").read_text())
+    curves = {rec["g_a"]: rec["curve"], **{float(a): c for a, c in rec["other_curves"].items()}}
+    assert set(curves) == {1.0, 3.0} and rec["previous_g_a"] == 1.15
+    assert (rec["g_a"], rec["g_s"]) == choose_pair(curves, scale_tolerance=0.5)
+    cfg = checkpoint.read_info(out).config.diffusion
+    assert (cfg.g_a, cfg.g_s) == (rec["g_a"], rec["g_s"])
+    # the prior point of each g_a is generated at that g_a: different audio guidance, different motion
+    assert curves[1.0]["prior"]["speed"] != curves[3.0]["prior"]["speed"]
+
+
 @pytest.mark.parametrize("extra, msg", [
+    (["--g-a-grid", "1,1"], "distinct and >= 0"),
+    (["--scale-tolerance", "0"], "> 0"),
     (["--grid", "0,2"], "distinct and > 0"),
     (["--grid", "2,2"], "distinct and > 0"),
     (["--grid", "x"], "--grid"),

@@ -12,6 +12,9 @@ validation people's speech is generated ``--seeds`` times and scored; the
 paper's rule picks g_s (:mod:`cospeech.eval.operating_point`), and ``--out``
 becomes a copy of the run with that g_s as its default
 (:mod:`cospeech.eval.tuned_run`), plus ``guidance.json`` and ``guidance.png``.
+``--g-a-grid`` chooses the audio guidance g_a with g_s (every pair is tried);
+``--scale-tolerance τ`` admits only points whose arm amplitude and speed lie
+within ±τ of the validation people's real motion.
 """
 
 from __future__ import annotations
@@ -38,6 +41,10 @@ def register(subparsers) -> None:
     p.add_argument("--robot-judge", metavar="RJUDGE_RUN", help="robot-space SRA judge run (recommended)")
     p.add_argument("--out", required=True, metavar="RUN", help="tuned run directory to write (replaced if present)")
     p.add_argument("--grid", default="1,2,3,4,5,6,7", metavar="G,G,...", help="g_s values (default 1..7)")
+    p.add_argument("--g-a-grid", default=None, metavar="A,A,...",
+                   help="also choose the audio guidance g_a from these values (default: keep the run's g_a)")
+    p.add_argument("--scale-tolerance", type=float, default=None, metavar="TAU",
+                   help="only points whose arm amplitude and speed are within +-TAU x real's (e.g. 0.25)")
     p.add_argument("--seeds", type=int, default=2, metavar="N", help="generation seeds 0..N-1 (default 2)")
     add_sampling_args(p)
     p.add_argument("--max-eval-seconds", type=float, default=None, metavar="S",
@@ -50,7 +57,7 @@ def run(args) -> int:
     from ..config import parse_number_list
     from ..data.corpus import Corpus
     from ..eval.conditions import load_net
-    from ..eval.operating_point import (VAL_DOMAIN, VAL_SPLIT, choose, guidance_curve, score_of,
+    from ..eval.operating_point import (VAL_DOMAIN, VAL_SPLIT, choose_pair, guidance_curve, score_of,
                                         validation_people)
     from ..eval.protocol import EvalConfig
     from ..eval.scorers import FGDScorer, Judge
@@ -59,6 +66,11 @@ def run(args) -> int:
     grid = parse_number_list(args.grid, "--grid")
     if any(not g > 0 for g in grid) or len(set(grid)) != len(grid):
         raise UserError(f"--grid: g_s values must be distinct and > 0, got {args.grid}")
+    g_a_grid = None if args.g_a_grid is None else parse_number_list(args.g_a_grid, "--g-a-grid")
+    if g_a_grid is not None and (any(not a >= 0 for a in g_a_grid) or len(set(g_a_grid)) != len(g_a_grid)):
+        raise UserError(f"--g-a-grid: g_a values must be distinct and >= 0, got {args.g_a_grid}")
+    if args.scale_tolerance is not None and not args.scale_tolerance > 0:
+        raise UserError(f"--scale-tolerance must be > 0, got {args.scale_tolerance}")
     if args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     sampler, steps, eta = sampling_from_args(args)
@@ -79,18 +91,29 @@ def run(args) -> int:
     ts = validation_people(corpus, held_out, max_eval_seconds=args.max_eval_seconds)
     speakers = [p.name for p in ts.people]
     cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta)
-    g_a = net.info.config.diffusion.g_a
+    run_g_a = net.info.config.diffusion.g_a
+    g_as = list(g_a_grid) if g_a_grid is not None else [run_g_a]
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  {m}", file=sys.stderr, flush=True))
-    say(f"{len(speakers)} validation people, g_s in {', '.join(f'{g:g}' for g in grid)}, {args.seeds} seed(s)")
-    curve = guidance_curve(net, ts, fgd=FGDScorer(args.fgd), judge=Judge(args.judge, space="human"),
-                           robot_judge=Judge(args.robot_judge, space="robot") if args.robot_judge else None,
-                           grid=grid, cfg=cfg, g_a=g_a, tick=say)
-    g_s = choose(curve)
+    say(f"{len(speakers)} validation people, g_s in {', '.join(f'{g:g}' for g in grid)}"
+        + (f", g_a in {', '.join(f'{a:g}' for a in g_as)}" if g_a_grid is not None else "")
+        + f", {args.seeds} seed(s)")
+    fgd, judge = FGDScorer(args.fgd), Judge(args.judge, space="human")
+    robot = Judge(args.robot_judge, space="robot") if args.robot_judge else None
+    curves = {}
+    for a in g_as:
+        tick = say if g_a_grid is None else (lambda m, a=a: say(f"g_a={a:g} {m}"))
+        curves[a] = guidance_curve(net, ts, fgd=fgd, judge=judge, robot_judge=robot, grid=grid, cfg=cfg, g_a=a,
+                                   tick=tick)
+    g_a, g_s = choose_pair(curves, scale_tolerance=args.scale_tolerance)
     settings = {"grid": list(grid), "seeds": args.seeds, "sampler": sampler, "steps": steps, "eta": eta,
-                "g_a": g_a, "max_eval_seconds": args.max_eval_seconds, "seconds": round(time.time() - t0, 1)}
-    write_tuned_run(args.model, out, g_s=g_s, curve=curve, speakers=speakers, settings=settings)
-    row = curve["points"][f"{g_s:g}"]
+                "g_a": g_a, "g_a_grid": g_a_grid and list(g_a_grid), "scale_tolerance": args.scale_tolerance,
+                "max_eval_seconds": args.max_eval_seconds, "seconds": round(time.time() - t0, 1)}
+    others = {f"{a:g}": c for a, c in curves.items() if a != g_a} if g_a_grid is not None else None
+    write_tuned_run(args.model, out, g_s=g_s, g_a=g_a if g_a_grid is not None else None, curve=curves[g_a],
+                    other_curves=others, speakers=speakers, settings=settings)
+    row = curves[g_a]["points"][f"{g_s:g}"]
     if not args.quiet:
-        print(f"{out}: g_s = {g_s:g} (rule score {100 * score_of(row):.1f} %; previous g_s "
+        chose_a = f"g_a = {g_a:g} (previous {run_g_a:g}), " if g_a_grid is not None else ""
+        print(f"{out}: {chose_a}g_s = {g_s:g} (rule score {100 * score_of(row):.1f} %; previous g_s "
               f"{net.info.config.diffusion.g_s:g}), {time.time() - t0:.0f} s; curve in {out / 'guidance.png'}")
     return 0

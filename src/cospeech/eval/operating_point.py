@@ -23,6 +23,19 @@ below the frozen prior's -- with SRA the mean of the human-space and the
 NAO robot-space rate, because the robot is what the toolkit drives.  Ties go
 to the smaller g_s (closer to the prior).  When no g_s keeps the FGD, the
 one with the lowest FGD.  Without a robot judge, human SRA alone.
+
+**Human scale** (``scale_tolerance`` τ, optional): FGD alone does not see
+how *much* the arms move -- on the shipped models' validation people, the
+guidance point with the best SRA moved with half the real arm amplitude at
+an FGD below the prior's.  With τ, a point is eligible only if its mean arm
+amplitude and mean speed both lie within ``[1 − τ, 1 + τ]`` × the
+validation people's real motion; if no point is, the rule above applies
+unchanged.
+
+**Audio guidance** (:func:`choose_pair`): g_a can be chosen with g_s, over a
+grid of both (one :func:`guidance_curve` per g_a, each with its own prior
+point at that g_a): the same rule over every (g_a, g_s) pair, ties to the
+smaller g_s, then the smaller g_a.
 """
 
 from __future__ import annotations
@@ -36,7 +49,9 @@ from .. import FPS
 from ..data.holdout import VAL_SPLIT as HELD_IN_SPLIT
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, WINDOW
+from ..skeleton import ARM_COLUMNS
 from .conditions import Net, Space, enroll_styles, fgd_of, generate_for
+from .metrics import gesture_amplitude, mean_speed
 from .protocol import EvalConfig, Span, TestSet, build_test_set, person_from_spans, windows_of
 from .scorers import FGDScorer, Judge
 
@@ -90,8 +105,12 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
                    tick: Callable[[str], None] | None = None) -> dict:
     """Per-seed SRA (human, robot) and FGD of the prior (g_s = 0) and of every g_s of ``grid``.
 
-    Returns ``{"prior": {"sra", "robot_sra", "fgd"}, "points": {"<g>": {...}}, "chance": 1/|C|}``,
-    each value a list over ``cfg.seeds`` (``robot_sra`` absent without a robot judge).
+    Returns ``{"prior": {"sra", "robot_sra", "fgd", "arm_amplitude", "speed"}, "points": {"<g>": {...}},
+    "chance": 1/|C|, "real": {"arm_amplitude", "speed"}, "g_a": g_a}``, each row value a list over
+    ``cfg.seeds`` (``robot_sra`` absent without a robot judge); ``arm_amplitude`` (dirvec units,
+    :func:`~.metrics.gesture_amplitude` of the arm coordinates) and ``speed`` (dirvec units per frame,
+    :func:`~.metrics.mean_speed`) are means over the generated sequences, ``real`` the same of the
+    validation people's real evaluation motion.
     """
     stride = cfg.stride
     spaces = {"sra": Space(judge, ts, stride=stride)}
@@ -99,15 +118,18 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
         spaces["robot_sra"] = Space(robot_judge, ts, stride=stride)
     real = fgd.latents(np.concatenate([p.eval_windows(stride) for p in ts.people]))
     styles = enroll_styles(net, ts)
-    out = {"chance": ts.chance, "prior": None, "points": {}}
+    real_seqs = [m for p in ts.people for m in p.eval_motion]
+    out = {"chance": ts.chance, "g_a": float(g_a), "real": _scale_of(real_seqs), "prior": None, "points": {}}
     for g in (0.0, *grid):
-        row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd")}
+        row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd", "arm_amplitude", "speed")}
         for seed in cfg.seeds:
             seqs = [generate_for(net, p.eval_audio, style=styles[i] if g else None, g_a=g_a, g_s=g, cfg=cfg,
                                  seed=seed)[0] for i, p in enumerate(ts.people)]
             for k, sp in spaces.items():
                 row[k].append(sp.score(sp.embed_sequences(seqs))["sra"])
             row["fgd"].append(fgd_of(fgd, real, [windows_of(s, stride) for s in seqs]))
+            for k, v in _scale_of([x for s in seqs for x in s]).items():
+                row[k].append(v)
         if g:
             out["points"][f"{g:g}"] = row
         else:
@@ -117,19 +139,39 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     return out
 
 
+def _scale_of(seqs: list[np.ndarray]) -> dict[str, float]:
+    """Mean arm amplitude and mean speed of (T, 126) dirvec sequences."""
+    return {"arm_amplitude": float(np.mean([gesture_amplitude(x, ARM_COLUMNS) for x in seqs])),
+            "speed": float(np.mean([mean_speed(x) for x in seqs]))}
+
+
+def at_human_scale(row: dict, real: dict, tolerance: float) -> bool:
+    """Whether a point's mean arm amplitude and speed both lie within [1 − τ, 1 + τ] × real's."""
+    return all(abs(float(np.mean(row[k])) / real[k] - 1.0) <= tolerance for k in ("arm_amplitude", "speed"))
+
+
 def score_of(row: dict) -> float:
     """The rule's SRA of one point: mean over seeds of the mean of human and (if present) robot SRA."""
     keys = [k for k in ("sra", "robot_sra") if k in row]
     return float(np.mean([np.mean(row[k]) for k in keys]))
 
 
-def choose(curve: dict) -> float:
-    """The operating point of a :func:`guidance_curve` result (see the module doc's rule)."""
-    points = {float(g): row for g, row in curve["points"].items()}
+def choose(curve: dict, *, scale_tolerance: float | None = None) -> float:
+    """The operating point g_s of a :func:`guidance_curve` result (see the module doc's rule)."""
+    return choose_pair({curve.get("g_a", 0.0): curve}, scale_tolerance=scale_tolerance)[1]
+
+
+def choose_pair(curves: dict, *, scale_tolerance: float | None = None) -> tuple[float, float]:
+    """The operating point (g_a, g_s) of ``{g_a: guidance_curve(..., g_a=g_a)}`` (module doc's rule)."""
+    if scale_tolerance is not None and not (math.isfinite(scale_tolerance) and scale_tolerance > 0):
+        raise UserError(f"scale tolerance must be a number > 0, got {scale_tolerance}")
+    points = {(float(a), float(g)): (row, c) for a, c in curves.items() for g, row in c["points"].items()}
     if not points:
         raise UserError("no g_s to choose from")
-    limit = float(np.mean(curve["prior"]["fgd"]))
-    keep = [g for g, r in points.items() if np.mean(r["fgd"]) <= limit]
+    keep = [k for k, (r, c) in points.items() if np.mean(r["fgd"]) <= float(np.mean(c["prior"]["fgd"]))]
+    if scale_tolerance is not None:
+        scaled = [k for k in keep if at_human_scale(points[k][0], points[k][1]["real"], scale_tolerance)]
+        keep = scaled or keep
     if not keep:
-        return min(points, key=lambda g: (np.mean(points[g]["fgd"]), g))
-    return min(keep, key=lambda g: (-score_of(points[g]), g))
+        return min(points, key=lambda k: (np.mean(points[k][0]["fgd"]), k[1], k[0]))
+    return min(keep, key=lambda k: (-score_of(points[k][0]), k[1], k[0]))

@@ -3,7 +3,8 @@
 ``OUT/`` (assembled in a temp directory next to it, then renamed; an existing
 ``OUT`` is replaced only once the new one is complete)::
 
-    OUT/model.safetensors   the source run's weights, bit for bit; config.diffusion.g_s = the choice;
+    OUT/model.safetensors   the source run's weights, bit for bit; config.diffusion.g_s (and g_a,
+                            when it was chosen too) = the choice;
                             extra["operating_point"] = the curve, the rule's choice, the identities
     OUT/config.json         the config (human-readable copy)
     OUT/guidance.json       the curve and the choice
@@ -49,15 +50,20 @@ def plot_curve(curve: dict, chosen: float, path: Path) -> None:
     for ax in (a, b):
         ax.axvline(chosen, color="k", lw=0.8, alpha=0.5)
         ax.legend(fontsize=7)
-    fig.suptitle(f"operating point g_s = {chosen:g} (held-out identities, mean over seeds)", fontsize=9)
+    at = f"g_a = {curve['g_a']:g}, " if "g_a" in curve else ""
+    fig.suptitle(f"operating point {at}g_s = {chosen:g} (held-out identities, mean over seeds)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speakers: list[str],
-                    settings: dict) -> Path:
-    """Copy the personalized run ``source`` to ``out`` with ``diffusion.g_s = g_s`` (see the module doc)."""
+                    settings: dict, g_a: float | None = None, other_curves: dict | None = None) -> Path:
+    """Copy the personalized run ``source`` to ``out`` with ``diffusion.g_s = g_s`` (see the module doc).
+
+    ``g_a``: also set ``diffusion.g_a`` (None keeps the run's); ``curve`` is the chosen g_a's
+    :func:`~.operating_point.guidance_curve`, ``other_curves`` ``{"<g_a>": curve}`` the other g_a tried.
+    """
     sd, info = ckpt.load_state(source)
     if info.kind != "personalized":
         raise UserError(f"{info.path}: tune-guidance needs a 'personalized' run, this one is {info.kind!r}")
@@ -66,9 +72,12 @@ def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speaker
         raise UserError(f"output directory does not exist: {out.parent}")
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a directory")
-    cfg = replace(info.config, diffusion=replace(info.config.diffusion, g_s=float(g_s)))
-    record = {"g_s": float(g_s), "previous_g_s": float(info.config.diffusion.g_s), "speakers": list(speakers),
+    d = info.config.diffusion
+    cfg = replace(info.config, diffusion=replace(d, g_s=float(g_s), g_a=d.g_a if g_a is None else float(g_a)))
+    record = {"g_s": float(g_s), "previous_g_s": float(d.g_s), "speakers": list(speakers),
               "curve": curve, "settings": settings, "source": str(info.path), "source_fingerprint": info.fingerprint}
+    if g_a is not None:
+        record.update(g_a=float(g_a), previous_g_a=float(d.g_a), other_curves=other_curves or {})
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         ckpt.save(tmp / "model.safetensors", sd, kind=info.kind, cfg=cfg,
