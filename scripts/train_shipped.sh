@@ -11,7 +11,9 @@
 # from its last checkpoint) with PRIOR_THREADS=2.  The shipped prior is the run's raw weights at step
 # 4500 (state.pt), not its EMA copy (model_ema.safetensors): on the validation people the EMA weights
 # moved half as much at the same validation loss (RUNS/manifest.log), so refinement used the raw weights
-# (what a run without EMA trains: SHIPPED_RECIPE in cospeech.pipeline.settings).  Step counts come from the environment (defaults below); each run keeps snapshots for the learning
+# (what a run without EMA trains: SHIPPED_RECIPE in cospeech.pipeline.settings).
+# Refinement ran 700 steps, then was resumed (exact) to 1,000 and to 2,000 (session 8), and the audio
+# guidance g_a is now chosen with g_s on the validation people, at human-scale motion (--scale-tolerance).  Step counts come from the environment (defaults below); each run keeps snapshots for the learning
 # curves (`python bench/learning_curves.py RUNS_DIR`).  Every command line and its wall time is
 # appended to RUNS_DIR/manifest.log.
 set -euo pipefail
@@ -20,7 +22,7 @@ CS=${COSPEECH:-.venv/bin/cospeech}
 PRIOR_STEPS=${PRIOR_STEPS:-4500}
 PRIOR_THREADS=${PRIOR_THREADS:-1}
 ENCODER_EPOCHS=${ENCODER_EPOCHS:-20}
-REFINE_STEPS=${REFINE_STEPS:-700}
+REFINE_STEPS=${REFINE_STEPS:-2000}
 FGD_EPOCHS=${FGD_EPOCHS:-10}
 JUDGE_EPOCHS=${JUDGE_EPOCHS:-20}
 WORLD_SEED=${WORLD_SEED:-0}
@@ -63,5 +65,6 @@ export OMP_NUM_THREADS=2 MKL_NUM_THREADS=2
 run refined "$CS" train refine --prior "$RUNS/prior" --encoder "$RUNS/encoder" --data "$W" --out "$RUNS/refined" \
     --epochs 100000 --max-steps "$REFINE_STEPS" --snapshot-every 250 "${COMMON[@]}"
 run model "$CS" tune-guidance --model "$RUNS/refined" --data "$W" --fgd "$RUNS/fgd" --judge "$RUNS/judge" \
-    --robot-judge "$RUNS/judge_robot" --out "$RUNS/model" --grid 1,2,3,4,5,6,7 --seeds 2 --quiet
+    --robot-judge "$RUNS/judge_robot" --out "$RUNS/model" --grid 1,2,3,4,5,6,7 --g-a-grid 2,2.5,3,3.5,4 \
+    --scale-tolerance 0.25 --seeds 2 --quiet
 echo "[all done $(date -u +%FT%TZ)]" >>"$LOG"

@@ -3,7 +3,7 @@
 import re
 from pathlib import Path
 
-from cospeech.pipeline.settings import RETRAIN, SHIPPED_RECIPE
+from cospeech.pipeline.settings import RETRAIN, SHIPPED_RECIPE, SHIPPED_TUNING
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "train_shipped.sh"
 
@@ -23,3 +23,7 @@ def test_retrain_matches_the_manifest_script():
         assert RETRAIN.epochs[name] == int(d[key]), name
     assert RETRAIN.world == "demo" and "--preset demo" in SCRIPT.read_text()
     assert RETRAIN.train_args == SHIPPED_RECIPE and not RETRAIN.shipped
+    # the operating point is chosen as the manifest chose it
+    tune = re.search(r"tune-guidance (.*?) --quiet", SCRIPT.read_text().replace("\\\n", " "), flags=re.S).group(1)
+    opts = re.sub(r"--(model|data|fgd|judge|robot-judge|out) \S+ ?", "", tune).split()
+    assert tuple(opts) == SHIPPED_TUNING == RETRAIN.tune_args

@@ -58,8 +58,13 @@ TEST_PEOPLE = WorldPreset(name="demo-test", encoder_video=0, encoder_clips=0, en
 #: validation people at the same validation loss), which is what a run without EMA trains.
 SHIPPED_RECIPE = {
     "prior": ("--max-steps", "4500"),
-    "refine": ("--max-steps", "700"),
+    "refine": ("--max-steps", "2000"),
 }
+
+#: The shipped models' ``cospeech tune-guidance`` options: g_a chosen with g_s on the ``val`` people, at
+#: human-scale motion (arm amplitude and speed within +-25 % of theirs).
+SHIPPED_TUNING = ("--grid", "1,2,3,4,5,6,7", "--g-a-grid", "2,2.5,3,3.5,4", "--scale-tolerance", "0.25",
+                  "--seeds", "2")
 
 #: ``cospeech demo``: the shipped models on a world's unseen people.
 FULL = DemoSettings(name="full", world=TEST_PEOPLE, model_overrides=(), shipped=True, seeds=5,
@@ -70,7 +75,7 @@ RETRAIN = DemoSettings(
     name="retrain", world="demo", model_overrides=(),
     epochs={"prior": 100000, "encoder": 20, "refine": 100000, "fgd": 10, "judge": 20, "judge_robot": 20,
             "lora": 60},
-    train_args=SHIPPED_RECIPE, seeds=5, max_eval_seconds=12.0)
+    train_args=SHIPPED_RECIPE, seeds=5, max_eval_seconds=12.0, tune_args=SHIPPED_TUNING)
 
 QUICK = DemoSettings(
     name="quick", world=QUICK_WORLD,
