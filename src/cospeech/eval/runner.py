@@ -169,7 +169,7 @@ class _Evaluation:
         self.abl_run = [n for n in names if not (n == "ours" and "ours" not in L.ablation and "main" in want)]
         segs = {d: sum(len(p.eval_audio) for p in ts.people) for d, ts in self.sets.items()}
         per_seed = (sum(segs[d] * len(self.conditions(d)) for d in self.gen_domains)
-                    + len(self.sets[P].people) * len(self.tts_audio) * 2 + segs[P] * len(self.abl_run))
+                    + len(self.sets[P].people) * len(self.tts_audio) + segs[P] * len(self.abl_run))
         from tqdm import tqdm
         self.bar = tqdm(total=per_seed * len(cfg.seeds), desc="evaluate", unit="gen", disable=not progress,
                         leave=False)
@@ -257,10 +257,11 @@ class _Evaluation:
         S = self.styles[self.P]
         for v, audio in self.tts_audio.items():
             self.bar.set_postfix_str(f"seed {seed} tts {v}")
-            res = {}
-            for name, st, owner in (("ours", S, None), ("wrong", S[perm], perm)):
-                seqs = [self._gen(self.L.model, [audio], st[i], self.g_s, seed)[0] for i in range(len(ts.people))]
-                res[name] = sp.score(sp.embed_sequences(seqs), owner)
+            ours = [self._gen(self.L.model, [audio], S[i], self.g_s, seed)[0] for i in range(len(ts.people))]
+            # every person hears the same speech with the same noise, so person i's wrong-style motion
+            # (style perm[i]) IS person perm[i]'s ours, bit for bit: reuse it rather than generate it again
+            wrong = [ours[j] for j in perm]
+            res = {"ours": sp.score(sp.embed_sequences(ours)), "wrong": sp.score(sp.embed_sequences(wrong), perm)}
             pv = T["per_voice"][v]
             pv["ours"].append(res["ours"]["sra"])
             pv["wrong"].append(res["wrong"]["sra"])
