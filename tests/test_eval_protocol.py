@@ -146,3 +146,13 @@ def test_judges_embed_unit_rows_in_their_space(tmp_path):
     with torch.no_grad():
         mu = clf.encoder.encode(torch.from_numpy(w - MEAN_DIR_VEC)).mu.numpy()
     assert np.allclose(j.embed(w), mu / np.linalg.norm(mu, axis=1, keepdims=True), atol=1e-5)
+
+
+def test_the_sweep_brackets_the_operating_point():
+    from cospeech.eval.protocol import sweep_around
+    assert sweep_around(3) == (2.0, 3.0, 4.0, 6.0)
+    assert sweep_around(6) == (5.0, 6.0, 7.0, 12.0)
+    assert sweep_around(1) == (1.0, 2.0)  # 0 is no style guidance at all: not a sweep point
+    assert sweep_around(0.5) == (0.5, 1.0, 1.5)  # g_s - 1 < 0 dropped
+    with pytest.raises(UserError, match="g_s > 0"):
+        sweep_around(0)

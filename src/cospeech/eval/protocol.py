@@ -118,6 +118,19 @@ class EvalConfig:
             raise UserError(f"max_eval_seconds must allow one window ({WINDOW / FPS:.2f} s)")
 
 
+def sweep_around(g_s: float) -> tuple[float, ...]:
+    """A g_s sweep bracketing an operating point: g_s − 1, g_s, g_s + 1 and 2·g_s (values > 0).
+
+    The paper sweeps {4, 5, 6, 7} around its g_s = 6; a model whose g_s was chosen elsewhere needs the
+    sweep where its own curve turns: both neighbours, and the over-guided side at twice the scale.
+    ``sweep_around(3) == (2.0, 3.0, 4.0, 6.0)``.
+    """
+    g = float(g_s)
+    if not (math.isfinite(g) and g > 0):
+        raise UserError(f"the sweep needs an operating point g_s > 0, got {g_s}")
+    return tuple(sorted({v for v in (g - 1.0, g, g + 1.0, 2.0 * g) if v > 0}))
+
+
 def sweep_key(g: float) -> str:
     """The metrics key of a guidance value: 4.0 -> "4", 6.5 -> "6.5"."""
     return f"{float(g):g}"

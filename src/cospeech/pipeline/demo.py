@@ -265,18 +265,21 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
     styles = enroll_speakers(out, world, runs["model"])
     videos = make_videos(out, world, runs, styles, s, quiet=quiet)
     say(f"[5/5] evaluating ({sections}; {s.seeds} seeds, {s.sampler}-{s.steps}" + (f" η={s.eta:g})" if s.eta else ")"))
+    from ..checkpoint import read_info
+    from ..eval.protocol import sweep_around
+    sweep = s.sweep or sweep_around(read_info(runs["model"]).config.diffusion.g_s)
     cfg = EvalConfig(seeds=tuple(range(s.seeds)), sampler=s.sampler, steps=s.steps, eta=s.eta,
-                     max_eval_seconds=s.max_eval_seconds)
+                     max_eval_seconds=s.max_eval_seconds, sweep=sweep)
     models = EvalModels.from_dir(out)
     if s.shipped:
         models = EvalModels(**{k: str(runs[n]) for k, n in (("model", "model"), ("prior", "prior"), ("fgd", "fgd"),
                                                              ("judge", "judge"), ("robot_judge", "judge_robot"))})
     metrics = run_evaluation(models, Corpus(world), seeds=cfg.seeds, only=sections,
                              sampler=s.sampler, steps=s.steps, config=cfg, progress=not quiet, log=say)
-    from ..checkpoint import read_info
     op = read_info(runs["model"]).extra.get("operating_point") or {}
     metrics["demo"] = {"settings": s.name, "seed": seed, "videos": videos, "shipped": s.shipped,
-                       "operating_point": {k: op.get(k) for k in ("g_s", "previous_g_s", "speakers", "curve")},
+                       "operating_point": {k: op.get(k) for k in ("g_a", "previous_g_a", "g_s", "previous_g_s", "speakers",
+                                                                  "curve")},
                        "seconds": round(time.time() - t0, 1), "ablations": ablations,
                        "ablation_training_s": ablation_s}
     write_report(metrics, out)

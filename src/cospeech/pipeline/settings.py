@@ -36,6 +36,9 @@ class DemoSettings:
     eta: float = DEFAULT_ETA[DEFAULT_SAMPLER]
     max_eval_seconds: float = 12.0
     sections: str = "main,tts,sweep,robot"
+    #: the g_s values of the evaluation's sweep; None: around the model's operating point
+    #: (:func:`cospeech.eval.protocol.sweep_around`)
+    sweep: tuple[float, ...] | None = None
     #: ``--set`` overrides of the refinement runs only (g_s is chosen on the world's ``val`` people, whom
     #: no model sees, so refinement keeps every held-in identity)
     refine_overrides: tuple[str, ...] = ()
@@ -83,4 +86,4 @@ QUICK = DemoSettings(
                      "style.hidden=48", "style.mid=32", "style.heads=2", "audio.channels=8"),
     epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2, "lora": 2},
     seeds=2, steps=3, max_eval_seconds=6.0, video_seconds=4.0,
-    tune_args=("--grid", "2,6", "--seeds", "1"))
+    tune_args=("--grid", "2,6", "--seeds", "1"), sweep=(4.0, 5.0, 6.0, 7.0))
