@@ -80,7 +80,7 @@ def test_quick_json_has_every_section_with_positive_finite_values(quick):
 
 def _tiny_personalized():
     from cospeech.config import preset
-    from cospeech.personalize import build_personalized
+    from cospeech.models import build_personalized
     return build_personalized(preset("tiny"))
 
 
@@ -191,7 +191,7 @@ def quality_inputs(tmp_path_factory):
     from cospeech.data.world import WorldPreset, make_world
     from cospeech.models.motion_ae import build_motion_ae
     from cospeech.models.style_encoder import SpeakerClassifier, build_style_encoder
-    from cospeech.personalize import build_personalized
+    from cospeech.models import build_personalized
 
     root = tmp_path_factory.mktemp("benchq")
     preset = WorldPreset(name="benchtest", encoder_video=2, encoder_clips=1, encoder_seconds=3.0, prior_speakers=2,

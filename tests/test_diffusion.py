@@ -12,9 +12,8 @@ import pytest
 import torch
 
 import cospeech.diffusion as D
-from cospeech.diffusion import (SAMPLERS, audio_guidance, composite_guidance, ddim_sample,
-                                ddpm_sample, dpm_solver_pp_sample, linear_combination_guidance,
-                                linear_schedule, sample, timestep_grid)
+from cospeech.diffusion import (SAMPLERS, composite_guidance, ddim_sample, ddpm_sample, dpm_solver_pp_sample,
+                                linear_schedule, sample, schedule_of, timestep_grid)
 
 T = 500
 
@@ -307,24 +306,83 @@ def _three_branches(batch, calls):
     return branch_fn
 
 
-def test_guidance_combinations():
+def _branches_of(bf, x, t, k):
+    """The fake branch outputs [eps_0, ..., eps_{k-1}] for x (B, ...), t (B,), as composite_guidance stacks them."""
+    return bf(torch.cat([x] * k), torch.cat([t] * k)).reshape((k,) + tuple(x.shape)).unbind(0)
+
+
+def test_composite_guidance_is_the_difference_form_bit_for_bit():
+    """eps0 + g_a (eps1 - eps0) + g_s (eps2 - eps1), in that order and rounding (g_s_max_t=None, the
+    default, is exactly this: today's combination); g_s=None drops the style branch (2 branches)."""
     calls = []
     B = 2
     bf = _three_branches(B, calls)
     x = torch.randn(B, 34, 126, dtype=torch.float64)
     t = torch.full((B,), 7, dtype=torch.long)
-    e = [(k + 1) * x + 0.007 for k in range(3)]
+    e = _branches_of(bf, x, t, 3)
+    calls.clear()
     g_a, g_s = 1.15, 6.0
     out = composite_guidance(bf, g_a, g_s)(x, t)
-    assert torch.allclose(out, e[0] + g_a * (e[1] - e[0]) + g_s * (e[2] - e[1]), atol=1e-10)
-    assert calls == [3 * B]
-    assert torch.allclose(composite_guidance(bf, 1.3, 0.0)(x, t), audio_guidance(bf, 1.3)(x, t), atol=1e-12)
-    assert torch.equal(composite_guidance(bf, 1.0, 1.0)(x, t), e[2])
-    assert torch.allclose(audio_guidance(bf, g_a)(x, t), e[0] + g_a * (e[1] - e[0]), atol=1e-12)
-    assert calls[-1] == 2 * B
-    assert torch.allclose(linear_combination_guidance(bf, [0.2, 0.3, 0.5])(x, t),
-                          0.2 * e[0] + 0.3 * e[1] + 0.5 * e[2], atol=1e-12)
-    assert D.composite_weights(1.15, 6.0) == pytest.approx((-0.15, -4.85, 6.0))
+    assert torch.equal(out, (e[0] + g_a * (e[1] - e[0])) + g_s * (e[2] - e[1]))
+    assert calls == [3 * B]  # one batched call per evaluation
+    assert torch.equal(composite_guidance(bf, g_a, g_s, g_s_max_t=None)(x, t), out)
+    two = composite_guidance(bf, 1.3, None)(x, t)
+    assert calls[-1] == 2 * B and torch.equal(two, e[0] + 1.3 * (e[1] - e[0]))
+    assert torch.equal(composite_guidance(bf, 1.0, 1.0)(x, t), e[0] + (e[1] - e[0]) + (e[2] - e[1]))
+    assert torch.equal(composite_guidance(bf, 1.0, 0.0)(x, t), e[0] + (e[1] - e[0]))  # + 0·(e2 − e1), exactly 0
+    # a style branch equal to eps1 (zero-initialised adapter): the style term is exactly zero for any g_s
+    same = lambda xs, ts: torch.cat([xs[:B]] + [xs[B:2 * B] * 2] * (xs.shape[0] // B - 1))  # noqa: E731
+    for gs in (0.0, 6.0, -3.0):
+        assert torch.equal(composite_guidance(same, g_a, gs)(x, t), composite_guidance(same, g_a, None)(x, t))
+
+
+def test_style_guidance_interval_uses_g_s_up_to_g_s_max_t_and_one_above():
+    """w_s(t) = g_s for t <= g_s_max_t, 1 for t > g_s_max_t, per example and exactly."""
+    B = 4
+    bf = _three_branches(B, [])
+    x = torch.randn(B, 34, 126, dtype=torch.float64)
+    t = torch.tensor([3, 40, 41, 499])
+    e = _branches_of(bf, x, t, 3)
+    g_a, g_s = 1.15, 6.0
+    base = e[0] + g_a * (e[1] - e[0])
+    out = composite_guidance(bf, g_a, g_s, g_s_max_t=40)(x, t)
+    for i, w in enumerate([g_s, g_s, 1.0, 1.0]):  # t = 3, 40 (at the threshold) take g_s; 41 and 499 take 1
+        assert torch.equal(out[i], (base + w * (e[2] - e[1]))[i]), i
+    assert not torch.equal(out[2], (base + g_s * (e[2] - e[1]))[2])
+    # the whole range below / above the threshold: exactly g_s everywhere / exactly the plain branch (g_s = 1)
+    assert torch.equal(composite_guidance(bf, g_a, g_s, g_s_max_t=499)(x, t), composite_guidance(bf, g_a, g_s)(x, t))
+    assert torch.equal(composite_guidance(bf, g_a, g_s, g_s_max_t=0)(x, t[1:2].expand(B)),
+                       composite_guidance(bf, g_a, 1.0)(x, t[1:2].expand(B)))
+    with pytest.raises(ValueError, match="style branch"):
+        composite_guidance(bf, g_a, None, g_s_max_t=10)
+
+
+def test_guidance_interval_inside_a_sampler_switches_at_the_threshold(sched):
+    """DDIM over 5 steps (t = 499, 399, 299, 199, 99) with g_s_max_t = 299: the style weight is 1 for the
+    first two steps and g_s from t = 299 on."""
+    B, seen = 1, []
+
+    def branch_fn(xs, ts):
+        k = xs.shape[0] // B
+        return torch.cat([torch.zeros_like(xs[:B]), torch.zeros_like(xs[:B]), torch.ones_like(xs[:B])][:k])
+
+    guided = composite_guidance(branch_fn, 1.15, 6.0, g_s_max_t=299)
+
+    def model_fn(x, t):
+        out = guided(x, t)
+        seen.append((int(t[0]), float(out.flatten()[0])))
+        return out
+    ddim_sample(model_fn, sched, torch.zeros(B, 34, 126), steps=5)
+    assert timestep_grid(T, 5) == [499, 399, 299, 199, 99]
+    assert seen == [(499, 1.0), (399, 1.0), (299, 6.0), (199, 6.0), (99, 6.0)]
+
+
+def test_schedule_of_a_config_is_its_linear_schedule():
+    from cospeech.config import DiffusionConfig, preset
+    d = DiffusionConfig(steps=40, beta_start=2e-4, beta_end=0.03)
+    for cfg in (d, type("Cfg", (), {"diffusion": d})()):
+        assert torch.equal(schedule_of(cfg).betas, linear_schedule(40, 2e-4, 0.03).betas)
+    assert torch.equal(schedule_of(preset("tiny")).alpha_bar, linear_schedule().alpha_bar)
 
 
 def test_guidance_stacks_branch_major_and_once_per_step(sched):
@@ -337,12 +395,10 @@ def test_guidance_stacks_branch_major_and_once_per_step(sched):
         assert torch.equal(ts[:B], ts[2 * B:])
         return torch.zeros_like(xs)
     x_T = torch.randn(B, 34, 126)
-    ddim_sample(composite_guidance(branch_fn), sched, x_T, steps=5)
+    ddim_sample(composite_guidance(branch_fn, 1.15, 6.0), sched, x_T, steps=5)
     assert seen == [((3 * B, 34, 126), (3 * B,))] * 5
     with pytest.raises(ValueError, match="branch"):
-        composite_guidance(lambda xs, ts: xs[:B])(x_T, torch.zeros(B, dtype=torch.long))
-    with pytest.raises(ValueError):
-        linear_combination_guidance(branch_fn, [])
+        composite_guidance(lambda xs, ts: xs[:B], 1.15, 6.0)(x_T, torch.zeros(B, dtype=torch.long))
 
 
 # ------------------------------------------------------------------ imports

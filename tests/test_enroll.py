@@ -1,4 +1,4 @@
-"""Enrollment from any recording (cospeech.recording) and `cospeech enroll`."""
+"""Enrollment from any recording (cospeech.data.recording, cospeech.enrollment) and `cospeech enroll`."""
 
 import numpy as np
 import pytest
@@ -8,8 +8,8 @@ from cospeech.data.bvh import write_bvh
 from cospeech.data.corpus import CorpusWriter
 from cospeech.errors import UserError
 from cospeech.io import save_motion
-from cospeech.personalize import enroll
-from cospeech.recording import enrollment_start, load_recording
+from cospeech.enrollment import enroll, enrollment_start
+from cospeech.data.recording import load_recording
 from cospeech.style import load_style
 from cospeech.timebase import resample_motion
 from conftest import smooth_dirvec
@@ -102,7 +102,7 @@ def test_quest_session_uses_valid_frames_only(tmp_path):
 
 
 def test_enrollment_span_rules():
-    from cospeech.recording import Recording
+    from cospeech.data.recording import Recording
     r = Recording(smooth_dirvec(150), "motion", "x.npz")
     assert enrollment_start(r) == 0 and enrollment_start(r, 0.4) == 6
     with pytest.raises(UserError, match=r"144 frames \(9\.6 s at 15 Hz\) from 1 s, but x.npz has 135"):

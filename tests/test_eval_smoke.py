@@ -21,7 +21,7 @@ from cospeech.eval.runner import run_evaluation
 from cospeech.models.denoiser import build_denoiser
 from cospeech.models.lora import apply_lora
 from cospeech.models.style_encoder import SpeakerClassifier, build_style_encoder
-from cospeech.personalize import build_personalized
+from cospeech.models import build_personalized
 from cospeech.models.motion_ae import build_motion_ae
 from test_eval_protocol import SMALL
 from test_eval_report import ISSUE_SHAPE, L, check_shape

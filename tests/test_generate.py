@@ -9,9 +9,9 @@ import torch
 
 from cospeech import skeleton
 from cospeech.config import build_config
-from cospeech.diffusion import Parameterization, audio_guidance, composite_guidance, linear_schedule
+from cospeech.diffusion import Parameterization, composite_guidance, linear_schedule
 from cospeech.errors import UserError
-from cospeech.generate import HOP, WindowGenerator, WindowStream, generate, n_frames_for, n_windows_for
+from cospeech.generation import HOP, WindowGenerator, WindowStream, generate, n_frames_for, n_windows_for
 from cospeech.models import PersonalizedDenoiser, build_adapter, build_denoiser
 from cospeech.timebase import AUDIO_WINDOW, SEED_FRAMES, WINDOW
 
@@ -232,26 +232,77 @@ def test_ddpm_runs_every_step_with_its_own_noise():
                            atol=1e-3)
 
 
-def test_window_model_fn_matches_paper_guidance_wrappers():
-    pers, prior = make_personalized(), make_prior()
-    x = torch.randn(1, WINDOW, 126)
-    t = torch.tensor([250])
+def todays_model_fn(model, style, af, seed, g_a, g_s, sched):
+    """The guided model_fn as WindowGenerator built it inline before the one guided path (f45af1a): its own
+    3- (or 2-) branch batch and ε0 + g_a(ε1 − ε0) [+ g_s(ε2 − ε1)], then the conversion to ε."""
+    prior = model.prior if isinstance(model, PersonalizedDenoiser) else model
+    param, k = prior.parameterization, 3 if style is not None else 2
+    if style is not None:
+        mod = model.adapter(torch.from_numpy(style)[None].expand(3, -1), torch.tensor([True, True, False]))
+    else:
+        mod = model.style_modulation(None, 2) if isinstance(model, PersonalizedDenoiser) else None
+    drop = torch.zeros(k, dtype=torch.bool)
+    drop[0] = True
+
+    def guided(x_t, t):
+        x_in = param.net_input(sched, x_t, t)
+        raw = prior(torch.cat([x_in] * k), torch.cat([t] * k), audio_feat=af.expand(k, -1, -1),
+                    seed=seed.expand(k, -1, -1), drop_context=drop, style_mod=mod)
+        e = raw.reshape((k, 1) + tuple(x_t.shape[1:]))
+        out = e[0] + g_a * (e[1] - e[0])
+        if k == 3:
+            out = out + g_s * (e[2] - e[1])
+        return param.to_eps(sched, out, x_t, t)
+    return guided
+
+
+@pytest.mark.parametrize("kind", ["eps", "x0", "edm"])
+def test_window_model_fn_is_todays_guidance_bit_for_bit(kind):
+    """to_eps(composite_guidance(PersonalizedDenoiser.branch_fn(net, ...), g_a, g_s)) with g_s_max_t=None
+    equals the combination WindowGenerator built inline before, exactly (every parameterization; with a
+    style, the null style, and the prior alone)."""
+    cfg = build_config(overrides=["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "audio.channels=8",
+                                  "audio.out_dim=8", "adapter.hidden=16", f"diffusion.prediction={kind}"])
+    torch.manual_seed(0)
+    prior, adapter = build_denoiser(cfg), build_adapter(cfg)
+    with torch.no_grad():
+        for p in adapter.parameters():
+            p.add_(0.2 * torch.randn_like(p))
+    pers = PersonalizedDenoiser(prior, adapter)
+    sched = linear_schedule()
+    x, seed = torch.randn(1, WINDOW, 126), torch.randn(1, SEED_FRAMES, 126)
+    with torch.inference_mode():
+        af = prior.encode_audio(torch.from_numpy(speech(AUDIO_WINDOW))[None])
+        for model, style in ((pers, STYLE), (pers, None), (prior, None)):
+            gen = WindowGenerator(model, style=style, g_a=1.15, g_s=6.0, **FAST)
+            assert gen.g_s_max_t is None and gen.branches == (3 if style is not None else 2)
+            ref = todays_model_fn(model, style, af, seed, 1.15, 6.0, sched)
+            for t in (0, 137, 499):
+                tt = torch.tensor([t])
+                assert torch.equal(gen.model_fn(af, seed)(x, tt), ref(x, tt)), (type(model).__name__, style, t)
+
+
+def test_window_branch_fn_is_the_one_branch_builder():
+    """WindowGenerator.branch_fn is PersonalizedDenoiser.branch_fn on the inference net with the style
+    modulation of PersonalizedDenoiser.guidance_modulation (the door training also uses)."""
+    pers = make_personalized()
+    x, t = torch.randn(3, WINDOW, 126), torch.tensor([250] * 3)
     seed = torch.randn(1, SEED_FRAMES, 126)
     with torch.inference_mode():
         af = pers.encode_audio(torch.from_numpy(speech(AUDIO_WINDOW))[None])
-        gen = WindowGenerator(pers, style=STYLE, g_a=1.15, g_s=6.0, **FAST)
-        ref_fn = pers.branch_fn(style=torch.from_numpy(STYLE), audio_feat=af, seed=seed)
-        assert torch.equal(gen.branch_fn(af, seed)(torch.cat([x] * 3), t.repeat(3)), ref_fn(torch.cat([x] * 3), t))
-        param, sched = prior.parameterization, linear_schedule()
-        assert param.kind == CFG.diffusion.prediction and param.net_input(sched, x, t) is x
-        to_eps = lambda out: param.to_eps(sched, out, x, t)  # noqa: E731  the raw guided output -> ε
-        torch.testing.assert_close(gen.model_fn(af, seed)(x, t), to_eps(composite_guidance(ref_fn, 1.15, 6.0)(x, t)),
-                                   rtol=1e-5, atol=1e-5)
-        gp = WindowGenerator(prior, g_a=1.15, **FAST)
-        two = lambda x2, t2: prior(x2, t2, audio_feat=af.repeat(2, 1, 1), seed=seed.repeat(2, 1, 1),
-                                   drop_context=torch.tensor([True, False]))
-        torch.testing.assert_close(gp.model_fn(af, seed)(x, t), to_eps(audio_guidance(two, 1.15)(x, t)),
-                                   rtol=1e-5, atol=1e-5)
+        gen = WindowGenerator(pers, style=STYLE, **FAST)
+        mod = pers.guidance_modulation(torch.from_numpy(STYLE), 1)
+        ref = PersonalizedDenoiser.branch_fn(pers.prior, audio_feat=af, seed=seed, style_mod=mod)
+        out = gen.branch_fn(af, seed)(x, t)
+        assert torch.equal(out, ref(x, t))
+        # rows: ε0 = (null context, null style), ε1 = (context, null style), ε2 = (context, s); via forward()
+        s = torch.from_numpy(STYLE)
+        kw = dict(audio_feat=af, seed=seed)
+        e0 = pers(x[0:1], t[:1], style=None, drop_context=torch.tensor([True]), **kw)
+        e1 = pers(x[1:2], t[:1], style=None, **kw)
+        e2 = pers(x[2:3], t[:1], style=s, **kw)
+    for row, e in zip(out, (e0, e1, e2)):
+        torch.testing.assert_close(row[None], e, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("kind", ["x0", "edm"])
@@ -272,13 +323,14 @@ def test_x0_predicting_model_is_converted_to_eps_for_the_sampler(kind):
         gen = WindowGenerator(prior, g_a=1.15, sampler="ddim", steps=1)
         two = lambda x2, t2: prior(x2, t2, audio_feat=af.repeat(2, 1, 1), seed=seed.repeat(2, 1, 1),
                                    drop_context=torch.tensor([True, False]))
-        raw = audio_guidance(two, 1.15)(param.net_input(sched, x, t), t)
+        raw = composite_guidance(two, 1.15, None)(param.net_input(sched, x, t), t)
         torch.testing.assert_close(gen.model_fn(af, seed)(x, t), param.to_eps(sched, raw, x, t),
                                    rtol=1e-5, atol=1e-5)
         out, info = gen.window(0, speech(AUDIO_WINDOW), seed)
         x_T = torch.randn((1, WINDOW, 126), generator=gen.noise_generator(0))
         t_T = torch.tensor([499])
-        x0_T = param.to_x0(sched, audio_guidance(two, 1.15)(param.net_input(sched, x_T, t_T), t_T), x_T, t_T)
+        x0_T = param.to_x0(sched, composite_guidance(two, 1.15, None)(param.net_input(sched, x_T, t_T), t_T),
+                           x_T, t_T)
         torch.testing.assert_close(out, x0_T, rtol=1e-4, atol=1e-4)
 
 
@@ -302,10 +354,46 @@ def test_zero_init_adapter_reproduces_the_prior_for_any_style(g_s):
     np.testing.assert_allclose(out, ref, atol=1e-6, rtol=0)
 
 
+def test_style_guidance_interval_in_generation():
+    """g_s_max_t=None is today's output; an interval covering every step is the same bit for bit; one
+    below every step is the plain style branch (weight 1 = g_s 1.0) bit for bit; one in between is neither."""
+    model, audio = make_personalized(), speech(TWO_AND_HALF)
+    kw = dict(style=STYLE, g_a=1.15, g_s=6.0, sampler="ddim", steps=4, seed=2)  # t = 499, 374, 249, 124
+    today = generate(model, audio, **kw)
+    assert np.array_equal(generate(model, audio, g_s_max_t=None, **kw), today)
+    assert np.array_equal(generate(model, audio, g_s_max_t=499, **kw), today)
+    assert np.array_equal(generate(model, audio, g_s_max_t=124, **{**kw, "g_s": 6.0}),
+                          generate(model, audio, g_s_max_t=124, **kw))
+    plain = generate(model, audio, **{**kw, "g_s": 1.0})
+    assert np.array_equal(generate(model, audio, g_s_max_t=100, **kw), plain)  # 100 < every t of the grid
+    mid = generate(model, audio, g_s_max_t=300, **kw)  # g_s at t = 249, 124; 1 at t = 499, 374
+    assert not np.allclose(mid, today, atol=1e-4) and not np.allclose(mid, plain, atol=1e-4)
+    _, info = generate(model, audio, g_s_max_t=300, return_info=True, **kw)
+    assert info["g_s_max_t"] == 300
+    # without a style there is no style term: the interval changes nothing
+    assert np.array_equal(generate(model, audio, style=None, g_s_max_t=10, sampler="ddim", steps=4),
+                          generate(model, audio, style=None, sampler="ddim", steps=4))
+
+
+@pytest.mark.parametrize("bad", [500, -1, 2.5, True, "7"])
+def test_bad_style_guidance_interval_is_a_user_error(bad):
+    with pytest.raises(UserError, match="g_s_max_t must be a timestep index between 0 and 499"):
+        WindowGenerator(make_personalized(), style=STYLE, g_s_max_t=bad, **FAST)
+    with pytest.raises(UserError, match="g_s_max_t must be a timestep index between 0 and 39"):
+        WindowGenerator(make_personalized(), style=STYLE, g_s_max_t=40, schedule=linear_schedule(40), **FAST)
+
+
+def test_guidance_defaults_come_from_the_diffusion_config():
+    from cospeech.config import DiffusionConfig
+    g = WindowGenerator(make_personalized(), style=STYLE, **FAST)
+    d = DiffusionConfig()
+    assert (g.g_a, g.g_s, g.g_s_max_t) == (d.g_a, d.g_s, d.g_s_max_t) == (1.15, 6.0, None)
+
+
 # --- hygiene ----------------------------------------------------------------------------------------
 
 def test_generation_does_not_import_training_or_data():
-    code = ("import sys, cospeech.generate; bad = [m for m in sys.modules if m.startswith(('cospeech.training', "
+    code = ("import sys, cospeech.generation; bad = [m for m in sys.modules if m.startswith(('cospeech.training', "
             "'cospeech.data'))]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
 

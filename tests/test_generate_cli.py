@@ -1,4 +1,4 @@
-"""`cospeech generate` and its Python API (cospeech.style.generate_personalized)."""
+"""`cospeech generate` and its Python API (cospeech.generation.load_generator)."""
 
 import json
 
@@ -8,10 +8,11 @@ import pytest
 from cospeech import checkpoint
 from cospeech.audio import load_audio, save_wav
 from cospeech.config import DEFAULT_ETA, DEFAULT_SAMPLER
+from cospeech.enrollment import enroll_style
 from cospeech.errors import UserError
-from cospeech.generation import generate
+from cospeech.generation import generate, load_generator
 from cospeech.io import load_motion, save_motion
-from cospeech.style import enroll_style, generate_personalized, load_style, save_style
+from cospeech.style import load_style, save_style
 from conftest import smooth_dirvec
 from test_style import cli, make_run
 
@@ -48,7 +49,7 @@ def outputs(d):
 
 
 def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
-    from cospeech.recording import load_recording
+    from cospeech.data.recording import load_recording
 
     out, video, bvh = tmp_path / "m.npz", tmp_path / "m.mp4", tmp_path / "m.bvh"
     rc = cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"),
@@ -71,13 +72,12 @@ def test_audio_writes_motion_video_and_bvh(env, tmp_path, capsys):
     assert io.out.split() == [str(out), str(video), str(bvh)]
     assert "dpm_solver_pp_sde 2 steps;" in io.err
     # the API (whose default is the paper's DDPM-500) gives the same motion with the CLI's sampler
-    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="dpm_solver_pp_sde", steps=2,
-                                seed=3)
+    api = load_generator(env / "run", env / "alice.style.npz", sampler="dpm_solver_pp_sde", steps=2,
+                         seed=3).generate(audio)
     assert np.array_equal(api, m.dirvec)
 
 
 def test_eta_adds_ddim_noise_and_is_recorded(env, tmp_path):
-    from cospeech.style import generate_personalized
     audio = load_audio(env / "talk.wav")
     out = tmp_path / "m.npz"
     assert cli(["generate", "--audio", str(env / "talk.wav"), "--style", str(env / "alice.style.npz"), "--model",
@@ -85,9 +85,9 @@ def test_eta_adds_ddim_noise_and_is_recorded(env, tmp_path):
     m = load_motion(out)
     assert json.loads(str(m.extra["generation"]))["eta"] == 1.0
     kw = dict(sampler="ddim", steps=2, seed=0)
-    noisy = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler_options={"eta": 1.0}, **kw)
+    noisy = load_generator(env / "run", env / "alice.style.npz", sampler_options={"eta": 1.0}, **kw).generate(audio)
     assert np.array_equal(noisy, m.dirvec)
-    assert not np.allclose(noisy, generate_personalized(env / "run", audio, env / "alice.style.npz", **kw))
+    assert not np.allclose(noisy, load_generator(env / "run", env / "alice.style.npz", **kw).generate(audio))
 
 
 def test_text_uses_the_tts_and_its_length(env, tmp_path):
@@ -196,14 +196,14 @@ def test_a_failing_output_leaves_no_partial_outputs(env, tmp_path, monkeypatch):
 def test_api_checks_the_style_and_accepts_raw_embeddings(env):
     audio = speech(20_000)
     s = load_style(env / "alice.style.npz")
-    a = generate_personalized(env / "run", audio, s, sampler="ddim", steps=2)
-    b = generate_personalized(env / "run", audio, s.embedding, sampler="ddim", steps=2)
+    a = load_generator(env / "run", s, sampler="ddim", steps=2).generate(audio)
+    b = load_generator(env / "run", s.embedding, sampler="ddim", steps=2).generate(audio)
     assert a.shape == (18, 126) and np.array_equal(a, b)
     with pytest.raises(UserError, match="another model"):
-        generate_personalized(env / "other", audio, s, sampler="ddim", steps=2)
+        load_generator(env / "other", s, sampler="ddim", steps=2).generate(audio)
     net, _ = checkpoint.load(env / "other")
     with pytest.raises(UserError, match="another model"):  # in memory: the weights are hashed
-        generate_personalized(net, audio, s, sampler="ddim", steps=2)
+        load_generator(net, s, sampler="ddim", steps=2).generate(audio)
 
 
 def test_default_sampler_is_sde_dpm_solver_pp_15():
@@ -234,10 +234,10 @@ def test_precision_bf16_is_recorded_and_matches_the_api(env, tmp_path):
     m = load_motion(out)
     assert json.loads(str(m.extra["generation"]))["precision"] == "bf16"
     audio = load_audio(env / "talk.wav")
-    api = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=1,
-                                precision="bf16")
+    api = load_generator(env / "run", env / "alice.style.npz", sampler="ddim", steps=2, seed=1,
+                         precision="bf16").generate(audio)
     assert np.array_equal(api, m.dirvec)
-    fp32 = generate_personalized(env / "run", audio, env / "alice.style.npz", sampler="ddim", steps=2, seed=1)
+    fp32 = load_generator(env / "run", env / "alice.style.npz", sampler="ddim", steps=2, seed=1).generate(audio)
     assert 0 < np.abs(api - fp32).max() < 0.1
 
 

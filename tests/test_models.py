@@ -177,13 +177,17 @@ def test_null_style_is_substituted():
 
 
 def test_branches_order_and_single_batch():
+    """PersonalizedDenoiser.branch_fn: one forward of 3B rows [ε0; ε1; ε2] (branch-major) on the given
+    network, audio features computed once; the same predictions as forward() (the training door)."""
     model, inp = PersonalizedDenoiser(make_prior(), make_adapter()), inputs()
     perturb(model.adapter)
     calls = []
     model.prior.audio_encoder.register_forward_hook(lambda *a: calls.append(1))
     kw = dict(audio=inp["audio"], seed=inp["seed"])
     with torch.no_grad():
-        fn = model.branch_fn(style=inp["style"], **kw)
+        af = model.encode_audio(inp["audio"])
+        fn = PersonalizedDenoiser.branch_fn(model.prior, audio_feat=af, seed=inp["seed"],
+                                            style_mod=model.guidance_modulation(inp["style"], 3))
         x3, t3 = torch.cat([inp["x"]] * 3), inp["t"].repeat(3)
         eps3 = fn(x3, t3)
         for _ in range(3):
@@ -192,12 +196,18 @@ def test_branches_order_and_single_batch():
         e0 = model(inp["x"], inp["t"], style=None, drop_context=torch.ones(3, dtype=torch.bool), **kw)
         e1 = model(inp["x"], inp["t"], style=None, **kw)
         e2 = model(inp["x"], inp["t"], style=inp["style"], **kw)
-        helper = model.branches(inp["x"], inp["t"], style=inp["style"], **kw)
-    assert eps3.shape == (9, 34, 126)
+        null2 = PersonalizedDenoiser.branch_fn(model.prior, audio_feat=af, seed=inp["seed"],
+                                               style_mod=model.guidance_modulation(None, 3))
+        two = null2(torch.cat([inp["x"]] * 2), inp["t"].repeat(2))
+        bare = PersonalizedDenoiser.branch_fn(model.prior, audio_feat=af, seed=inp["seed"])  # the prior alone
+        prior2 = bare(torch.cat([inp["x"]] * 2), inp["t"].repeat(2))
+    assert eps3.shape == (9, 34, 126) and fn.branches == 3 and null2.branches == 2 and bare.branches == 2
     for third, ref in zip(eps3.chunk(3), (e0, e1, e2)):
         torch.testing.assert_close(third, ref, rtol=1e-5, atol=1e-5)
+    for half, ref in zip(two.chunk(2), (e0, e1)):
+        torch.testing.assert_close(half, ref, rtol=1e-5, atol=1e-5)
     assert not torch.allclose(e0, e1) and not torch.allclose(e1, e2)
-    torch.testing.assert_close(helper, eps3, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(prior2[3:], e1, atol=1e-4)  # the prior without the adapter's null-style modulation
     torch.testing.assert_close(fn(x3, inp["t"]), eps3, rtol=1e-5, atol=1e-5)  # (B,) timesteps broadcast
     with pytest.raises(ValueError):
         fn(inp["x"], inp["t"])
@@ -280,6 +290,71 @@ def test_models_never_import_data():
         assert not bad, (path, bad)
 
 
+def _modules() -> dict[str, tuple[Path, list[str]]]:
+    """``cospeech.x.y`` -> (file, its package as a list of names) for every module of the source tree."""
+    root = Path(__file__).resolve().parents[1] / "src" / "cospeech"
+    out = {}
+    for f in sorted(root.rglob("*.py")):
+        parts = list(f.relative_to(root.parent).with_suffix("").parts)
+        pkg = parts[:-1]
+        if parts[-1] == "__init__":
+            parts = pkg = parts[:-1]
+        out[".".join(parts)] = (f, pkg)
+    return out
+
+
+def test_models_and_data_never_import_eval_cli_or_pipeline():
+    """Not even inside a function: models/ and data/ sit below eval/, cli/ and pipeline/.
+
+    Known exception, older than this test (to be moved): the synthetic world's calibration scores its
+    motion with ``eval.metrics.jerk``."""
+    above = ("cospeech.eval", "cospeech.cli", "cospeech.pipeline")
+    known = {"cospeech.data.world.calibration": ["cospeech.eval.metrics", "cospeech.eval.metrics.jerk"]}
+    for name, (path, pkg) in _modules().items():
+        if name.startswith(("cospeech.models", "cospeech.data")):
+            bad = sorted(m for m in imported_modules(path.read_text(), pkg)
+                         if any(m == a or m.startswith(a + ".") for a in above))
+            assert bad == known.get(name, []), (name, bad)
+
+
+def test_no_module_level_import_cycles():
+    """The graph of module-level imports (``from PKG import submodule`` counts as the submodule) has no
+    cycle, except the corpus's documented re-export of CorpusWriter at the end of data/corpus.py."""
+    mods = _modules()
+    graph = {}
+    for name, (path, pkg) in mods.items():
+        deps = set()
+        for node in ast.parse(path.read_text()).body:  # module level only: lazy imports cannot circle
+            if isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                base = pkg[: len(pkg) - node.level + 1] if node.level else []
+                mod = ".".join(base + ([node.module] if node.module else []))
+                subs = {f"{mod}.{a.name}" for a in node.names} & set(mods)
+                deps.update(subs if subs else {mod})
+        graph[name] = {d for d in deps if d in mods and d != name}
+    allowed = {("cospeech.data.corpus", "cospeech.data.corpus_writer")}
+    cycles = []
+
+    def visit(v, path):
+        for w in sorted(graph[v]):
+            if w in path:
+                cyc = tuple(sorted(path[path.index(w):]))
+                if cyc not in allowed and cyc not in cycles:
+                    cycles.append(cyc)
+            elif w not in done:
+                visit(w, path + [w])
+        done.add(v)
+    done: set = set()
+    for v in sorted(graph):
+        if v not in done:
+            visit(v, [v])
+    assert not cycles, cycles
+    for m in ("cospeech.enrollment", "cospeech.style", "cospeech.generation.load", "cospeech.data.recording",
+              "cospeech.models.personalized"):
+        assert m in graph  # the modules of the one loader and the one enrollment are checked too
+
+
 def test_importing_models_does_not_load_data():
     code = "import sys, cospeech.models; print(any(m.startswith('cospeech.data') for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -307,7 +382,7 @@ def test_paper_prior_trains_one_step_and_samples_one_step(paper_prior):
     """The paper-size prior (512-D, 8 blocks): one optimiser step of its own loss lowers that batch's loss,
     and one DDIM step of guided generation gives a finite window."""
     from cospeech.diffusion import linear_schedule
-    from cospeech.generate import WindowGenerator
+    from cospeech.generation import WindowGenerator
     from cospeech.training.recipes.prior import prior_loss_from_config
 
     cfg = preset("paper")

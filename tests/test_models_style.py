@@ -9,8 +9,8 @@ from dataclasses import replace
 from cospeech.config import preset
 from cospeech.errors import UserError
 from cospeech.models import (AttentionStyleEncoder, Denoiser, GRUStyleEncoder, LoRALinear, SpeakerClassifier,
-                             TCNStyleEncoder, apply_lora, build_style_encoder, embed_recording, lora_parameters,
-                             lora_state_dict)
+                             TCNStyleEncoder, apply_lora, build_style_encoder, lora_parameters, lora_state_dict)
+from cospeech.enrollment import embed_recording
 
 TINY = preset("tiny")
 KINDS = {"attention": AttentionStyleEncoder, "gru": GRUStyleEncoder, "tcn": TCNStyleEncoder}

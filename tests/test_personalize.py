@@ -5,7 +5,8 @@ import torch
 from cospeech import checkpoint
 from cospeech.config import build_config
 from cospeech.errors import UserError
-from cospeech.personalize import PersonalizedModel, build_personalized, enroll
+from cospeech.enrollment import enroll
+from cospeech.models import PersonalizedModel, build_personalized
 from conftest import smooth_dirvec
 
 SMALL = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "style.hidden=32",

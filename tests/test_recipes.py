@@ -13,7 +13,7 @@ from cospeech.config import build_config
 from cospeech.data.corpus import CorpusWriter
 from cospeech.errors import UserError
 from cospeech.models.style_encoder import SpeakerClassifier
-from cospeech.personalize import PersonalizedModel
+from cospeech.models import PersonalizedModel
 from cospeech.training import train
 from cospeech.training.recipes import (ReferenceWindowDataset, enrollment_dataset, lora_config,
                                        prior_dataset, prior_recipe, prototype_identification, refine_config,
@@ -186,9 +186,9 @@ def test_shared_references_equal_first_of_clip_references(corpus, prior_run, enc
     assert len(set(rep)) < len(rep)  # the batch has several windows of some clip
     replaced = dict(batch, ref=batch["ref"][torch.tensor(rep)])
     kw = dict(null_context_prob=0.1, null_style_prob=0.1)
-    from cospeech.training.recipes.prior import schedule_from_config
+    from cospeech.diffusion import schedule_of
     from cospeech.training.recipes.refine import refine_loss
-    sched = schedule_from_config(cfg)
+    sched = schedule_of(cfg)
     model = recipe.model.eval()
     with torch.no_grad():
         a, sa = refine_loss(sched, share_refs=True, **kw)(model, batch, torch.Generator().manual_seed(2))
@@ -199,7 +199,7 @@ def test_shared_references_equal_first_of_clip_references(corpus, prior_run, enc
 
 def test_style_noise_is_relative_to_each_embedding_and_changes_the_loss(corpus, prior_run, encoder_run):
     from cospeech.errors import UserError
-    from cospeech.training.recipes.prior import schedule_from_config
+    from cospeech.diffusion import schedule_of
     from cospeech.training.recipes.refine import perturb_style, refine_loss
 
     s = torch.randn(64, 256) * torch.logspace(-2, 2, 64)[:, None]
@@ -215,7 +215,7 @@ def test_style_noise_is_relative_to_each_embedding_and_changes_the_loss(corpus, 
             p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(3)))
     torch.manual_seed(0)
     batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(8)])
-    sched, kw = schedule_from_config(cfg), dict(null_context_prob=0.0, null_style_prob=0.0)
+    sched, kw = schedule_of(cfg), dict(null_context_prob=0.0, null_style_prob=0.0)
     with torch.no_grad():
         base, _ = refine_loss(sched, **kw)(model, batch, torch.Generator().manual_seed(2))
         zero, _ = refine_loss(sched, style_noise=0.0, **kw)(model, batch, torch.Generator().manual_seed(2))
@@ -228,7 +228,7 @@ def test_style_noise_is_relative_to_each_embedding_and_changes_the_loss(corpus, 
 def test_arm_weight_puts_weight_on_the_four_arm_bones_only():
     from cospeech.errors import UserError
     from cospeech.skeleton import BONE
-    from cospeech.training.recipes.prior import schedule_from_config
+    from cospeech.diffusion import schedule_of
     from cospeech.training.recipes.refine import arm_feature_weight, refine_loss
 
     w = arm_feature_weight(4.0)
@@ -239,7 +239,7 @@ def test_arm_weight_puts_weight_on_the_four_arm_bones_only():
     assert heavy == sorted(3 * b + k for b in arm for k in range(3))
     assert torch.allclose(w[heavy], 4 * w[w < 1.5][0].expand(12))
     with pytest.raises(UserError, match="refine.arm_weight"):
-        refine_loss(schedule_from_config(build_config(preset_name="tiny")), null_context_prob=0.1,
+        refine_loss(schedule_of(build_config(preset_name="tiny")), null_context_prob=0.1,
                     null_style_prob=0.1, arm_weight=0.0)
 
 

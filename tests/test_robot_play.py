@@ -348,7 +348,7 @@ def test_personalized_checkpoint_streams_with_its_own_style_only(tmp_path):
     from cospeech import checkpoint
     from cospeech.cli.robot import _source_factory
     from cospeech.config import preset
-    from cospeech.personalize import build_personalized
+    from cospeech.models import build_personalized
     from cospeech.style import Style, StyleError, model_fingerprint, save_style
 
     torch.manual_seed(0)

@@ -9,8 +9,9 @@ import torch
 from cospeech import checkpoint
 from cospeech.config import build_config
 from cospeech.errors import UserError
-from cospeech.personalize import build_personalized
-from cospeech.style import (FORMAT, Style, StyleError, check_compatible, enroll_style, interpolate, load_style,
+from cospeech.models import build_personalized
+from cospeech.enrollment import enroll_style
+from cospeech.style import (FORMAT, Style, StyleError, check_compatible, interpolate, load_style,
                             mix, model_fingerprint, save_style)
 from conftest import smooth_dirvec
 

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from cospeech import timebase as tb
+from cospeech.enrollment import enrollment_windows
 from cospeech.errors import UserError
 from conftest import smooth_dirvec
 
@@ -55,8 +56,8 @@ def test_audio_window_alignment():
 
 def test_enrollment():
     dv = smooth_dirvec(150)
-    w = tb.enrollment_windows(dv)
+    w = enrollment_windows(dv)
     assert w.shape == (12, 34, 126)
     assert np.array_equal(w[1], dv[10:44]) and np.array_equal(w[11], dv[110:144])
     with pytest.raises(UserError, match="144 frames"):
-        tb.enrollment_windows(dv[:143])
+        enrollment_windows(dv[:143])

@@ -17,7 +17,8 @@ from cospeech.config import build_config
 from cospeech.data.corpus import CorpusWriter
 from cospeech.errors import UserError
 from cospeech.training import EpochBatchSampler, read_scalars, train
-from cospeech.training.recipes.prior import prior_loss, prior_recipe, schedule_from_config
+from cospeech.diffusion import schedule_of
+from cospeech.training.recipes.prior import prior_loss, prior_recipe
 
 TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2",
         "audio.channels=8", "audio.out_dim=8", "train.batch_size=8"]
@@ -143,7 +144,7 @@ def _eval_loss(model, ds, cfg):
     """Loss of ``model`` (eval mode) on every window of ``ds`` with fixed t, noise and drops."""
     from torch.utils.data import default_collate
     batch = default_collate([ds[i] for i in range(len(ds))])
-    loss_fn = prior_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob)
+    loss_fn = prior_loss(schedule_of(cfg), null_context_prob=cfg.diffusion.null_context_prob)
     model.eval()
     with torch.no_grad():
         return float(loss_fn(model, batch, torch.Generator().manual_seed(123))[0])

@@ -11,6 +11,7 @@ from torch.utils.data import DataLoader
 import cospeech.cli
 from cospeech.data.corpus import Corpus, CorpusWriter
 from cospeech.data.windows import WindowDataset, enrollment_segments
+from cospeech.enrollment import enrollment_windows
 from cospeech.skeleton import MEAN_DIR_VEC
 from cospeech.timebase import AUDIO_WINDOW
 
@@ -102,7 +103,7 @@ def test_enrollment_segments(corpus):
     clip = corpus.clip("alice-00000")
     segs = list(enrollment_segments(clip))
     assert [s.start for s in segs] == [0, 144]
-    assert segs[1].dirvec.shape == (144, 126) and segs[1].windows.shape == (12, 34, 126)
+    assert segs[1].dirvec.shape == (144, 126) and enrollment_windows(segs[1].dirvec).shape == (12, 34, 126)
     assert np.array_equal(segs[1].dirvec, np.asarray(clip.dirvec)[144:288])
     assert segs[0].speaker == "alice" and segs[0].clip == "alice-00000"
     assert len(list(enrollment_segments(clip, n=1))) == 1

@@ -8,10 +8,10 @@
     robot = pipe.retarget(motion)                      # NAO arm Trajectory: 8 joints, radians
 
 Each call is a thin door onto the module that does the work
-(:func:`cospeech.style.enroll_style`, :func:`cospeech.style.generate_personalized`,
+(:func:`cospeech.enrollment.enroll_style`, :func:`cospeech.generation.load_generator`,
 :func:`cospeech.robot.retarget`); the pipeline holds the loaded network and
-its defaults (the package's sampler, the model's tuned g_s and g_a), so
-nothing is loaded twice.
+its defaults (the package's sampler, the model's tuned g_s, g_a and
+g_s_max_t), so nothing is loaded twice.
 """
 
 from __future__ import annotations
@@ -53,10 +53,10 @@ class GesturePipeline:
     def load(cls, model: str | None = None, **options) -> "GesturePipeline":
         """``model``: a run directory, a checkpoint or a shipped model's name (default: the shipped
         ``model``).  ``options``: ``sampler``, ``steps``, ``eta``, ``device``."""
+        from .checkpoint import load
         from .pretrained import resolve
-        from .style import load_model
 
-        net, info = load_model(resolve(model), device=options.get("device", "cpu"), kinds=("personalized",))
+        net, info = load(resolve(model), device=options.get("device", "cpu"), kinds=("personalized",))
         return cls(net, info, **options)
 
     @property
@@ -64,19 +64,29 @@ class GesturePipeline:
         """The model's style guidance (tuned on validation people for the shipped model)."""
         return float(self.info.config.diffusion.g_s)
 
+    @property
+    def g_s_max_t(self) -> int | None:
+        """The model's style-guidance interval: g_s only at timesteps t <= g_s_max_t (None: every step)."""
+        return self.info.config.diffusion.g_s_max_t
+
     def enroll(self, recording, *, start_s: float | None = None, speaker: str | None = None):
         """A person's :class:`~cospeech.style.Style` from 144 frames (9.6 s) of ``recording``: a motion
         ``.npz``, a ``.bvh``, a Quest session folder, ``CORPUS::CLIP_ID`` or a (T, 126) array."""
-        from .style import enroll_style
+        from .enrollment import enroll_style
         return enroll_style(self.model, recording, start_s=start_s, speaker=speaker, info=self.info,
                             device=self.device)
 
     def generate(self, audio=None, *, text: str | None = None, voice: str = "en-us", style=None,
-                 g_s: float | None = None, g_a: float | None = None, seed: int = 0) -> Generation:
+                 g_s: float | None = None, g_a: float | None = None, g_s_max_t: int | None | str = "model",
+                 seed: int = 0) -> Generation:
         """Gestures for ``audio`` (a path, or 16 kHz float samples) or for ``text`` spoken by the offline
-        TTS ``voice``; with ``style`` (a Style, a style file or None for the prior's motion)."""
+        TTS ``voice``; with ``style`` (a Style, a style file or None for the prior's motion).
+
+        ``g_s``, ``g_a``: the guidance of ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) (None: the model's);
+        ``g_s_max_t``: apply g_s only at denoising timesteps t <= g_s_max_t (weight 1 above; None: at
+        every step; ``"model"``: the model's ``diffusion.g_s_max_t``)."""
         from .audio import load_audio
-        from .style import generate_personalized
+        from .generation import load_generator
 
         if (audio is None) == (text is None):
             raise UserError("generate needs exactly one of audio= or text=")
@@ -85,9 +95,10 @@ class GesturePipeline:
             audio, _ = speak(text, voice)
         elif not isinstance(audio, np.ndarray):
             audio = load_audio(audio)
-        motion = generate_personalized(self.model, audio, style, g_a=g_a, g_s=g_s, sampler=self.sampler,
-                                       steps=self.steps, seed=seed, info=self.info, device=self.device,
-                                       sampler_options=ddim_eta_options(self.eta, self.sampler, "eta"))
+        gen = load_generator(self.model, style, info=self.info, device=self.device, g_a=g_a, g_s=g_s,
+                             g_s_max_t=g_s_max_t, sampler=self.sampler, steps=self.steps, seed=seed,
+                             sampler_options=ddim_eta_options(self.eta, self.sampler, "eta"))
+        motion = gen.generate(audio)
         return Generation(motion=motion, audio=np.asarray(audio, dtype=np.float32))
 
     @staticmethod

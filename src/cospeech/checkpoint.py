@@ -78,7 +78,7 @@ def _build_prior(cfg: Config, extra: dict) -> nn.Module:
 
 
 def _build_personalized(cfg: Config, extra: dict) -> nn.Module:
-    from .personalize import build_personalized
+    from .models.personalized import build_personalized
     return build_personalized(cfg)
 
 
@@ -284,14 +284,22 @@ def load_state(path: str | os.PathLike, *, verify: bool = True) -> tuple[dict[st
 
 
 def load(path: str | os.PathLike, *, device: str | torch.device = "cpu",
-         verify: bool = True) -> tuple[nn.Module, CheckpointInfo]:
+         verify: bool = True, kinds: tuple[str, ...] | None = None) -> tuple[nn.Module, CheckpointInfo]:
     """Rebuild the model of a checkpoint (or run directory) and load its weights.
 
     Returns ``(model, info)`` with the model on ``device`` in eval mode.
     :class:`CheckpointError` (a :class:`UserError`) for a missing file, a
     file that is not a checkpoint, an unknown format version or kind, or
-    weights that do not fit the rebuilt model.
+    weights that do not fit the rebuilt model.  ``kinds``: the kinds the
+    caller accepts (None: any); another kind is a :class:`UserError` naming
+    what is needed, raised before the weights are read.
     """
+    if kinds is not None:
+        kind = read_info(path).kind
+        if kind not in kinds:
+            need = ("a personalized model (style encoder + adapter: cospeech train refine)"
+                    if tuple(kinds) == ("personalized",) else f"a {' or '.join(kinds)} model")
+            raise UserError(f"{path} is a {kind!r} checkpoint; this needs {need}")
     sd, info = load_state(path, verify=verify)
     builder = BUILDERS.get(info.kind)
     if builder is None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import json
+import types
 import typing
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -44,7 +45,15 @@ class DenoiserConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class DiffusionConfig:
-    """Linear beta schedule, what the denoiser predicts (ε in the paper), classifier-free guidance."""
+    """Linear beta schedule, what the denoiser predicts (ε in the paper), classifier-free guidance.
+
+    The guidance scales here are the package's only defaults (paper Eq. 4):
+    ε̂ = ε0 + g_a(ε1 − ε0) + w_s(t)(ε2 − ε1), w_s(t) = ``g_s`` at every
+    denoising step when ``g_s_max_t`` is None, else ``g_s`` for timesteps
+    t <= ``g_s_max_t`` (0-based index in ``[0, steps − 1]``, 0 = least noise)
+    and 1 above it (the plain style-conditional branch: guidance in a limited
+    interval, Kynkäänniemi et al. 2024).  See :mod:`cospeech.diffusion.guidance`.
+    """
     steps: int = 500
     beta_start: float = 1e-4
     beta_end: float = 0.02
@@ -57,6 +66,7 @@ class DiffusionConfig:
     velocity_weight: float = 0.0  # λ of the x̂0 frame-difference loss term (0 = plain MSE)
     g_a: float = 1.15  # audio guidance
     g_s: float = 6.0  # style guidance
+    g_s_max_t: int | None = None  # style guidance interval: g_s for t <= g_s_max_t, 1 above; None = every t
 
     def __post_init__(self) -> None:
         if self.prediction not in ("eps", "x0", "v", "edm"):
@@ -65,6 +75,17 @@ class DiffusionConfig:
             raise UserError(f"diffusion.sigma_data must be > 0, got {self.sigma_data}")
         if not self.velocity_weight >= 0:
             raise UserError(f"diffusion.velocity_weight must be >= 0, got {self.velocity_weight}")
+        check_g_s_max_t(self.g_s_max_t, self.steps, "diffusion.g_s_max_t")
+
+
+def check_g_s_max_t(value: Any, steps: int, what: str = "g_s_max_t") -> int | None:
+    """``value`` as the style-guidance interval's last timestep: None, or an int in ``[0, steps − 1]``;
+    anything else is a one-line :class:`UserError` naming ``what``."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < int(steps):
+        raise UserError(f"{what} must be a timestep index between 0 and {int(steps) - 1} (or none), got {value!r}")
+    return int(value)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -195,6 +216,14 @@ def preset(name: str) -> Config:
 def _coerce(value: Any, tp: Any, key: str) -> Any:
     """Convert ``value`` (from YAML/JSON or an override string) to type ``tp``."""
     origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType) and type(None) in args:
+        if value is None or (isinstance(value, str) and value.strip().lower() in ("none", "null", "")):
+            return None
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) != 1:
+            raise TypeError(f"unsupported config type {tp} for {key}")
+        return _coerce(value, rest[0], key)
     if tp is bool:
         if isinstance(value, bool):
             return value

@@ -78,20 +78,3 @@ def audio_window(audio: np.ndarray, start_frame: int, n_samples: int = AUDIO_WIN
     seg = np.asarray(audio[a0:a0 + n_samples], dtype=np.float32)
     out[:len(seg)] = seg
     return out
-
-
-def enrollment_windows(dirvec: np.ndarray, start: int = 0) -> np.ndarray:
-    """12 consecutive windows (12, 34, 126) from frames [start, start+144).
-
-    Raises :class:`UserError` when the recording is shorter than 144 frames
-    (9.6 s at 15 Hz) from ``start``.
-    """
-    dirvec = np.asarray(dirvec)
-    have = len(dirvec) - start
-    if have < ENROLL_FRAMES:
-        raise UserError(f"enrollment needs {ENROLL_FRAMES} frames ({ENROLL_FRAMES / FPS:.1f} s at "
-                        f"{FPS} Hz) but the recording has {max(have, 0)} ({max(have, 0) / FPS:.1f} s)")
-    seg = dirvec[start:start + ENROLL_FRAMES]
-    w = motion_windows(seg)
-    assert len(w) == ENROLL_WINDOWS
-    return w

@@ -126,12 +126,13 @@ class ValidationBench:
 def val_loss(net, bench: ValidationBench) -> float | None:
     """The prior's diffusion loss on the fixed validation windows (None for other kinds)."""
     from ..models.denoiser import parameterization_of
-    from ..training.recipes.prior import prior_loss, schedule_from_config
+    from ..diffusion import schedule_of
+    from ..training.recipes.prior import prior_loss
 
     if net.info is None or net.info.kind != "prior":
         return None
     cfg = net.info.config
-    fn = prior_loss(schedule_from_config(cfg), null_context_prob=0.0, param=parameterization_of(cfg),
+    fn = prior_loss(schedule_of(cfg), null_context_prob=0.0, param=parameterization_of(cfg),
                     velocity_weight=cfg.diffusion.velocity_weight)
     gen = torch.Generator().manual_seed(0)
     net.module.eval()

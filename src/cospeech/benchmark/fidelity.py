@@ -78,7 +78,8 @@ def denoiser_fidelity(ctx, *, ts=DEFAULT_TS, max_windows: int = 256, say=None) -
     """
     import torch
 
-    from ..diffusion import linear_schedule
+    from ..config import DiffusionConfig
+    from ..diffusion import schedule_of
 
     data = fidelity_windows(ctx.test_set, max_windows=max_windows)
     if data is None:
@@ -88,8 +89,7 @@ def denoiser_fidelity(ctx, *, ts=DEFAULT_TS, max_windows: int = 256, say=None) -
     den = module.denoiser
     prior = den.prior
     param = prior.parameterization
-    d = ctx.net.info.config.diffusion if ctx.net.info is not None else None
-    sch = linear_schedule(d.steps, d.beta_start, d.beta_end) if d is not None else linear_schedule()
+    sch = schedule_of(ctx.net.info.config if ctx.net.info is not None else DiffusionConfig())
     x0, seed = torch.from_numpy(x0_np), torch.from_numpy(seed_np)
     styles = torch.from_numpy(np.asarray(ctx.styles, np.float32)[who])
     spread = float(((x0_np - x0_np.mean(axis=0)) ** 2).mean())

@@ -1,7 +1,7 @@
 """Deployment latencies: one generated window, one retargeted window, one enrollment.
 
 * **Generation** (:func:`generation_latency`): the deployment path -- a
-  :class:`~cospeech.personalize.PersonalizedModel` of a config preset
+  :class:`~cospeech.models.PersonalizedModel` of a config preset
   (random weights: time does not depend on them) with a style vector, so
   every denoising step is ONE batched forward of the 3 guidance branches
   [ε0; ε1; ε2].  Time per window = wall time of
@@ -15,7 +15,7 @@
   (:func:`cospeech.robot.deploy.retarget_window`: closed form, SG(2, 5)
   smoothing, joint and velocity limits, continuing from the previous pose).
 * **Enrollment** (:func:`enroll_latency`): 144 frames -> 12 windows -> E_φ
-  -> mean embedding (:func:`cospeech.personalize.enroll`), per preset.
+  -> mean embedding (:func:`cospeech.enrollment.enroll`), per preset.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import numpy as np
 
 from .. import FPS
 from ..config import preset
-from ..diffusion import linear_schedule
-from ..generation import HOP, WindowGenerator
+from ..diffusion import schedule_of
+from ..generation import HOP, load_generator
 from ..timebase import AUDIO_WINDOW, ENROLL_FRAMES, WINDOW
 from .timing import measure, synthetic_audio, synthetic_motion
 
@@ -40,10 +40,10 @@ def _params(module) -> int:
 
 
 def build_models(size: str, *, seed: int = 0):
-    """A random-weight :class:`~cospeech.personalize.PersonalizedModel` of preset ``size`` and the preset."""
+    """A random-weight :class:`~cospeech.models.PersonalizedModel` of preset ``size`` and the preset."""
     import torch
 
-    from ..personalize import build_personalized
+    from ..models import build_personalized
 
     cfg = preset(size)
     torch.manual_seed(seed)
@@ -61,13 +61,14 @@ def generation_latency(size: str, settings: list[tuple[str, int | None, str, str
     """
     model, cfg = build_models(size)
     d = cfg.diffusion
-    schedule = linear_schedule(d.steps, d.beta_start, d.beta_end)
+    schedule = schedule_of(d)
     style = np.random.default_rng(1).standard_normal(cfg.style.embed_dim).astype(np.float32)
     audio = synthetic_audio(AUDIO_WINDOW)
     rows = []
     for sampler, steps, precision, backend in settings:
-        gen = WindowGenerator(model.denoiser, style=style, sampler=sampler, steps=steps, g_a=d.g_a, g_s=d.g_s,
-                              seed=0, schedule=schedule, precision=precision, compile=backend == "compile")
+        gen = load_generator(model, style, g_a=d.g_a, g_s=d.g_s, g_s_max_t=d.g_s_max_t, sampler=sampler,
+                             steps=steps, seed=0, schedule=schedule, precision=precision,
+                             compile=backend == "compile").window_generator()
         seed = gen.initial_seed()
         ddpm = sampler == "ddpm"
         n, w = (ddpm_repeats, min(warmup, 1)) if ddpm else (repeats, warmup)
@@ -106,7 +107,7 @@ def enroll_latency(size: str, *, repeats: int, warmup: int, say: Callable[[str],
     import torch
 
     from ..models.style_encoder import build_style_encoder
-    from ..personalize import enroll
+    from ..enrollment import enroll
 
     torch.manual_seed(0)
     model = build_style_encoder(preset(size).style).eval()

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import DiffusionConfig
 from ..errors import UserError
 from ..timebase import STRIDE
 
@@ -101,12 +102,11 @@ def prepare(model: Path, data: Path, *, seconds: float) -> QualityContext:
     net = load_net(models.model, ("personalized",), "--model")
     fgd = FGDScorer(models.fgd)
     judge = Judge(models.judge, space="human")
-    diff = net.info.config.diffusion if net.info is not None else None
+    diff = net.info.config.diffusion if net.info is not None else DiffusionConfig()
     real = np.concatenate([p.eval_windows(STRIDE) for p in ts.people])
     return QualityContext(net=net, fgd=fgd, space=Space(judge, ts, stride=STRIDE), test_set=ts,
                           styles=enroll_styles(net, ts), real_latents=fgd.latents(real),
-                          g_a=diff.g_a if diff else 1.15, g_s=diff.g_s if diff else 6.0, seconds=float(seconds),
-                          train_steps=diff.steps if diff else 500)
+                          g_a=diff.g_a, g_s=diff.g_s, seconds=float(seconds), train_steps=diff.steps)
 
 
 def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, precision: str = "fp32",

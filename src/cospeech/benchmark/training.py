@@ -76,7 +76,7 @@ def build_case(recipe: str, cfg: Config, *, batch: int) -> _Case:
     """Model, loss and a random batch of ``batch`` windows for ``recipe`` (one of :data:`RECIPES`)."""
     from ..models.denoiser import build_denoiser, parameterization_of
     from ..training.recipes.encoder import encoder_loss
-    from ..training.recipes.prior import prior_loss_from_config, schedule_from_config
+    from ..training.recipes.prior import prior_loss_from_config
 
     g = torch.Generator().manual_seed(0)
     torch.manual_seed(cfg.train.seed)
@@ -88,10 +88,11 @@ def build_case(recipe: str, cfg: Config, *, batch: int) -> _Case:
         model = SpeakerClassifier(build_style_encoder(cfg.style), n_spk)
         return _Case(model, encoder_loss(kl_weight=cfg.warmup.kl_weight), _id_batch(batch, DIM, n_spk, g))
     if recipe == "refine":
-        from ..personalize import build_personalized
+        from ..diffusion import schedule_of
+        from ..models import build_personalized
         from ..training.recipes.refine import refine_loss
         model = build_personalized(cfg)  # prior frozen, as refine_recipe
-        loss = refine_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob,
+        loss = refine_loss(schedule_of(cfg), null_context_prob=cfg.diffusion.null_context_prob,
                            null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
                            param=parameterization_of(cfg), velocity_weight=cfg.diffusion.velocity_weight)
         data = _diffusion_batch(batch, g)

@@ -32,6 +32,29 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
                         f"(default {DEFAULT_ETA['ddim']:g})")
 
 
+def add_g_s_max_t_arg(p: argparse.ArgumentParser, *flags: str) -> None:
+    """``--g-s-max-t T`` (and ``flags``, aliases): the style term's guidance interval, read by
+    :func:`g_s_max_t_from_args`."""
+    p.add_argument("--g-s-max-t", *flags, dest="g_s_max_t", default=None, metavar="T",
+                   help="apply the style guidance g_s only at denoising timesteps t <= T (0 = least noise; "
+                        "weight 1 above T), or 'none' for every step (default: the model's)")
+
+
+def g_s_max_t_from_args(args) -> dict:
+    """``{}`` (the model's g_s_max_t) when ``--g-s-max-t`` is absent, else ``{"g_s_max_t": None | int}``
+    for :func:`cospeech.generation.load_generator`; a non-integer is a one-line UserError (the range is
+    checked against the model's schedule when it is loaded)."""
+    v = getattr(args, "g_s_max_t", None)
+    if v is None:
+        return {}
+    if v.strip().lower() == "none":
+        return {"g_s_max_t": None}
+    try:
+        return {"g_s_max_t": int(v)}
+    except ValueError:
+        raise UserError(f"--g-s-max-t must be a timestep index (an integer) or 'none', got {v!r}") from None
+
+
 def sampling_from_args(args) -> tuple[str, int | None, float]:
     """``(sampler, steps, eta)`` of :func:`add_sampling_args`' flags with the defaults filled in (UserError if bad)."""
     from ..config import sampling_choice

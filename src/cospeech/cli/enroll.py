@@ -5,7 +5,7 @@
     cospeech enroll captures/3f2a9c --model runs/refine --out bob.style.npz
 
 RECORDING is a motion .npz, ``CORPUS::CLIP_ID``, a .bvh (our export, BEAT or
-Trinity) or a Quest session folder (:mod:`cospeech.recording`).  144 frames
+Trinity) or a Quest session folder (:mod:`cospeech.data.recording`).  144 frames
 (12 windows of 34, stride 10) from ``--start`` (default: the first valid
 span) go through the style encoder once — no optimisation — and their mean
 embedding s is written with the model's fingerprint and the provenance
@@ -39,13 +39,15 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from ..checkpoint import load
+    from ..enrollment import enroll_style
     from ..pretrained import resolve
-    from ..style import enroll_style, load_model, save_style
+    from ..style import save_style
 
     args.model = resolve(args.model)
     out = output_path(args.out, ".npz")
     t0 = time.perf_counter()
-    model, info = load_model(args.model, device=args.device, kinds=("personalized",))
+    model, info = load(args.model, device=args.device, kinds=("personalized",))
     style = enroll_style(model, args.recording, start_s=args.start, speaker=args.speaker, info=info,
                          device=args.device)
     save_style(out, style)

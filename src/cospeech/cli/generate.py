@@ -9,12 +9,13 @@
 Speech of any length is generated window after window (:mod:`cospeech.generation`):
 ``T = floor(N·15/16000)`` frames for N samples at 16 kHz.  Guidance ε̂ = ε0 +
 g_a(ε1 − ε0) + g_s(ε2 − ε1); ``--gs 0`` (or ``--prior-only``: no style, the
-null style s∅) gives ε0 + g_a(ε1 − ε0).  A prior checkpoint as ``--model``
+null style s∅) gives ε0 + g_a(ε1 − ε0); ``--g-s-max-t T`` applies g_s only at
+timesteps t <= T (weight 1 above).  A prior checkpoint as ``--model``
 generates with the frozen prior alone, a ``lora`` checkpoint (``cospeech
 train lora``) with that per-user baseline; neither takes a style.  The motion .npz carries the audio
 (``audio``, ``sr``) so ``cospeech render`` plays it, and a JSON ``generation``
 record (model and style fingerprints, guidance, sampler, seed).  All outputs
-appear together or not at all.  Python API: :func:`cospeech.style.generate_personalized`.
+appear together or not at all.  Python API: :func:`cospeech.generation.load_generator`.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 from .. import FPS, SAMPLE_RATE, __version__
 from ..config import ddim_eta_options
 from ..errors import UserError
-from .common import add_sampling_args, output_path, sampling_from_args
+from .common import add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, output_path, sampling_from_args
 
 #: ``--precision`` choices (a torch-free copy of :data:`cospeech.generation.PRECISIONS`: the CLI starts without torch).
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -54,8 +55,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="MOTION.npz", help="motion file to write")
     p.add_argument("--video", metavar="OUT.mp4", help="also render a stick-figure video (.mp4 with sound, or .gif)")
     p.add_argument("--bvh", metavar="OUT.bvh", help="also export a BVH")
-    p.add_argument("--gs", type=float, default=None, help="style guidance g_s (default: the model's, paper 6)")
-    p.add_argument("--ga", type=float, default=None, help="audio guidance g_a (default: the model's, paper 1.15)")
+    p.add_argument("--gs", type=float, default=None, help="style guidance g_s (default: the model's)")
+    p.add_argument("--ga", type=float, default=None, help="audio guidance g_a (default: the model's)")
+    add_g_s_max_t_arg(p, "--gs-max-t")
     add_sampling_args(p)
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="auto (bf16 where the CPU has AVX512-BF16/AMX units, else fp32; the default), fp32, or "
@@ -119,7 +121,8 @@ def _write_all(outs: dict, motion: np.ndarray, audio: np.ndarray, record: dict, 
 def run(args) -> int:
     from ..checkpoint import read_info
     from ..pretrained import resolve
-    from ..style import check_compatible, generate_personalized, load_style
+    from ..generation import load_generator
+    from ..style import check_compatible, load_style
 
     from ..generation import resolve_precision
     args.model = resolve(args.model)
@@ -143,19 +146,19 @@ def run(args) -> int:
         raise UserError("--style is required with a personalized model (or --prior-only for no style)")
     _, steps, eta = sampling_from_args(args)
     options = ddim_eta_options(eta, args.sampler)
+    max_t = g_s_max_t_from_args(args)
     audio, speech = _speech(args)
     t0 = time.perf_counter()
-    motion, ginfo = generate_personalized(args.model, audio, style, g_a=args.ga, g_s=args.gs,
-                                          sampler=args.sampler, steps=steps, seed=args.seed,
-                                          device=args.device, progress=not args.quiet, return_info=True,
-                                          precision=precision, compile=args.compile,
-                                          sampler_options=options)
+    gen = load_generator(args.model, style, device=args.device, g_a=args.ga, g_s=args.gs, sampler=args.sampler,
+                         steps=steps, seed=args.seed, precision=precision, compile=args.compile,
+                         sampler_options=options, **max_t)
+    motion, ginfo = gen.generate(audio, progress=not args.quiet, return_info=True)
     secs = time.perf_counter() - t0
     record = {"cospeech_version": __version__, "model": str(info.path), "model_kind": info.kind,
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "sampler": args.sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
+              "g_s_max_t": ginfo["g_s_max_t"], "sampler": args.sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
               "seed": args.seed,
               **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (

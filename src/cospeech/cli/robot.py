@@ -16,7 +16,7 @@ say the text with its own voice instead (``ALTextToSpeech``).
 
 Gestures: ``--traj`` plays a precomputed trajectory (cut into 30-frame
 windows); ``--model RUN [--style STYLE.npz]`` generates window by window
-with :class:`cospeech.generate.WindowStream` (``--style``: a
+with :class:`cospeech.generation.WindowStream` (``--style``: a
 ``NAME.style.npz`` made by ``cospeech enroll`` with that model), retargets each
 window and plays it while the next is generated.  NAOqi 2.9 (``tcps://HOST:9503``): ``--user nao`` and the
 password in the environment variable named by ``--password-env`` (default
@@ -38,7 +38,7 @@ import numpy as np
 
 from ..config import ddim_eta_options
 from ..errors import UserError
-from .common import add_sampling_args, output_path, sampling_from_args
+from .common import add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, output_path, sampling_from_args
 from .generate import PRECISIONS
 
 DESCRIPTION = ("NAO robot: play trajectories with speech over NAOqi (qi), serve a validating virtual NAO, "
@@ -134,6 +134,7 @@ def _add_generation_args(p) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--g-a", type=float, default=None, help="audio guidance scale (default: the model's config)")
     p.add_argument("--g-s", type=float, default=None, help="style guidance scale (default: the model's config)")
+    add_g_s_max_t_arg(p)
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads for generation (default 1: beside the qi I/O threads, more threads "
@@ -193,60 +194,30 @@ def _log(line: str) -> None:
 def _source_factory(args):
     """``() -> WindowStream`` for ``--model RUN [--style NAME.style.npz]`` (the checkpoint is loaded once).
 
-    Resolves the model as :func:`cospeech.style.generate_personalized` does:
-    a ``personalized`` checkpoint runs its personalised denoiser with the
-    style (checked against the checkpoint's fingerprint,
-    :func:`cospeech.style.check_compatible`); a ``prior`` or ``lora``
-    checkpoint runs without a style (a style is refused).  Guidance scales
-    and the noise schedule default to the checkpoint's config.
+    The run is loaded by :func:`cospeech.generation.load_generator`: a
+    ``personalized`` checkpoint runs its personalised denoiser with the
+    style (checked against the checkpoint's fingerprint); a ``prior`` or
+    ``lora`` checkpoint runs without a style (a style is refused).  Guidance
+    (g_a, g_s, g_s_max_t) and the noise schedule default to the checkpoint's config.
     """
-    from ..diffusion import linear_schedule
-    from ..generate import WindowStream
-    from ..models import Denoiser
-    from ..personalize import PersonalizedModel
-    from ..skeleton import MEAN_DIR_VEC
-    from ..style import check_compatible, load_model, load_style
-
     import torch
+
+    from ..generation import load_generator, resolve_precision
+    from ..pretrained import resolve
 
     if getattr(args, "threads", None) is not None:
         if args.threads < 1:
             raise UserError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    from ..generation import resolve_precision
-    from ..pretrained import resolve
     args.model = resolve(args.model)
-    net, info = load_model(args.model, device=args.device, kinds=("personalized", "prior", "lora"))
-    if not np.allclose(info.mean_dir_vec, MEAN_DIR_VEC, atol=1e-6):
-        raise UserError(f"{info.path} was trained with its own normaliser mean_dir_vec; streaming generation "
-                        "normalises with the package MEAN_DIR_VEC")
-    diff = info.config.diffusion
-    g_a = diff.g_a if args.g_a is None else float(args.g_a)
-    g_s = diff.g_s if args.g_s is None else float(args.g_s)
-    style = load_style(args.style) if args.style else None
-    if isinstance(net, PersonalizedModel):
-        if style is not None:
-            check_compatible(style, info)
-        denoiser = net.denoiser
-    elif isinstance(net, Denoiser):
-        if style is not None:
-            raise UserError(f"{info.path} is a {info.kind!r} model without a style encoder/adapter: "
-                            "a style needs a personalized model")
-        denoiser = net
-    else:
-        raise UserError(f"{info.path}: cannot generate with a {type(net).__name__}")
-    s = None if style is None or g_s == 0.0 else style.embedding
-    schedule = linear_schedule(diff.steps, diff.beta_start, diff.beta_end)
     _, steps, eta = sampling_from_args(args)
     steps = None if args.sampler == "ddpm" else steps
-    options = ddim_eta_options(eta, args.sampler)
-
-    def factory():
-        return WindowStream(denoiser, style=s, sampler=args.sampler, steps=steps, g_a=g_a, g_s=g_s,
-                            seed=args.seed, device=args.device, schedule=schedule, precision=resolve_precision(args.precision),
-                            compile=args.compile, sampler_options=options)
-    factory()  # validate the options before anything moves
-    return factory
+    gen = load_generator(args.model, args.style or None, device=args.device, g_a=args.g_a, g_s=args.g_s,
+                         sampler=args.sampler, steps=steps, seed=args.seed,
+                         precision=resolve_precision(args.precision), compile=args.compile,
+                         sampler_options=ddim_eta_options(eta, args.sampler), **g_s_max_t_from_args(args))
+    gen.stream()  # validate the options before anything moves
+    return gen.stream
 
 
 def _speech(args, tmpdir: str) -> tuple[np.ndarray | None, str | None, str | None]:

@@ -20,8 +20,7 @@ from torch.utils.data import Dataset
 from .. import FPS, SAMPLE_RATE
 from ..errors import UserError
 from ..skeleton import MEAN_DIR_VEC
-from ..timebase import (ENROLL_FRAMES, SEED_FRAMES, STRIDE, WINDOW, audio_start,
-                        audio_window, enrollment_windows, window_starts)
+from ..timebase import ENROLL_FRAMES, SEED_FRAMES, STRIDE, WINDOW, audio_start, audio_window, window_starts
 from .corpus import Clip, Corpus
 
 
@@ -119,11 +118,6 @@ class EnrollmentSegment:
     speaker: str
     start: int
     dirvec: np.ndarray
-
-    @property
-    def windows(self) -> np.ndarray:
-        """(12, 34, 126) unit-dirvec windows, stride 10."""
-        return enrollment_windows(self.dirvec)
 
 
 def enrollment_segments(clip: Clip, n: int | None = None, *, start: int = 0,

@@ -1,109 +1,94 @@
-"""Classifier-free guidance as wrappers that *build* a sampler ``model_fn``.
+"""The paper's composite classifier-free guidance, as a wrapper that *builds* a sampler ``model_fn``.
 
-A **branch function** evaluates ``K`` conditioning branches of the denoiser
-in one batched call::
+A **branch function** evaluates the ``K`` conditioning branches of the
+denoiser in one batched call::
 
-    branch_fn(x_stacked, t_stacked) -> eps_stacked
+    branch_fn(x_stacked, t_stacked) -> out_stacked
 
 with ``x_stacked = cat([x_t] * K, dim=0)`` of shape ``(K*B, ...)`` and
 ``t_stacked`` the matching ``LongTensor`` ``(K*B,)``, **branch-major**: rows
 ``k*B:(k+1)*B`` belong to branch ``k``.  Only the caller knows what the
-branches mean (which rows get null audio or the null style embedding); the
-wrappers here only stack, call once, and combine::
+branches mean (which rows get the null audio context or the null style;
+:meth:`cospeech.models.PersonalizedDenoiser.branch_fn` builds them); this
+module only stacks, calls once, and combines.
 
-    eps_hat = sum_k w_k * eps_k.
+The combination (paper Eq. 4, Sec. "Diffusion Model"), with ε0 = (null
+audio, null style), ε1 = (audio, null style), ε2 = (audio, target style s)::
 
-Weights that sum to 1 keep ``eps_hat`` an affine combination of the branch
-predictions (all wrappers below do).  The returned function has the sampler
-signature ``model_fn(x_t, t) -> eps`` (``(B, ...)``, ``(B,)`` -> ``(B, ...)``).
+    ε̂ = ε0 + g_a (ε1 − ε0) + w_s(t) (ε2 − ε1),    K = 3,
+    ε̂ = ε0 + g_a (ε1 − ε0),                        K = 2 (``g_s=None``: no style branch),
 
-The paper's composite guidance (Sec. "Diffusion Model"), with ``eps0`` =
-(null audio, null style), ``eps1`` = (audio, null style), ``eps2`` = (audio,
-target style)::
+evaluated in this difference form and in this order (so when ε2 equals ε1,
+as with a zero-initialised adapter, the style term is exactly zero and ε̂
+is bit for bit the audio-only result).  The style weight is ``w_s(t) = g_s``
+at every step, or, with a **guidance interval** ``g_s_max_t`` (a timestep
+index in ``[0, T-1]``, Kynkäänniemi et al. 2024)::
 
-    eps_hat = eps0 + g_a (eps1 - eps0) + g_s (eps2 - eps1)
-            = (1 - g_a) eps0 + (g_a - g_s) eps1 + g_s eps2,
+    w_s(t) = g_s  for t <= g_s_max_t   (low noise: the style is amplified)
+    w_s(t) = 1    for t >  g_s_max_t   (high noise: the plain style-conditional branch,
+                                        ε0 + g_a (ε1 − ε0) + (ε2 − ε1))
 
-``g_a = 1.15``, ``g_s = 6``; the frozen prior alone uses the two-branch
-``eps0 + g_a (eps1 - eps0)``.
+The default scales (g_a, g_s, g_s_max_t) live in
+``cospeech.config.DiffusionConfig``; this module takes them as arguments.
+The branches may output ε or another parameterization (x̂0, v, EDM): the
+weights of ε0, ε1, ε2 sum to one, so the combination commutes with the
+affine conversion to ε (:func:`cospeech.diffusion.as_eps_model`).
 """
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable
 
 import torch
 
 from .schedule import EpsModel
 
 Tensor = torch.Tensor
-#: ``branch_fn(x_stacked (K*B, ...), t_stacked (K*B,)) -> eps_stacked (K*B, ...)``.
+#: ``branch_fn(x_stacked (K*B, ...), t_stacked (K*B,)) -> out_stacked (K*B, ...)``.
 BranchFn = Callable[[Tensor, Tensor], Tensor]
 
-__all__ = ["BranchFn", "linear_combination_guidance", "composite_guidance",
-           "audio_guidance", "classifier_free", "composite_weights"]
+__all__ = ["BranchFn", "composite_guidance"]
 
 
-def linear_combination_guidance(branch_fn: BranchFn, weights: Sequence[float]) -> EpsModel:
-    """``model_fn(x_t, t) = sum_k weights[k] * eps_k`` from ONE call of ``branch_fn``.
+def composite_guidance(branch_fn: BranchFn, g_a: float, g_s: float | None, *,
+                       g_s_max_t: int | None = None) -> EpsModel:
+    """``model_fn(x_t, t) = ε0 + g_a(ε1 − ε0) [+ w_s(t)(ε2 − ε1)]`` from ONE call of ``branch_fn``.
 
-    ``weights``: ``K >= 1`` python floats, one per branch, in branch order.
-    ``branch_fn`` receives ``(K*B, ...)`` inputs stacked branch-major (see the
-    module doc) and must return ``(K*B, ...)``.  The combination is computed in
-    the branch output's dtype, each term multiplied by its weight, so a weight
-    vector with a single 1 and zeros returns that branch exactly.
+    ``g_s``: the style guidance scale, with 3 branches [ε0; ε1; ε2]; None: 2
+    branches [ε0; ε1] (no style: ε0 + g_a(ε1 − ε0)).  ``g_s_max_t``: the
+    guidance interval of the style term (see the module doc; None = g_s at
+    every step).  ``x_t: (B, ...)``, ``t: (B,)`` long (a scalar is
+    broadcast) -> ``(B, ...)`` in ``branch_fn``'s output dtype;
+    ``branch_fn`` gets ``(K*B, ...)`` stacked branch-major and must return
+    ``(K*B, ...)``.
     """
-    w = [float(v) for v in weights]
-    if not w:
-        raise ValueError("weights must name at least one branch")
-    k = len(w)
+    k = 2 if g_s is None else 3
+    g_a, g_s = float(g_a), (None if g_s is None else float(g_s))
+    if g_s_max_t is not None and g_s is None:
+        raise ValueError("g_s_max_t needs the style branch (g_s is None)")
 
     def model_fn(x_t: Tensor, t: Tensor) -> Tensor:
         b = x_t.shape[0]
-        t = torch.as_tensor(t, device=x_t.device)
-        if t.dim() == 0:
-            t = t.expand(b)
-        if t.shape != (b,):
-            raise ValueError(f"t must have shape ({b},), got {tuple(t.shape)}")
-        x_stacked = torch.cat([x_t] * k, dim=0) if k > 1 else x_t
-        t_stacked = torch.cat([t] * k, dim=0) if k > 1 else t
-        eps = branch_fn(x_stacked, t_stacked)
-        if eps.shape != x_stacked.shape:
-            raise ValueError(f"branch_fn returned shape {tuple(eps.shape)}, "
+        tb = torch.as_tensor(t, device=x_t.device)
+        tb = tb.expand(b) if tb.dim() == 0 else tb
+        if tb.shape != (b,):
+            raise ValueError(f"t must have shape ({b},), got {tuple(tb.shape)}")
+        x_stacked, t_stacked = torch.cat([x_t] * k), torch.cat([tb] * k)
+        raw = branch_fn(x_stacked, t_stacked)
+        if raw.shape != x_stacked.shape:
+            raise ValueError(f"branch_fn returned shape {tuple(raw.shape)}, "
                              f"expected {tuple(x_stacked.shape)} ({k} branches x batch {b})")
-        parts = eps.reshape((k, b) + tuple(x_t.shape[1:])).unbind(0)
-        out = parts[0] * w[0]
-        for wk, ek in zip(w[1:], parts[1:]):
-            out = out + ek * wk
+        e = raw.reshape((k, b) + tuple(x_t.shape[1:]))
+        out = e[0] + g_a * (e[1] - e[0])
+        if k == 3:
+            d = e[2] - e[1]
+            if g_s_max_t is None:
+                out = out + g_s * d
+            else:
+                # per example: g_s·d at low noise, d itself (weight 1, exact) above the interval
+                low = (tb <= int(g_s_max_t)).reshape((b,) + (1,) * (x_t.dim() - 1)).to(d.device)
+                out = out + torch.where(low, g_s * d, d)
         return out
 
-    model_fn.weights = tuple(w)  # type: ignore[attr-defined]  # for inspection / logs
+    model_fn.branches = k  # type: ignore[attr-defined]  # for inspection / logs
     return model_fn
-
-
-def composite_weights(g_a: float = 1.15, g_s: float = 6.0) -> tuple[float, float, float]:
-    """Branch weights ``(1 - g_a, g_a - g_s, g_s)`` of the paper's composite guidance."""
-    return (1.0 - g_a, g_a - g_s, g_s)
-
-
-def composite_guidance(branch_fn: BranchFn, g_a: float = 1.15, g_s: float = 6.0) -> EpsModel:
-    """Paper's ``eps_hat = eps0 + g_a (eps1 - eps0) + g_s (eps2 - eps1)`` in one 3B call.
-
-    Branch order for ``branch_fn``: 0 = (null audio, null style), 1 = (audio,
-    null style), 2 = (audio, target style).  ``g_s = 0`` gives
-    :func:`audio_guidance`; ``g_a = g_s = 1`` gives ``eps2``.
-    """
-    return linear_combination_guidance(branch_fn, composite_weights(g_a, g_s))
-
-
-def classifier_free(branch_fn: BranchFn, scale: float) -> EpsModel:
-    """Two-branch guidance ``eps_u + scale (eps_c - eps_u)``; branches (uncond, cond), one 2B call."""
-    return linear_combination_guidance(branch_fn, (1.0 - scale, scale))
-
-
-def audio_guidance(branch_fn: BranchFn, g_a: float = 1.15) -> EpsModel:
-    """Audio-only prior guidance ``eps0 + g_a (eps1 - eps0)``, one 2B call.
-
-    Branch order: 0 = null audio (``eps0``), 1 = audio (``eps1``).
-    """
-    return classifier_free(branch_fn, g_a)

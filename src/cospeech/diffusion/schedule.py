@@ -33,7 +33,7 @@ Tensor = torch.Tensor
 #: ``model_fn(x_t, t) -> eps``: x_t ``(B, ...)``, t ``LongTensor (B,)``, eps like x_t.
 EpsModel = Callable[[Tensor, Tensor], Tensor]
 
-__all__ = ["NoiseSchedule", "linear_schedule", "EpsModel"]
+__all__ = ["NoiseSchedule", "linear_schedule", "schedule_of", "EpsModel"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,3 +212,11 @@ def linear_schedule(steps: int = 500, beta_start: float = 1e-4,
     else:
         betas = torch.linspace(beta_start, beta_end, steps, dtype=torch.float64)
     return NoiseSchedule.from_betas(betas)
+
+
+def schedule_of(cfg) -> NoiseSchedule:
+    """The training noise schedule of a config: ``cfg`` is a ``cospeech.config.Config`` or its
+    ``DiffusionConfig`` (anything with ``steps``, ``beta_start``, ``beta_end``, or a ``.diffusion`` that has
+    them); :func:`linear_schedule` of those.  The one place a run's schedule is rebuilt."""
+    d = getattr(cfg, "diffusion", cfg)
+    return linear_schedule(int(d.steps), float(d.beta_start), float(d.beta_end))

@@ -28,8 +28,11 @@ from typing import Any
 import numpy as np
 from torch import nn
 
+from ..checkpoint import load
 from ..config import ddim_eta_options
+from ..enrollment import enroll
 from ..errors import UserError
+from ..generation import load_generator, n_frames_for, n_windows_for
 from .protocol import EvalConfig, EvalModels, TestSet, windows_of
 from .scorers import FGDScorer, Judge
 from .sra import assign, prototypes, rate
@@ -61,9 +64,8 @@ def load_net(obj: Any, kinds: tuple[str, ...], what: str, device: str = "cpu") -
     if isinstance(obj, nn.Module):
         return Net(obj.to(device).eval())
     if isinstance(obj, (str, os.PathLike)):
-        from ..style import load_model
         try:
-            module, info = load_model(obj, device=device, kinds=kinds)
+            module, info = load(obj, device=device, kinds=kinds)
         except UserError as e:
             raise UserError(f"{what}: {e}") from None
         return Net(module, info, str(obj))
@@ -158,7 +160,6 @@ def load_models(models: EvalModels, sections: tuple[str, ...], lora_speakers: li
 
 def enroll_styles(net: Net, test_set: TestSet) -> np.ndarray:
     """s_i for every candidate: ``(|C|, 256)`` float32, one E_φ pass over each enrollment (144 frames)."""
-    from ..personalize import enroll
     mean = net.info.mean_dir_vec if net.info is not None else None
     return np.stack([enroll(net.module, p.enroll, mean_dir_vec=mean) for p in test_set.people])
 
@@ -169,18 +170,17 @@ def generate_for(net: Net, audios: list[np.ndarray], *, style: np.ndarray | None
 
     ``style=None`` or ``g_s = 0``: audio guidance only (the style branch is
     not evaluated).  Noise seed ``seed`` for every segment (common random
-    numbers across conditions).  ``tick()`` after each segment.
+    numbers across conditions).  ``tick()`` after each segment.  The style-guidance interval is
+    ``cfg.g_s_max_t`` (default ``"model"``: the model's; :func:`cospeech.generation.load_generator`).
     """
-    from ..generation import n_frames_for, n_windows_for
-    from ..style import generate_personalized
-
+    gen = load_generator(net.module, style, info=net.info, device=cfg.device, g_a=g_a,
+                         g_s=g_s if style is not None else 0.0, g_s_max_t=cfg.g_s_max_t, sampler=cfg.sampler,
+                         steps=cfg.steps, seed=seed,
+                         precision=cfg.precision, sampler_options=ddim_eta_options(cfg.eta, cfg.sampler, "eta"))
     seqs, secs, wins = [], 0.0, 0
     for a in audios:
         t0 = time.perf_counter()
-        seqs.append(generate_personalized(net.module, a, style, g_a=g_a, g_s=g_s if style is not None else 0.0,
-                                          sampler=cfg.sampler, steps=cfg.steps, seed=seed, device=cfg.device,
-                                          info=net.info, precision=cfg.precision,
-                                          sampler_options=ddim_eta_options(cfg.eta, cfg.sampler, "eta")))
+        seqs.append(gen.generate(a))
         secs += time.perf_counter() - t0
         wins += n_windows_for(n_frames_for(len(a)))
         if tick is not None:

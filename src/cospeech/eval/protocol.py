@@ -70,7 +70,9 @@ class EvalConfig:
     reverse process (``"ddpm"`` 500 steps is the paper's; steps and η None =
     the sampler's defaults, :data:`cospeech.config.DEFAULT_STEPS` and
     ``DEFAULT_ETA``: SDE-DPM-Solver++(2M), 15 steps, by default).  ``g_a``/``g_s``: guidance of "ours" (None: the model's
-    config, the paper's 1.15 / 6).  ``sweep``: the g_s values of the
+    config, by default ``DiffusionConfig``'s, the paper's).  ``g_s_max_t``: the style
+    guidance interval (g_s only at timesteps t <= g_s_max_t, 1 above; None: every step; ``"model"``:
+    the model's ``diffusion.g_s_max_t``), for every styled condition.  ``sweep``: the g_s values of the
     trade-off plot.  ``primary``: the test set (domain) of the TTS, robot,
     stats, ablation and encoder-selection headline numbers.  ``tts_*``:
     the TTS condition's voices and text (``SentenceGenerator(tts_text_seed)
@@ -85,6 +87,7 @@ class EvalConfig:
     steps: int | None = None
     g_a: float | None = None
     g_s: float | None = None
+    g_s_max_t: int | None | str = "model"
     sweep: tuple[float, ...] = (4.0, 5.0, 6.0, 7.0)
     split: str = "test"
     domains: tuple[str, ...] = ("mocap", "quest")
@@ -110,6 +113,9 @@ class EvalConfig:
             raise UserError(f"seeds must be distinct and at least one, got {list(self.seeds)}")
         if self.precision not in ("fp32", "bf16"):
             raise UserError(f"unknown precision {self.precision!r} (fp32, bf16)")
+        if not (self.g_s_max_t is None or self.g_s_max_t == "model"
+                or (isinstance(self.g_s_max_t, int) and not isinstance(self.g_s_max_t, bool) and self.g_s_max_t >= 0)):
+            raise UserError(f"g_s_max_t must be a timestep index, None or 'model', got {self.g_s_max_t!r}")
         if self.primary not in self.domains:
             raise UserError(f"primary test set {self.primary!r} is not among the domains {list(self.domains)}")
         if self.stride < 1 or not self.sweep or not self.tts_voices or self.tts_sentences < 1:

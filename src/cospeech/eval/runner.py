@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE, __version__
+from ..config import DiffusionConfig
 from ..errors import UserError
 from ..timebase import WINDOW
 from .conditions import Space, enroll_styles, fgd_of, generate_for, load_models
@@ -137,9 +138,10 @@ class _Evaluation:
             raise UserError(f"{corpus.path}: the primary test set {P!r} is unusable ({self.skipped.get(P)})")
         say("test sets: " + ", ".join(f"{d} ({len(ts.people)} people)" for d, ts in self.sets.items()))
         L = self.L = load_models(models, sections, self.sets[P].names, cfg)
-        dcfg = L.model.info.config.diffusion if L.model is not None and L.model.info is not None else None
-        self.g_a = cfg.g_a if cfg.g_a is not None else (dcfg.g_a if dcfg else 1.15)
-        self.g_s = cfg.g_s if cfg.g_s is not None else (dcfg.g_s if dcfg else 6.0)
+        dcfg = (L.model.info.config.diffusion if L.model is not None and L.model.info is not None
+                else DiffusionConfig())
+        self.g_a = cfg.g_a if cfg.g_a is not None else dcfg.g_a
+        self.g_s = cfg.g_s if cfg.g_s is not None else dcfg.g_s
         self.perms = {d: derangement(len(ts.people), cfg.derangement_seed) for d, ts in self.sets.items()}
         self.human = list(self.sets) if want & {"main", "sweep"} else []
         self.gen_domains = self.human or ([P] if "robot" in want else [])

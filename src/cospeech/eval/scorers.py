@@ -20,7 +20,7 @@ Either is built from a module in memory or from a checkpoint / run
 directory (:func:`cospeech.checkpoint.load`): for a judge the checkpoint
 may hold a :class:`~cospeech.models.StyleEncoder`, a
 :class:`~cospeech.models.SpeakerClassifier` (e.g. an ``encoder`` run; its
-class vectors are ignored) or a :class:`~cospeech.personalize.PersonalizedModel`
+class vectors are ignored) or a :class:`~cospeech.models.PersonalizedModel`
 (its E_φ).  Everything runs without gradients, in eval mode, in batches.
 
 The toolkit's own scorers come from ``cospeech train fgd`` (checkpoint kind

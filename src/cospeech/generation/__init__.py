@@ -27,7 +27,11 @@ so consecutive windows overlap by the ``SEED_FRAMES`` = 4 seed frames::
   ε1), ε0 = (null context, null style), ε1 = (context, null style), ε2 =
   (context, s), in ONE batched forward of 3 per denoising step; ``style=None``
   gives ε0 + g_a(ε1 − ε0) through the personalised network with the null
-  style.  Audio features are computed once per window, the style modulation
+  style.  With ``g_s_max_t`` set, g_s weighs the style term only at
+  timesteps t <= g_s_max_t and 1 above (guidance in a limited interval).
+  The branches come from :meth:`~cospeech.models.PersonalizedDenoiser.branch_fn`,
+  the combination from :func:`~cospeech.diffusion.composite_guidance`.
+  Audio features are computed once per window, the style modulation
   once per call.
 * **Noise.** Window k's x_T (and any sampler noise) is drawn from its own
   CPU ``torch.Generator`` seeded from ``(seed, k)``, so results are
@@ -41,15 +45,18 @@ before the whole utterance is synthesised; ``flush()`` finishes.  Both run
 the same per-window function, :meth:`WindowGenerator.window`.
 
 Modules: :mod:`.window` (:class:`WindowGenerator`, the per-window function
-and the guidance set-up; :class:`WindowInfo`) and :mod:`.stream`
-(:class:`WindowStream`, :func:`generate`).  Nothing here imports
+and the guidance set-up; :class:`WindowInfo`), :mod:`.stream`
+(:class:`WindowStream`, :func:`generate`) and :mod:`.load`
+(:func:`load_generator`: a run and a style -> a :class:`Generator`, with the
+checkpoint's guidance defaults and schedule).  Nothing here imports
 ``cospeech.training`` or ``cospeech.data``.
 """
 
+from .load import MODEL, Generator, load_generator
 from .stream import WindowStream, generate
 from .window import (PRECISIONS, HOP, WindowGenerator, WindowInfo, bf16_supported, n_frames_for, n_windows_for,
                      resolve_precision)
 
-__all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "WindowStream", "bf16_supported", "resolve_precision",
-           "generate",
+__all__ = ["HOP", "MODEL", "PRECISIONS", "WindowInfo", "WindowGenerator", "WindowStream", "bf16_supported",
+           "resolve_precision", "generate", "Generator", "load_generator",
            "n_frames_for", "n_windows_for"]

@@ -43,12 +43,12 @@ class WindowStream:
     """
 
     def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
-                 steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0,
-                 prefix: Any = None, device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
+                 steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
+                 g_s_max_t: int | None = None, seed: int = 0, prefix: Any = None, device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
                  compile: bool = False, callback: Callable[[WindowInfo], None] | None = None) -> None:
         self.generator = WindowGenerator(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
-                                         seed=seed, device=device, schedule=schedule,
+                                         g_s_max_t=g_s_max_t, seed=seed, device=device, schedule=schedule,
                                          sampler_options=sampler_options, precision=precision,
                                          compile=compile)
         self.callback = callback
@@ -105,6 +105,7 @@ class WindowStream:
             "sampler": g.sampler, "steps": g.forwards_per_window, "branches": g.branches, "precision": g.precision,
             "compiled": g.compiled,
             "guidance": "composite" if g.styled else "audio", "g_a": g.g_a, "g_s": g.g_s,
+            "g_s_max_t": g.g_s_max_t,
             "device": str(g.device), "n_windows": len(self._log), "window_seconds": secs,
             "forwards": [w.forwards for w in self._log], "total_forwards": sum(w.forwards for w in self._log),
             "total_seconds": float(sum(secs)), "frames": self.frames_out, "audio_seconds": audio_s,
@@ -146,7 +147,8 @@ class WindowStream:
 
 
 def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any = None, sampler: str = "ddpm",
-             steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0, prefix: Any = None,
+             steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
+             g_s_max_t: int | None = None, seed: int = 0, prefix: Any = None,
              device: str | torch.device = "cpu", progress: bool = False,
              callback: Callable[[WindowInfo], None] | None = None, return_info: bool = False,
              schedule: NoiseSchedule | None = None,
@@ -161,7 +163,10 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     ``model``: a prior :class:`Denoiser` (``style`` must be None; ε = ε0 +
     g_a(ε1 − ε0)) or a :class:`PersonalizedDenoiser` (``style: (256,)``:
     ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1), three branches in one forward;
-    None: the audio guidance only, null style).  ``sampler``/``steps``:
+    None: the audio guidance only, null style).  ``g_a``, ``g_s``: None =
+    the :class:`~cospeech.config.DiffusionConfig` defaults; ``g_s_max_t``:
+    apply g_s only at timesteps t <= g_s_max_t (weight 1 above; None: every
+    step), see :class:`WindowGenerator`.  ``sampler``/``steps``:
     ``"ddpm"`` (500 steps) or ``"ddim"``/``"dpm_solver_pp"`` with ``steps``.
     ``seed``: noise seed (same inputs -> bit-identical output).  ``prefix``:
     (4, 126) dirvecs seeding window 0 (default: the mean pose, the paper's
@@ -169,7 +174,7 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     ``callback(info)``: after every window, with its :class:`WindowInfo`.
     ``return_info=True`` returns ``(motion, info)``, ``info`` as
     :attr:`WindowStream.info` (``window_seconds``, ``forwards`` per window, ...).
-    ``schedule``: the training schedule (default 500-step linear);
+    ``schedule``: the training schedule (default: that of the default ``DiffusionConfig``);
     ``sampler_options``: e.g. ``{"eta": 1.0}`` for DDIM.  ``precision``:
     ``"fp32"`` or ``"bf16"`` (the denoiser's forwards on a bfloat16 copy,
     see :class:`WindowGenerator`); ``compile``: ``torch.compile`` the
@@ -190,7 +195,8 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
             callback(info)
 
     try:
-        stream = WindowStream(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s, seed=seed,
+        stream = WindowStream(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
+                              g_s_max_t=g_s_max_t, seed=seed,
                               prefix=prefix, device=device, schedule=schedule, sampler_options=sampler_options,
                               precision=precision, compile=compile, callback=on_window)
         motion = np.concatenate([stream.push(audio), stream.flush()])

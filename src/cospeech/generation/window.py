@@ -1,4 +1,4 @@
-"""One window: guidance set-up, conditions and the sampler call (paper §III-C, §IV-C).
+"""One window: guidance set-up, conditions and the sampler call (paper §IV-C).
 
 :class:`WindowGenerator` holds everything fixed for one generation call (the
 model, its guidance branches, the style modulation computed once, sampler and
@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from .. import FPS, SAMPLE_RATE
-from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, linear_schedule, sample
+from ..config import DiffusionConfig, check_g_s_max_t
+from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, as_eps_model, composite_guidance, sample, schedule_of
 from ..diffusion.schedule import EpsModel
 from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser
@@ -167,12 +168,17 @@ class WindowGenerator:
         sampler: ``"ddpm"`` (all ``schedule.steps`` steps, the paper's
             500-step reference), ``"ddim"`` or ``"dpm_solver_pp"`` (need ``steps``).
         steps: denoising steps (= batched model forwards) per window.
-        g_a, g_s: audio and style guidance scales (paper: 1.15, 6).
+        g_a, g_s: audio and style guidance scales (None: the defaults of
+            :class:`~cospeech.config.DiffusionConfig`, the paper's).
+        g_s_max_t: the style term's guidance interval: g_s for denoising
+            steps at timesteps t <= g_s_max_t (0-based, ``< schedule.steps``),
+            weight 1 above (the plain style branch); None: g_s at every step.
         seed: non-negative int; window k's noise comes from a generator
             seeded with ``SeedSequence([seed, k])``.
         device: where the model runs.
-        schedule: the training noise schedule (default: 500-step linear
-            1e-4..0.02, the paper's).
+        schedule: the training noise schedule (default:
+            :func:`~cospeech.diffusion.schedule_of` the default
+            :class:`~cospeech.config.DiffusionConfig`, the paper's 500-step linear 1e-4..0.02).
         sampler_options: extra keyword arguments for the sampler (``eta``,
             ``spacing``, ``order``, ``clip_x0``, ``variance``).
         precision: ``"fp32"`` or ``"bf16"`` (:data:`PRECISIONS`).  ``bf16``
@@ -190,7 +196,8 @@ class WindowGenerator:
     """
 
     def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
-                 steps: int | None = None, g_a: float = 1.15, g_s: float = 6.0, seed: int = 0,
+                 steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
+                 g_s_max_t: int | None = None, seed: int = 0,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
                  compile: bool = False) -> None:
@@ -207,9 +214,13 @@ class WindowGenerator:
             raise UserError(f"model must be a Denoiser or PersonalizedDenoiser, got {type(model).__name__}")
         if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
             raise UserError(f"seed must be a non-negative integer, got {seed!r}")
+        defaults = DiffusionConfig()
+        g_a = defaults.g_a if g_a is None else g_a
+        g_s = defaults.g_s if g_s is None else g_s
         if not (math.isfinite(g_a) and math.isfinite(g_s)):
             raise UserError(f"guidance scales must be finite, got g_a={g_a}, g_s={g_s}")
-        self.schedule = schedule if schedule is not None else linear_schedule()
+        self.schedule = schedule if schedule is not None else schedule_of(defaults)
+        self.g_s_max_t = check_g_s_max_t(g_s_max_t, self.schedule.steps)
         if sampler not in SAMPLERS:
             raise UserError(f"unknown sampler {sampler!r} (choose from {', '.join(SAMPLERS)})")
         n_train = self.schedule.steps
@@ -239,24 +250,15 @@ class WindowGenerator:
         with torch.inference_mode():
             if self.styled:
                 self.style = _to_style(style, model.adapter.style_dim).to(self.device, self.dtype)
-                drop = torch.tensor([True, True, False], device=self.device)
-                self.style_mod = model.adapter(self.style[None].expand(3, -1), drop)
-            elif personalised:
-                self.style_mod = model.style_modulation(None, 2)
-            else:
-                self.style_mod = None
-            self.drop_context = torch.zeros(self.branches, dtype=torch.bool, device=self.device)
-            self.drop_context[0] = True
+            # the style enters through the one door (PersonalizedDenoiser.style_modulation), once per call
+            self.style_mod = model.guidance_modulation(self.style, 1) if personalised else None
         #: the network the sampler's forwards run on, in ``net_dtype``: the prior, or its bfloat16 and/or
         #: compiled version (cached per prior, so a robot session compiles once, not once per utterance).
         self.precision, self.compiled = precision, bool(compile)
         self.net_dtype = torch.bfloat16 if precision == "bf16" else self.dtype
         self.net = _inference_net(self.prior, precision, self.compiled)
-        if precision == "bf16" and self.style_mod is not None:
-            mod = self.style_mod
-            cast = (lambda v: None if v is None else v.to(torch.bfloat16))
-            self.style_mod = type(mod)(bias=cast(mod.bias), gammas=[cast(g) for g in mod.gammas],
-                                       betas=[cast(b) for b in mod.betas])
+        if self.style_mod is not None and self.net_dtype != self.dtype:
+            self.style_mod = self.style_mod.to(self.net_dtype)  # cast once per call, not per window
 
     # ------------------------------------------------------------------ conditions
     def initial_seed(self, prefix: Any = None) -> torch.Tensor:
@@ -272,51 +274,32 @@ class WindowGenerator:
     def branch_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> BranchFn:
         """``branch_fn(x (K, 34, 126), t (K,)) -> [ε0; ε1(; ε2)]`` for one window, K = :attr:`branches`.
 
-        Inputs and outputs are float32 whatever :attr:`precision` (the cast to
-        bfloat16 happens inside).  They are the network's own (see its ``parameterization``:
-        for ``"edm"`` x is c_in·x_t and the output a residual); :meth:`model_fn`
+        :meth:`PersonalizedDenoiser.branch_fn` on :attr:`net` with the style
+        modulation computed once per call.  Inputs and outputs are float32
+        whatever :attr:`precision` (the cast to bfloat16 happens inside).
+        They are the network's own (see its ``parameterization``: for
+        ``"edm"`` x is c_in·x_t and the output a residual); :meth:`model_fn`
         scales x_t and converts the guided combination to ε.
 
         ``audio_feat: (1, 34, audio_dim)`` from ``encode_audio``; ``seed: (1, 4, 126)``
         model space.  Row 0 gets the learned null context; with a style, rows
-        0-1 the null style's modulation and row 2 the style's (precomputed once).
+        0-1 the null style's modulation and row 2 the style's.
         """
-        k, dt, net = self.branches, self.net_dtype, self.net
-        af, sd = audio_feat.to(dt).expand(k, -1, -1), seed.to(dt).expand(k, -1, -1)
-
-        def fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            out = net(x.to(dt), t, audio_feat=af, seed=sd, drop_context=self.drop_context, style_mod=self.style_mod)
-            return out.to(x.dtype)
-
-        return fn
+        return PersonalizedDenoiser.branch_fn(self.net, audio_feat=audio_feat, seed=seed, style_mod=self.style_mod)
 
     def model_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> EpsModel:
         """The guided ``model_fn(x_t (1, 34, 126), t (1,)) -> ε̂ (1, 34, 126)`` for one window; one forward of K.
 
-        Evaluated in the paper's difference form, ε̂ = ε0 + g_a(ε1 − ε0) [+
-        g_s(ε2 − ε1)]: the same combination as
-        :func:`~cospeech.diffusion.composite_guidance` /
-        :func:`~cospeech.diffusion.audio_guidance` up to float rounding, but
-        when ε2 equals ε1 (a zero-initialised adapter) the style term is
-        exactly zero and the result is bit for bit the prior's.
+        ``as_eps_model(composite_guidance(branch_fn, g_a, g_s, g_s_max_t=...))``:
+        ε̂ = ε0 + g_a(ε1 − ε0) [+ w_s(t)(ε2 − ε1)], w_s(t) = g_s (or 1 above
+        :attr:`g_s_max_t`), in the paper's difference form, so when ε2 equals
+        ε1 (a zero-initialised adapter) the style term is exactly zero and the
+        result is bit for bit the prior's.  The branches' raw outputs (ε, x̂0,
+        v) are combined first and converted to ε once: the weights sum to one.
         """
-        fn, k, g_a, g_s = self.branch_fn(audio_feat, seed), self.branches, self.g_a, self.g_s
-        schedule, param = self.schedule, self.prior.parameterization
-
-        def guided(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            b = x_t.shape[0]
-            tb = torch.as_tensor(t, device=x_t.device).expand(b)
-            x_in = param.net_input(schedule, x_t, tb)
-            raw = fn(torch.cat([x_in] * k), torch.cat([tb] * k))
-            e = raw.reshape((k, b) + tuple(x_t.shape[1:]))
-            out = e[0] + g_a * (e[1] - e[0])
-            if k == 3:
-                out = out + g_s * (e[2] - e[1])
-            # the weights sum to one, so combining raw x̂0 (or v) outputs and then
-            # converting equals converting each branch: one conversion per step
-            return param.to_eps(schedule, out, x_t, tb)
-
-        return guided
+        guided = composite_guidance(self.branch_fn(audio_feat, seed), self.g_a, self.g_s if self.styled else None,
+                                    g_s_max_t=self.g_s_max_t if self.styled else None)
+        return as_eps_model(guided, self.schedule, self.prior.parameterization)
 
     def noise_generator(self, index: int) -> torch.Generator:
         """CPU generator of window ``index``: seeded with ``SeedSequence([seed, index])``."""

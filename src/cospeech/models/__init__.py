@@ -8,13 +8,13 @@ from .adapter import StyleAdapter, build_adapter
 from .audio_encoder import AudioEncoder
 from .denoiser import Denoiser, StyleModulation, build_denoiser
 from .lora import LoRALinear, apply_lora, lora_parameters, lora_state_dict
-from .personalized import BranchFn, PersonalizedDenoiser, freeze_prior
+from .personalized import BranchFn, PersonalizedDenoiser, PersonalizedModel, build_personalized, freeze_prior
 from .style_encoder import (AttentionStyleEncoder, GRUStyleEncoder, SpeakerClassifier, StyleEncoder,
-                            StyleEncoding, TCNStyleEncoder, build_style_encoder, embed_recording)
+                            StyleEncoding, TCNStyleEncoder, build_style_encoder)
 
 __all__ = [
     "AttentionStyleEncoder", "AudioEncoder", "BranchFn", "Denoiser", "GRUStyleEncoder", "LoRALinear",
-    "PersonalizedDenoiser", "SpeakerClassifier", "StyleAdapter", "StyleEncoder", "StyleEncoding",
-    "StyleModulation", "TCNStyleEncoder", "apply_lora", "build_adapter", "build_denoiser", "build_style_encoder", "embed_recording",
-    "freeze_prior", "lora_parameters", "lora_state_dict",
+    "PersonalizedDenoiser", "PersonalizedModel", "SpeakerClassifier", "StyleAdapter", "StyleEncoder", "StyleEncoding",
+    "StyleModulation", "TCNStyleEncoder", "apply_lora", "build_adapter", "build_denoiser", "build_personalized",
+    "build_style_encoder", "freeze_prior", "lora_parameters", "lora_state_dict",
 ]

@@ -1,4 +1,4 @@
-"""Zero-initialised style adapter (paper §III-C).
+"""Zero-initialised style adapter (paper §IV-C).
 
 A two-layer MLP projects the style embedding ``s`` (256) to 128 dimensions;
 linear heads on that projection give

@@ -1,4 +1,4 @@
-"""The audio-conditioned Transformer denoiser ε_θ(x_t, t, a) (paper §III-C).
+"""The audio-conditioned Transformer denoiser ε_θ(x_t, t, a) (paper §IV-C).
 
 One token per motion frame.  The per-frame input is DiffGesture's::
 
@@ -56,6 +56,11 @@ class StyleModulation:
     bias: torch.Tensor | None = None
     gammas: list[torch.Tensor] = field(default_factory=list)
     betas: list[torch.Tensor] = field(default_factory=list)
+
+    def to(self, dtype: torch.dtype) -> "StyleModulation":
+        """The same modulation in ``dtype`` (e.g. for a bfloat16 copy of the denoiser)."""
+        return type(self)(bias=None if self.bias is None else self.bias.to(dtype),
+                          gammas=[g.to(dtype) for g in self.gammas], betas=[b.to(dtype) for b in self.betas])
 
 
 def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:

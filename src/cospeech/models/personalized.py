@@ -1,4 +1,4 @@
-"""The personalised denoiser: frozen prior ε_θ + style adapter (paper §III-C).
+"""The personalised denoiser: frozen prior ε_θ + style adapter (paper §IV-C), and the deployable model.
 
 ``ε(x_t, t, a, s) = ε_θ(x_t, t, a; b(s), γ_ℓ(s), β_ℓ(s))``.  For composite
 classifier-free guidance one denoising step needs three predictions
@@ -8,9 +8,16 @@ classifier-free guidance one denoising step needs three predictions
 * ε2 = (audio context, target style s),
 
 which :meth:`PersonalizedDenoiser.branch_fn` evaluates as **one** batch of
-3B, in the order ``[ε0; ε1; ε2]`` along the batch; the guidance wrapper
-combines them as ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1).  Audio features and
-the style modulation are computed once per window, not per step.
+3B, in the order ``[ε0; ε1; ε2]`` along the batch;
+:func:`cospeech.diffusion.composite_guidance` combines them as ε̂ = ε0 +
+g_a(ε1 − ε0) + g_s(ε2 − ε1).  Audio features are computed once per window,
+the style modulation (:meth:`PersonalizedDenoiser.guidance_modulation`)
+once per generation call, not per step.
+
+:class:`PersonalizedModel` bundles the style encoder E_φ with the
+personalised denoiser, the module of a ``"personalized"`` checkpoint
+(``RUN/model.safetensors``, rebuilt by :func:`cospeech.checkpoint.load` with
+:func:`build_personalized`).
 
 Frozen prior and dropout: :func:`freeze_prior` sets ``requires_grad=False``
 on every prior parameter *and* keeps the prior in eval mode even when the
@@ -30,10 +37,12 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from .adapter import StyleAdapter
-from .denoiser import Denoiser, StyleModulation
+from ..config import Config
+from .adapter import StyleAdapter, build_adapter
+from .denoiser import Denoiser, StyleModulation, build_denoiser
+from .style_encoder import StyleEncoder, build_style_encoder
 
-#: ``branch_fn(x_stacked: (3B, 34, 126), t_stacked: (3B,) or scalar) -> eps_stacked: (3B, 34, 126)``
+#: ``branch_fn(x_stacked: (K·B, 34, 126), t_stacked: (K·B,)) -> out_stacked: (K·B, 34, 126)``
 BranchFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
@@ -105,44 +114,88 @@ class PersonalizedDenoiser(nn.Module):
         return self.prior(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed,
                           drop_context=drop_context, style_mod=style_mod)
 
-    def branch_fn(self, *, style: torch.Tensor, audio: torch.Tensor | None = None,
-                  audio_feat: torch.Tensor | None = None, seed: torch.Tensor | None = None) -> BranchFn:
-        """Precompute one window's conditions and return ``branch_fn(x3, t3) -> [ε0; ε1; ε2]``.
+    def guidance_modulation(self, style: torch.Tensor | None, batch: int) -> StyleModulation:
+        """The style modulation of the stacked guidance branches of a batch of ``batch`` windows.
 
-        ``audio: (B, 36267)`` or ``audio_feat: (B, 34, audio_dim)``; ``seed: (B, 4, 126)``
-        or None; ``style: (B, 256)`` or ``(256,)``.  The returned function takes
-        ``x3: (3B, 34, 126)`` (x_t stacked 3 times) and ``t3: (3B,)``, ``(B,)``
-        or a scalar, and returns ``(3B, 34, 126)``.
+        ``style: (B, 256)`` or ``(256,)``: 3 branches ``[ε0; ε1; ε2]``, rows ``(3B,)`` with the null
+        style s∅ for ε0 and ε1 and s for ε2; None: 2 branches ``[ε0; ε1]``, both with s∅.  Computed
+        through :meth:`style_modulation`, the one door by which a style enters the denoiser (the
+        refinement loss uses it through :meth:`forward`).
         """
-        if audio_feat is None:
-            if audio is None:
-                raise ValueError("branch_fn needs audio or audio_feat")
-            audio_feat = self.encode_audio(audio)
+        if style is None:
+            return self.style_modulation(None, 2 * batch)
+        dev = self.adapter.null_style.device
+        drop = torch.cat([torch.ones(2 * batch, dtype=torch.bool, device=dev),
+                          torch.zeros(batch, dtype=torch.bool, device=dev)])
+        if style.ndim == 2:
+            style = torch.cat([self._style_batch(style, batch, dev)] * 3)
+        return self.style_modulation(style, 3 * batch, drop_style=drop)
+
+    @staticmethod
+    def branch_fn(net: nn.Module, *, audio_feat: torch.Tensor, seed: torch.Tensor | None,
+                  style_mod: StyleModulation | None = None) -> BranchFn:
+        """The ONE builder of guidance branches: ``branch_fn(x (K·B, 34, 126), t (K·B,)) -> [ε0; ε1(; ε2)]``.
+
+        ``net``: the inference network, the prior :class:`Denoiser` itself or its bfloat16 and/or
+        ``torch.compile`` version (``cospeech.generation.window._inference_net``); it runs in its own
+        dtype, inputs and outputs stay in x's dtype (float32).  ``audio_feat: (B, 34, audio_dim)``
+        (``encode_audio``, once per window); ``seed: (B, 4, 126)`` model space or None.
+        ``style_mod``: :meth:`guidance_modulation` of the style (K = 3: ε2 styled) or of None (K = 2,
+        null style), or None for the prior alone (K = 2, no adapter).  Rows ``0:B`` get the learned
+        null audio context (ε0), the rest the audio.  ``t``: ``(K·B,)``, ``(B,)`` (repeated) or a
+        scalar.  Outputs are the network's own (its ``parameterization``); the combination is
+        :func:`cospeech.diffusion.composite_guidance`.
+        """
         b = audio_feat.shape[0]
+        ref = None if style_mod is None else (
+            style_mod.bias if style_mod.bias is not None else (style_mod.gammas or [None])[0])
+        rows = 2 * b if ref is None else ref.shape[0]
+        if rows % b or rows // b not in (2, 3):
+            raise ValueError(f"style_mod is for {rows} rows; expected 2 or 3 branches of batch {b}")
+        k = rows // b
+        dt = next(net.parameters()).dtype
         dev = audio_feat.device
-        af3 = torch.cat([audio_feat] * 3)
-        seed3 = None if seed is None else torch.cat([seed] * 3)
-        drop_context = torch.cat([torch.ones(b, dtype=torch.bool, device=dev),
-                                  torch.zeros(2 * b, dtype=torch.bool, device=dev)])
-        drop_style = torch.cat([torch.ones(2 * b, dtype=torch.bool, device=dev),
-                                torch.zeros(b, dtype=torch.bool, device=dev)])
-        s = self._style_batch(style, b, dev)
-        style_mod = self.adapter(torch.cat([s] * 3), drop_style)
 
-        def fn(x3: torch.Tensor, t3: torch.Tensor | int | float) -> torch.Tensor:
-            if x3.shape[0] != 3 * b:
-                raise ValueError(f"branch_fn expects a stacked batch of {3 * b}, got {x3.shape[0]}")
-            t3 = torch.as_tensor(t3, device=x3.device)
-            if t3.ndim == 1 and t3.shape[0] == b:
-                t3 = t3.repeat(3)
-            return self.prior(x3, t3, audio_feat=af3, seed=seed3, drop_context=drop_context, style_mod=style_mod)
+        def stack(v: torch.Tensor) -> torch.Tensor:
+            v = v.to(dt)
+            return v.expand(k, *v.shape[1:]) if b == 1 else torch.cat([v] * k)
 
+        af = stack(audio_feat)
+        sd = None if seed is None else stack(seed)
+        drop_context = torch.zeros(k * b, dtype=torch.bool, device=dev)
+        drop_context[:b] = True
+        if ref is not None and ref.dtype != dt:  # a bfloat16 network gets a bfloat16 modulation
+            style_mod = style_mod.to(dt)
+
+        def fn(x: torch.Tensor, t: torch.Tensor | int | float) -> torch.Tensor:
+            if x.shape[0] != k * b:
+                raise ValueError(f"branch_fn expects a stacked batch of {k * b} ({k} branches x {b}), "
+                                 f"got {x.shape[0]}")
+            t = torch.as_tensor(t, device=x.device)
+            if t.ndim == 1 and t.shape[0] == b:  # one timestep per window, shared by its branches
+                t = t.repeat(k)
+            out = net(x.to(dt), t, audio_feat=af, seed=sd, drop_context=drop_context, style_mod=style_mod)
+            return out.to(x.dtype)
+
+        fn.branches = k  # type: ignore[attr-defined]
         return fn
 
-    def branches(self, x_t: torch.Tensor, t: torch.Tensor | int | float, *, style: torch.Tensor,
-                 audio: torch.Tensor | None = None, audio_feat: torch.Tensor | None = None,
-                 seed: torch.Tensor | None = None) -> torch.Tensor:
-        """One step's ``[ε0; ε1; ε2]``: ``x_t: (B, 34, 126)`` -> ``(3B, 34, 126)`` (x_t stacked 3 times)."""
-        fn = self.branch_fn(style=style, audio=audio, audio_feat=audio_feat, seed=seed)
-        t = torch.as_tensor(t, device=x_t.device)
-        return fn(torch.cat([x_t] * 3), t)
+
+def build_personalized(cfg: Config, *, freeze_prior: bool = True) -> "PersonalizedModel":
+    """A freshly initialised :class:`PersonalizedModel` for ``cfg`` (adapter heads zero)."""
+    den = PersonalizedDenoiser(build_denoiser(cfg), build_adapter(cfg), freeze=freeze_prior)
+    return PersonalizedModel(denoiser=den, encoder=build_style_encoder(cfg.style))
+
+
+class PersonalizedModel(nn.Module):
+    """What deployment needs, saved as one checkpoint of kind ``"personalized"``: the style encoder E_φ
+    (``encoder``) and the personalised denoiser (``denoiser``: frozen prior + zero-initialised adapter)."""
+
+    def __init__(self, *, denoiser: PersonalizedDenoiser, encoder: StyleEncoder) -> None:
+        super().__init__()
+        self.denoiser = denoiser
+        self.encoder = encoder
+
+    @property
+    def prior(self) -> Denoiser:
+        return self.denoiser.prior

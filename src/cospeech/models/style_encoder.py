@@ -210,20 +210,3 @@ class SpeakerClassifier(nn.Module):
         """``x: (B, 34, 126)`` -> (logits ``(B, n_speakers)``, the encoding, whose ``kl`` a VAE loss adds)."""
         enc = self.encoder.encode(x)
         return self.logits(enc.s), enc
-
-
-@torch.no_grad()
-def embed_recording(encoder: StyleEncoder, windows: torch.Tensor) -> torch.Tensor:
-    """Enrollment: ``windows: (N, 34, 126)`` (12 consecutive windows) -> ``s: (embed_dim,)``.
-
-    The mean over windows of the deterministic embedding (μ for a VAE head),
-    computed in eval mode; the encoder's train/eval mode is restored after.
-    """
-    if windows.ndim != 3 or windows.shape[0] < 1:
-        raise ValueError(f"windows must be (N, T, {encoder.in_dim}) with N >= 1, got {tuple(windows.shape)}")
-    was_training = encoder.training
-    encoder.eval()
-    try:
-        return encoder.encode(windows).mu.mean(dim=0)
-    finally:
-        encoder.train(was_training)

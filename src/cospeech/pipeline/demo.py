@@ -180,7 +180,8 @@ def train_ablation_runs(out: Path, world: Path, wkey: str, runs: dict[str, Path]
 
 def enroll_speakers(out: Path, world: Path, model: Path) -> dict[str, Path]:
     from ..data.corpus import Corpus
-    from ..style import enroll_style, save_style
+    from ..enrollment import enroll_style
+    from ..style import save_style
 
     say("[3/5] enrolling every unseen test speaker (one forward pass each)")
     corpus = Corpus(world)
@@ -196,14 +197,12 @@ def enroll_speakers(out: Path, world: Path, model: Path) -> dict[str, Path]:
 
 def make_videos(out: Path, world: Path, runs: dict[str, Path], styles: dict[str, Path], s: DemoSettings,
                 *, quiet: bool) -> dict[str, str]:
-    from ..checkpoint import load
     from ..data.corpus import Corpus
-    from ..generate import generate
+    from ..generation import load_generator
     from ..io import save_motion, save_trajectory
     from ..render import render_video
     from ..robot import retarget
     from ..robot.render_robot import render_trajectory
-    from ..style import generate_personalized, load_style
     from ..tts import DEFAULT_TTS_VOICES, speak
 
     say("[4/5] generating for own-voice and TTS speech, rendering the grid and the robot")
@@ -218,10 +217,10 @@ def make_videos(out: Path, world: Path, runs: dict[str, Path], styles: dict[str,
     audio = np.asarray(clip.audio[:int(round(n / FPS * SAMPLE_RATE))])
     real = np.asarray(clip.dirvec[:n])
     kw = dict(sampler=s.sampler, steps=s.steps, seed=0, sampler_options=ddim_eta_options(s.eta, s.sampler))
-    ours = generate_personalized(runs["model"], audio, load_style(styles[target]), **kw)
-    wrong = generate_personalized(runs["model"], audio, load_style(styles[other]), **kw)
-    prior, _ = load(runs["prior"])
-    prior_motion = generate(prior, audio, **kw)
+    ours_gen = load_generator(runs["model"], styles[target], **kw)
+    ours = ours_gen.generate(audio)
+    wrong = load_generator(runs["model"], styles[other], **kw).generate(audio)
+    prior_motion = load_generator(runs["prior"], **kw).generate(audio)
     for name, m in (("real", real), ("ours", ours), ("wrong", wrong), ("prior", prior_motion)):
         save_motion(vdir / f"{target}_{name}.npz", m, fps=FPS, audio=audio, sr=SAMPLE_RATE)
     grid = vdir / f"{target}_grid.mp4"
@@ -231,7 +230,7 @@ def make_videos(out: Path, world: Path, runs: dict[str, Path], styles: dict[str,
     # TTS speech in one of the paper's five synthetic voices
     tts_audio, _ = speak("Thanks for coming today. Let me show you how this works, step by step.",
                          DEFAULT_TTS_VOICES[0])
-    tts_motion = generate_personalized(runs["model"], tts_audio, load_style(styles[target]), **kw)
+    tts_motion = ours_gen.generate(tts_audio)
     save_motion(vdir / f"{target}_tts.npz", tts_motion, fps=FPS, audio=tts_audio, sr=SAMPLE_RATE)
     traj = retarget(ours, check=False)  # generated motion is in the TED frame by construction
     save_trajectory(vdir / f"{target}_ours_nao.json", traj)

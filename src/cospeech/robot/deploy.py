@@ -14,7 +14,7 @@ Every step is a plain Python callable, so any engine plugs in:
   ``/chat/completions`` endpoint (standard library HTTP; never required);
 * the gesture source: an object with ``push(chunk (n,) @ 16 kHz) -> (T_new,
   126)`` unit dirvecs @ 15 Hz and ``flush() -> (T_rest, 126)``, i.e.
-  :class:`cospeech.generate.WindowStream`, or a plain callable ``chunk ->
+  :class:`cospeech.generation.WindowStream`, or a plain callable ``chunk ->
   frames`` (wrapped by :class:`CallableSource`).  A new source is made per
   utterance by ``source_factory()``;
 * speech: :func:`cospeech.tts.speak` (the project's offline voices).

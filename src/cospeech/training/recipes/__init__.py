@@ -13,7 +13,7 @@
 from .encoder import (SpeakerWindows, ValidationLog, encoder_config, encoder_loss, encoder_recipe,
                       evaluate_classifier, prototype_identification, speaker_windows)
 from .lora import enrollment_dataset, lora_config, lora_recipe, train_lora_speakers
-from .prior import prior_dataset, prior_loss, prior_recipe, schedule_from_config
+from .prior import prior_dataset, prior_loss, prior_recipe
 from .refine import ReferenceWindowDataset, refine_config, refine_loss, refine_recipe, with_prior_sections
 from .fgd import fgd_config, fgd_dataset, fgd_loss, fgd_recipe
 from .judge import JudgeData, RobotWindows, judge_config, judge_identification, judge_recipe, judge_windows
@@ -21,7 +21,7 @@ from .judge import JudgeData, RobotWindows, judge_config, judge_identification, 
 __all__ = ["ReferenceWindowDataset", "SpeakerWindows", "ValidationLog", "encoder_config", "encoder_loss",
            "encoder_recipe", "enrollment_dataset", "evaluate_classifier", "lora_config", "lora_recipe",
            "prior_dataset", "prior_loss", "prior_recipe", "prototype_identification", "refine_config",
-           "refine_loss", "refine_recipe", "schedule_from_config", "speaker_windows", "train_lora_speakers",
+           "refine_loss", "refine_recipe", "speaker_windows", "train_lora_speakers",
            "with_prior_sections"]
 __all__ += ["JudgeData", "RobotWindows", "fgd_config", "fgd_dataset", "fgd_loss", "fgd_recipe", "judge_config",
             "judge_identification", "judge_recipe", "judge_windows"]

@@ -41,7 +41,8 @@ from ...config import Config
 from ...data.corpus import Corpus
 from ...data.windows import WindowDataset, enrollment_segments
 from ...errors import UserError
-from ...models.style_encoder import SpeakerClassifier, StyleEncoder, build_style_encoder, embed_recording
+from ...enrollment import embed_recording, enrollment_windows
+from ...models.style_encoder import SpeakerClassifier, StyleEncoder, build_style_encoder
 from ...skeleton import MEAN_DIR_VEC
 from ..loop import LossFn, Recipe, StepInfo
 from ..state import seed_everything
@@ -267,7 +268,8 @@ def prototype_identification(encoder: StyleEncoder | SpeakerClassifier, corpus, 
     for k, name in enumerate(names):
         for cid in clips_of[name][1:]:
             for seg in enrollment_segments(corpus.clip(cid)):
-                w = torch.from_numpy(np.ascontiguousarray(seg.windows - MEAN_DIR_VEC, dtype=np.float32))
+                w = enrollment_windows(seg.dirvec) - MEAN_DIR_VEC
+                w = torch.from_numpy(np.ascontiguousarray(w, dtype=np.float32))
                 s = embed_recording(enc, w.to(next(enc.parameters()).device)).cpu()
                 seg_hit.append(int(nearest(s[None])[0]) == k)
     per = {name: float(hit[labels[q] == k].mean()) for k, name in enumerate(names)}

@@ -1,4 +1,4 @@
-"""Recipe: the audio-conditioned diffusion prior ε_θ (paper §III-C, DiffGesture training).
+"""Recipe: the audio-conditioned diffusion prior ε_θ (paper §IV-C, DiffGesture training).
 
 Data: every 34-frame window (stride 10) of the corpus split ``"prior"``
 (:class:`~cospeech.data.windows.WindowDataset`): motion ``x0: (B, 34, 126)``
@@ -30,7 +30,7 @@ from torch import nn
 
 from ...config import Config
 from ...data.windows import WindowDataset
-from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss, linear_schedule
+from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss, schedule_of
 from ...errors import UserError
 from ...models.denoiser import build_denoiser, parameterization_of
 from ..loop import LossFn, Recipe
@@ -38,12 +38,6 @@ from ..state import seed_everything
 
 NAME = "prior"
 SPLIT = "prior"
-
-
-def schedule_from_config(cfg: Config) -> NoiseSchedule:
-    """The linear schedule of ``cfg.diffusion`` (500 steps, β 1e-4 .. 0.02)."""
-    d = cfg.diffusion
-    return linear_schedule(d.steps, d.beta_start, d.beta_end)
 
 
 def prior_loss(schedule: NoiseSchedule, *, null_context_prob: float,
@@ -76,7 +70,7 @@ def prior_loss(schedule: NoiseSchedule, *, null_context_prob: float,
 def prior_loss_from_config(cfg: Config) -> LossFn:
     """:func:`prior_loss` with ``cfg.diffusion``'s schedule, null-context rate, prediction and velocity weight."""
     d = cfg.diffusion
-    return prior_loss(schedule_from_config(cfg), null_context_prob=d.null_context_prob,
+    return prior_loss(schedule_of(cfg), null_context_prob=d.null_context_prob,
                       param=parameterization_of(cfg), velocity_weight=d.velocity_weight)
 
 

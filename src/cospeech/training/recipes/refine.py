@@ -1,6 +1,6 @@
 """Recipe: joint refinement of E_φ and the style adapter under the diffusion loss (paper §IV-C).
 
-Model: a :class:`~cospeech.personalize.PersonalizedModel` whose prior ε_θ is
+Model: a :class:`~cospeech.models.PersonalizedModel` whose prior ε_θ is
 loaded from a ``prior`` run and frozen (``requires_grad=False``, eval mode:
 no dropout), whose zero-initialised adapter makes it *exactly* the prior at
 step 0, and whose encoder E_φ comes from the CE warm-up (``encoder`` run),
@@ -68,16 +68,16 @@ from ... import checkpoint as ckpt
 from ...config import Config
 from ...data.holdout import validation_speakers
 from ...data.windows import WindowDataset
-from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss
+from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss, schedule_of
 from ...errors import UserError
+from ...models import PersonalizedModel, build_personalized
 from ...models.denoiser import parameterization_of
-from ...personalize import PersonalizedModel, build_personalized
 from ...skeleton import ARM_COLUMNS, DIM, MEAN_DIR_VEC
 from ...timebase import motion_windows
 from ..loop import LossFn, Recipe
 from ..state import seed_everything
 from .fgd import parse_splits
-from .prior import prior_dataset, schedule_from_config
+from .prior import prior_dataset
 
 NAME = "refine"
 #: the splits whose identities the adapter learns from: the prior speakers and the encoder's identities
@@ -353,7 +353,7 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
         model.encoder.load_state_dict(classifier.encoder.state_dict())
     trainable = [k for k, _ in model.named_parameters()
                  if k.startswith("denoiser.adapter.") or (k.startswith("encoder.") and not freeze_encoder)]
-    loss_fn = refine_loss(schedule_from_config(cfg), null_context_prob=cfg.diffusion.null_context_prob,
+    loss_fn = refine_loss(schedule_of(cfg), null_context_prob=cfg.diffusion.null_context_prob,
                           null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
                           freeze_encoder=freeze_encoder, param=parameterization_of(cfg),
                           velocity_weight=cfg.diffusion.velocity_weight, share_refs=cfg.refine.share_refs,

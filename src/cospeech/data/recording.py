@@ -1,4 +1,4 @@
-"""Any recording of a person's motion -> unit dirvecs ``(T, 126) @ 15 Hz`` (enrollment input).
+"""Any recording of a person's motion -> unit dirvecs ``(T, 126) @ 15 Hz`` (enrollment's input).
 
 :func:`load_recording` accepts, and tells apart by its form:
 
@@ -19,9 +19,9 @@ a directory holding ``meta.json``
     joints) mocap skeleton mapped by
     :func:`cospeech.data.retarget_bvh.bvh_to_dirvec`; resampled to 15 Hz.
 
-:func:`enrollment_start` picks the 144-frame span (9.6 s, the 12 windows of
-:func:`cospeech.timebase.enrollment_windows`) used for the style embedding.
-Every failure is a one-line :class:`~cospeech.errors.UserError`.
+:func:`cospeech.enrollment.enrollment_start` picks the 144-frame span (9.6 s)
+of a :class:`Recording` used for the style embedding.  Every failure is a
+one-line :class:`~cospeech.errors.UserError`.
 """
 
 from __future__ import annotations
@@ -32,9 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import FPS
-from .errors import UserError
-from .timebase import ENROLL_FRAMES, resample_motion
+from .. import FPS
+from ..errors import UserError
+from ..io import load_motion
+from ..skeleton import JOINT_NAMES, positions_to_dirvec
+from ..timebase import resample_motion
+from .bvh import TED_TO_BVH, forward_kinematics, read_bvh
+from .corpus import INDEX, Corpus
+from .retarget_bvh import BEAT_MAP, TRINITY_MAP, bvh_to_dirvec, nominal_fps
 
 #: Kinds of recording :func:`load_recording` understands.
 KINDS = ("motion", "corpus", "bvh", "quest")
@@ -82,8 +87,6 @@ def _at_15hz(dirvec: np.ndarray, fps: float) -> np.ndarray:
 
 def _split_corpus_ref(spec: str) -> tuple[Path, str] | None:
     """``CORPUS::CLIP_ID`` -> (corpus dir, clip id), trying each ``::`` from the left."""
-    from .data.corpus import INDEX
-
     i = spec.find("::")
     first = None
     while i >= 0:
@@ -96,8 +99,6 @@ def _split_corpus_ref(spec: str) -> tuple[Path, str] | None:
 
 
 def _load_corpus_clip(spec: str, root: Path, clip_id: str) -> Recording:
-    from .data.corpus import INDEX, Corpus
-
     if not clip_id:
         raise UserError(f"{spec}: no clip id after '::' (CORPUS::CLIP_ID)")
     if not (root / INDEX).is_file():
@@ -109,8 +110,6 @@ def _load_corpus_clip(spec: str, root: Path, clip_id: str) -> Recording:
 
 
 def _load_npz(path: Path) -> Recording:
-    from .io import load_motion
-
     m = load_motion(path)
     spk = m.extra.get("speaker")
     speaker = str(spk.reshape(())) if spk is not None and spk.dtype.kind == "U" and spk.size == 1 else None
@@ -118,9 +117,6 @@ def _load_npz(path: Path) -> Recording:
 
 
 def _load_bvh(path: Path) -> Recording:
-    from .data.bvh import TED_TO_BVH, forward_kinematics, read_bvh
-    from .data.retarget_bvh import BEAT_MAP, TRINITY_MAP, bvh_to_dirvec, nominal_fps
-    from .skeleton import JOINT_NAMES, positions_to_dirvec
 
     bvh = read_bvh(path)
     if bvh.n_frames == 0:
@@ -145,7 +141,7 @@ def _load_bvh(path: Path) -> Recording:
 
 
 def _load_quest(path: Path) -> Recording:
-    from .capture.convert import convert_session
+    from ..capture.convert import convert_session
 
     take = convert_session(path)
     return Recording(take.dirvec, "quest", str(path), speaker=take.meta.get("speaker") or None,
@@ -156,7 +152,7 @@ def _load_quest(path: Path) -> Recording:
 
 def load_recording(spec: str | os.PathLike) -> Recording:
     """Load ``spec`` (see the module doc for the forms) as 15 Hz unit dirvecs."""
-    from .capture.session import META
+    from ..capture.session import META
 
     text = os.fspath(spec)
     path = Path(text)
@@ -166,7 +162,6 @@ def load_recording(spec: str | os.PathLike) -> Recording:
     if path.is_dir():
         if (path / META).is_file():
             return _load_quest(path)
-        from .data.corpus import INDEX
         hint = (f"; for one of its clips use {text}::CLIP_ID" if (path / INDEX).is_file() else "")
         raise UserError(f"{path} is a directory but not a Quest session (no {META}){hint}")
     if not path.exists():
@@ -177,45 +172,3 @@ def load_recording(spec: str | os.PathLike) -> Recording:
     if suffix == ".bvh":
         return _load_bvh(path)
     raise UserError(f"{path.name}: unknown recording type {suffix or '(no suffix)'!r} (expected {FORMS})")
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) runs of True in ``mask``."""
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return list(zip(d[::2].tolist(), d[1::2].tolist()))
-
-
-def enrollment_start(rec: Recording, start_s: float | None = None, frames: int = ENROLL_FRAMES) -> int:
-    """First frame of the ``frames``-long (144 = 9.6 s) span of ``rec`` used for enrollment.
-
-    ``start_s`` (seconds from the recording's first frame) asks for a
-    particular span; None takes the first span of valid frames.  A
-    :class:`UserError` when the recording (or the rest of it after
-    ``start_s``) is shorter than 144 frames, or the span crosses invalid
-    frames (Quest: excluded or untracked).
-    """
-    n, secs = rec.n_frames, frames / FPS
-    if start_s is not None:
-        if not np.isfinite(start_s) or start_s < 0:
-            raise UserError(f"--start must be a non-negative number of seconds, got {start_s}")
-        start = int(round(start_s * FPS))
-        if start + frames > n:
-            have = max(n - start, 0)
-            raise UserError(f"enrollment needs {frames} frames ({secs:.1f} s at {FPS} Hz) from {start_s:g} s, "
-                            f"but {rec.source} has {have} frames ({have / FPS:.1f} s) after it "
-                            f"({n / FPS:.1f} s in all)")
-        bad = np.flatnonzero(~rec.valid[start:start + frames])
-        if len(bad):
-            raise UserError(f"{rec.source}: frames {start + bad[0]}..{start + bad[-1]} of the span "
-                            f"{start_s:g}-{start_s + secs:g} s are excluded or untracked; choose another --start")
-        return start
-    if n < frames:
-        raise UserError(f"enrollment needs {frames} frames ({secs:.1f} s at {FPS} Hz) but {rec.source} "
-                        f"has {n} ({n / FPS:.1f} s)")
-    for a, b in _runs(rec.valid):
-        if b - a >= frames:
-            return a
-    longest = max((b - a for a, b in _runs(rec.valid)), default=0)
-    raise UserError(f"{rec.source}: no {secs:.1f} s stretch of valid frames (longest {longest / FPS:.1f} s; "
-                    "the rest is excluded or untracked)")
