@@ -12,17 +12,20 @@
 # 4500 (state.pt), not its EMA copy (model_ema.safetensors): on the validation people the EMA weights
 # moved half as much at the same validation loss (RUNS/manifest.log), so refinement used the raw weights
 # (what a run without EMA trains: SHIPPED_RECIPE in cospeech.pipeline.settings).
-# Refinement ran 700 steps, then was resumed (exact) to 1,000 and to 2,000 (session 8), and the audio
-# guidance g_a is now chosen with g_s on the validation people, at human-scale motion (--scale-tolerance).  Step counts come from the environment (defaults below); each run keeps snapshots for the learning
-# curves (`python bench/learning_curves.py RUNS_DIR`).  Every command line and its wall time is
-# appended to RUNS_DIR/manifest.log.
+# Refinement ran 700 steps, then was resumed (exact) to 1,000 and beyond (session 8). On the validation
+# people (g_a 3, g_s 3, 2 seeds) SRA peaked at step 1,000 (69 %, against 57 % at 750, 43 % at 1,250 and
+# 47 % at 1,500), so the shipped run is the step-1,000 snapshot: REFINE_STEPS=1000 reproduces it.  The
+# audio guidance g_a is chosen with g_s on the validation people, at human-scale motion
+# (--scale-tolerance).  Step counts come from the environment (defaults below); each run keeps
+# snapshots for the learning curves (`python bench/learning_curves.py RUNS_DIR`).  Every command line
+# and its wall time is appended to RUNS_DIR/manifest.log.
 set -euo pipefail
 RUNS=${1:?usage: train_shipped.sh RUNS_DIR}
 CS=${COSPEECH:-.venv/bin/cospeech}
 PRIOR_STEPS=${PRIOR_STEPS:-4500}
 PRIOR_THREADS=${PRIOR_THREADS:-1}
 ENCODER_EPOCHS=${ENCODER_EPOCHS:-20}
-REFINE_STEPS=${REFINE_STEPS:-2000}
+REFINE_STEPS=${REFINE_STEPS:-1000}
 FGD_EPOCHS=${FGD_EPOCHS:-10}
 JUDGE_EPOCHS=${JUDGE_EPOCHS:-20}
 WORLD_SEED=${WORLD_SEED:-0}

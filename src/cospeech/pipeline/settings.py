@@ -61,7 +61,7 @@ TEST_PEOPLE = WorldPreset(name="demo-test", encoder_video=0, encoder_clips=0, en
 #: validation people at the same validation loss), which is what a run without EMA trains.
 SHIPPED_RECIPE = {
     "prior": ("--max-steps", "4500"),
-    "refine": ("--max-steps", "2000"),
+    "refine": ("--max-steps", "1000"),
 }
 
 #: The shipped models' ``cospeech tune-guidance`` options: g_a chosen with g_s on the ``val`` people, at
