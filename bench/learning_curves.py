@@ -4,7 +4,7 @@
 
 Writes DIR/curves.json (every row of cospeech.benchmark.curves) and DIR/curves.png.  Priors are
 scored alone (audio guidance), refinement snapshots as "ours" (enrolled styles, the run's g_s, or
---gs).  Uses RUNS/fgd and RUNS/judge when they are there.
+--gs); every row at the checkpoint's g_a, or --ga.  Uses RUNS/fgd and RUNS/judge when they are there.
 """
 import argparse
 import json
@@ -21,6 +21,7 @@ def main() -> int:
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--runs", dest="names", default="prior,refined")
     p.add_argument("--gs", type=float, default=None)
+    p.add_argument("--ga", type=float, default=None, help="audio guidance of every row (default: each checkpoint's)")
     p.add_argument("--seconds", type=float, default=12.0)
     a = p.parse_args()
     out = a.out or a.runs / "curves"
@@ -30,7 +31,7 @@ def main() -> int:
                                   judge=a.runs / "judge" if have("judge") else None)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     say(f"real: {bench.real}")
-    curves = {n: learning_curve(a.runs / n, bench, seeds=a.seeds, g_s=a.gs, say=say)
+    curves = {n: learning_curve(a.runs / n, bench, seeds=a.seeds, g_s=a.gs, g_a=a.ga, say=say)
               for n in a.names.split(",") if (a.runs / n).is_dir()}
     (out / "curves.json").write_text(json.dumps({"real": bench.real, "curves": curves}, indent=1))
     plot_curves(curves, bench.real, out / "curves.png")

@@ -106,6 +106,11 @@ def test_learning_curve_scores_the_validation_people_only(run, tmp_path, splits_
     again = learning_curve(run / "prior", bench)
     assert [r["val_loss"] for r in again] == [r["val_loss"] for r in rows]
     assert len({r["val_loss"] for r in rows}) == 3
+    # --ga: every row at that audio guidance (which changes the motion, not the loss)
+    loud = learning_curve(run / "prior", bench, g_a=4.0)
+    assert [r["g_a"] for r in loud] == [4.0] * 3 and [r["g_a"] for r in rows] == [1.15] * 3
+    assert [r["val_loss"] for r in loud] == [r["val_loss"] for r in rows]  # the loss does not depend on g_a
+    assert all(a["speed"] != b["speed"] for a, b in zip(loud, rows))
     png = plot_curves({"prior": rows}, bench.real, tmp_path / "c.png")
     assert png.stat().st_size > 5000
     json.dumps(rows)  # JSON-able

@@ -141,8 +141,9 @@ def val_loss(net, bench: ValidationBench) -> float | None:
     return float(loss)
 
 
-def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None) -> dict:
-    """Every curve metric of one checkpoint (module doc)."""
+def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
+                 g_a: float | None = None) -> dict:
+    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own."""
     kind = ckpt.read_info(path).kind
     net = load_net(str(path), ("prior", "personalized"), "snapshot")
     cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=DEFAULT_SAMPLER, steps=DEFAULT_STEPS[DEFAULT_SAMPLER],
@@ -150,16 +151,17 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
     diff = net.info.config.diffusion
     styled = kind == "personalized"
     gs = (diff.g_s if g_s is None else g_s) if styled else 0.0
+    ga = diff.g_a if g_a is None else float(g_a)
     styles = enroll_styles(net, bench.test_set) if styled else None
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
-                 "g_s": gs}
+                 "g_a": ga, "g_s": gs}
     # the judge's prototypes of the validation people: once, not once per seed
     space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
     per_seed = []
     for seed in cfg.seeds:
         seqs = []
         for i, p in enumerate(bench.test_set.people):
-            seqs += generate_for(net, p.eval_audio, style=styles[i] if styled else None, g_a=diff.g_a, g_s=gs,
+            seqs += generate_for(net, p.eval_audio, style=styles[i] if styled else None, g_a=ga, g_s=gs,
                                  cfg=cfg, seed=seed)[0]
         st = _motion_stats(seqs, bench.audios)
         if bench.fgd is not None:
@@ -179,12 +181,13 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
 
 
 def learning_curve(run: str | Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
+                   g_a: float | None = None,
                    say: Callable[[str], None] = lambda m: None) -> list[dict]:
     """One :func:`snapshot_row` per snapshot of ``run``, with ``step`` and ``hours``."""
     hours = step_hours(run)
     rows = []
     for step, path in snapshots(run):
-        row = {"step": step, "hours": hours.get(step), **snapshot_row(path, bench, seeds=seeds, g_s=g_s)}
+        row = {"step": step, "hours": hours.get(step), **snapshot_row(path, bench, seeds=seeds, g_s=g_s, g_a=g_a)}
         rows.append(row)
         say(f"{Path(run).name} step {step}: " + ", ".join(
             f"{k} {row[k]:.3g}" for k in ("val_loss", "arm_amplitude_ratio", "speed_ratio", "jitter", "fgd", "sra")
