@@ -29,9 +29,10 @@ def training_record(run: Path) -> dict:
     info = checkpoint.read_info(run)
     rec = {"steps": info.state.get("step"), "epochs": info.state.get("epoch"), "recipe": info.extra.get("recipe")}
     scal = run / "scalars.jsonl"
-    if scal.is_file():
-        last = json.loads(scal.read_text().splitlines()[-1])
-        rec["wall_hours"] = round(last["time"] / 3600, 3)
+    if scal.is_file():  # the wall time at the shipped checkpoint's step (a run may have gone on past it)
+        rows = [json.loads(line) for line in scal.read_text().splitlines() if line.strip()]
+        upto = [r for r in rows if rec["steps"] is None or r["step"] <= rec["steps"]] or rows
+        rec["wall_hours"] = round(upto[-1]["time"] / 3600, 3)
     cfg = run / "config.json"
     if cfg.is_file():
         rec["world_size"] = json.loads(cfg.read_text()).get("world_size")
