@@ -10,7 +10,7 @@ import pytest
 from cospeech import cli
 from cospeech.audio import save_wav
 from cospeech.data.corpus import Corpus
-from cospeech.data.retarget_bvh import FACE_JOINTS
+from cospeech.data.bvh.to_ted import FACE_JOINTS
 from cospeech.data.sources import beat
 from cospeech.errors import UserError
 from test_sources_make import (ARM_BONES, FACE_BONES, angle_deg, beat_skeleton, ik_bvh_text, ik_dirvec,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cospeech.data import bvh
-from cospeech.data.retarget_bvh import BEAT_MAP, bvh_to_dirvec
+from cospeech.data.bvh.to_ted import BEAT_MAP, bvh_to_ted
 from cospeech.errors import UserError
 from test_sources_make import beat_skeleton, ik_bvh_text, world_motion
 
@@ -105,7 +105,7 @@ def _check_one(text: str, beat: bool) -> str:
         try:
             b = bvh.parse_bvh(text)
             if beat:
-                bvh_to_dirvec(b, BEAT_MAP)
+                bvh_to_ted(b, BEAT_MAP)
             else:
                 with np.errstate(all="ignore"):
                     pos = bvh.forward_kinematics(b, end_sites=True)
@@ -149,7 +149,7 @@ def test_frames_count_beyond_data_is_fast_on_a_beat_file():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         b = bvh.parse_bvh(text)
-    dv, _ = bvh_to_dirvec(b, BEAT_MAP)
+    dv, _ = bvh_to_ted(b, BEAT_MAP)
     assert b.n_frames == 40 and len(dv) == 5 and time.perf_counter() - t < 2.0
     said = " ".join(str(w.message) for w in caught)
     assert "Frames: 1000000000" in said and "trailing line" in said

@@ -21,7 +21,7 @@ from cospeech import skeleton as sk
 from cospeech.audio import save_wav
 from cospeech.errors import UserError
 from cospeech.io import NAO_ARM_JOINTS, Trajectory, load_trajectory, save_trajectory
-from cospeech.robot import nao as nao_mod
+from cospeech.robot.nao import player as nao_mod
 from cospeech.robot.deploy import Deployment, OpenAIChat, gesture_windows, latency_summary
 from cospeech.robot.nao import REST_POSE, WINDOW_S, NaoPlayer, RobotError, TrajectoryWindow, split_trajectory
 from cospeech.robot.virtual import JOINTS, VirtualNao

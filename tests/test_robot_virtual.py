@@ -18,7 +18,7 @@ import pytest
 
 from cospeech.audio import save_wav
 from cospeech.io import NAO_ARM_JOINTS, load_trajectory
-from cospeech.robot import nao as nao_mod
+from cospeech.robot.nao import player as nao_mod
 from cospeech.robot.nao import REST_POSE, connect
 from cospeech.robot.virtual import CHAINS, JOINTS, VirtualNao
 
@@ -121,9 +121,7 @@ def test_busy_joints_postpone_the_next_task_to_the_instant_the_first_ends(robot,
 
 
 def test_rest_wakeup_posture_and_speech(robot, client, tmp_path, monkeypatch):
-    from cospeech.robot import virtual
-
-    monkeypatch.setattr(virtual, "REST_SPEED", 4.0)  # quicker wakeUp/rest moves (0.5 rad/s on the real path)
+    robot.rest_speed = 4.0  # quicker wakeUp/rest moves (0.5 rad/s on the real path)
     monkeypatch.setattr(nao_mod, "MIN_MOVE_S", 0.1)
     m, post = client.service("ALMotion"), client.service("ALRobotPosture")
     assert not m.robotIsWakeUp()

@@ -17,7 +17,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from cospeech.data import bvh as bvhmod
-from cospeech.data.retarget_bvh import BEAT_MAP, FACE_JOINTS, face_template, skeleton_facts
+from cospeech.data.bvh.to_ted import BEAT_MAP, FACE_JOINTS, face_template, skeleton_facts
 from cospeech.data.world.kinematics import pose_dirvec
 from cospeech.skeleton import BONE, JOINT, JOINT_NAMES, N_BONES, PAIRS, PARENT, dirvec_to_positions
 
@@ -341,7 +341,7 @@ def ik_dirvec(dirvec, skel, mapping=None) -> np.ndarray:
 
 
 def test_beat_map_is_the_asset_table_and_matches_trinity_naming():
-    from cospeech.data.retarget_bvh import TRINITY_MAP
+    from cospeech.data.bvh.to_ted import TRINITY_MAP
     facts = skeleton_facts()
     assert BEAT_MAP.joints == {k: v for k, v in facts["beat_to_ted"].items() if v}
     assert BEAT_MAP.joints == TRINITY_MAP.joints  # same joint naming in both datasets

@@ -14,7 +14,7 @@ import pytest
 
 from cospeech import cli
 from cospeech.data.corpus import Corpus
-from cospeech.data.retarget_bvh import SWAP_LR
+from cospeech.data.bvh.to_ted import SWAP_LR
 from cospeech.data.sources import tedx
 from cospeech.errors import UserError
 from cospeech.skeleton import dirvec_to_positions

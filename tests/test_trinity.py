@@ -9,7 +9,7 @@ import numpy as np
 from cospeech import cli
 from cospeech.audio import save_wav
 from cospeech.data.corpus import Corpus
-from cospeech.data.retarget_bvh import TRINITY_MAP
+from cospeech.data.bvh.to_ted import TRINITY_MAP
 from cospeech.data.sources import trinity
 from test_sources_make import (ARM_BONES, FACE_BONES, angle_deg, ik_bvh_text, ik_dirvec, swap_names_text,
                                trinity_skeleton, world_motion)

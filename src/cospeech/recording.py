@@ -17,7 +17,7 @@ a directory holding ``meta.json``
     Our own export (:func:`cospeech.data.bvh.write_bvh`, the 43 TED joints by
     name), or a BEAT (75 joints, ``HeadEnd``) / Trinity (GENEA 2020, 57
     joints) mocap skeleton mapped by
-    :func:`cospeech.data.retarget_bvh.bvh_to_dirvec`; resampled to 15 Hz.
+    :func:`cospeech.data.bvh.to_ted.bvh_to_ted`; resampled to 15 Hz.
 
 :func:`enrollment_start` picks the 144-frame span (9.6 s, the 12 windows of
 :func:`cospeech.timebase.enrollment_windows`) used for the style embedding.
@@ -119,7 +119,7 @@ def _load_npz(path: Path) -> Recording:
 
 def _load_bvh(path: Path) -> Recording:
     from .data.bvh import TED_TO_BVH, forward_kinematics, read_bvh
-    from .data.retarget_bvh import BEAT_MAP, TRINITY_MAP, bvh_to_dirvec, nominal_fps
+    from .data.bvh.to_ted import BEAT_MAP, TRINITY_MAP, nominal_fps, bvh_to_ted as bvh_to_dirvec
     from .skeleton import JOINT_NAMES, positions_to_dirvec
 
     bvh = read_bvh(path)

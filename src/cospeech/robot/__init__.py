@@ -8,7 +8,7 @@ closed form.  :data:`NAO` holds the URDF limits and link offsets and does
 forward kinematics.  This package never imports :mod:`cospeech.training`.
 """
 
-from .nao_model import NAO, NAO_JOINTS, WRAPPED_JOINTS, NaoArmModel, rot_x, rot_y, rot_z
+from .nao.model import NAO, NAO_JOINTS, WRAPPED_JOINTS, NaoArmModel, rot_x, rot_y, rot_z
 from .retarget import (
     ARM_BONES,
     SG_MODE,

@@ -54,7 +54,8 @@ import numpy as np
 from .. import FPS, SAMPLE_RATE
 from ..errors import UserError
 from ..skeleton import DIM
-from .nao import WINDOW_S, PlayReport, TrajectoryWindow
+from .nao.report import PlayReport
+from .nao.windows import WINDOW_S, TrajectoryWindow
 
 #: Audio samples that complete generation window 0 (34 frames: 36,267) and each later one (30 frames: 32,000).
 FIRST_CHUNK = round(34 / FPS * SAMPLE_RATE)

@@ -2,7 +2,7 @@
 
 Kinematics.  :func:`robot_points` runs forward kinematics with the URDF
 link offsets of ``cospeech/assets/nao_joints.json``
-(:meth:`cospeech.robot.nao_model.NaoArmModel.forward_kinematics`): per arm,
+(:meth:`cospeech.robot.nao.model.NaoArmModel.forward_kinematics`): per arm,
 torso ←ShoulderPitch (axis y, at (0, ±0.098, 0.100) m)← ShoulderRoll (z) ←
 ElbowYaw (x, at (0.105, ±0.015, 0) m) ← ElbowRoll (z) ← wrist (0.05595 m
 along the forearm) ← hand (0.05775, 0, −0.0123) m.  Frame: NAO's torso
@@ -43,7 +43,7 @@ from .. import FPS, SAMPLE_RATE
 from .. import render as R
 from ..errors import UserError
 from ..io import NAO_ARM_JOINTS, Trajectory
-from .nao_model import NAO
+from .nao.model import NAO
 
 #: Schematic torso outline in the torso frame (y, z), metres: shoulders, waist.
 TORSO_OUTLINE = np.array([[0.098, 0.100], [0.060, -0.085], [-0.060, -0.085], [-0.098, 0.100]])

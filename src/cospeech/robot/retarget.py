@@ -16,7 +16,7 @@ or mis-oriented motion with a :class:`~cospeech.errors.UserError`.  With
 ``frame="body"`` the clip's own measured body axes (shoulders, spine→neck,
 nose) serve as the torso frame instead of the nominal TED axes.
 
-Closed form (derived from the URDF chain, see :mod:`.nao_model`)
+Closed form (derived from the URDF chain, see :mod:`.nao.model`)
 -----------------------------------------------------------------
 With R_b = Ry(pitch)·Rz(roll) (torso ← bicep) and R_f = R_b·Rx(yaw)·Rz(elbow)
 (torso ← forearm), the URDF gives
@@ -101,7 +101,7 @@ from .. import FPS
 from .. import skeleton as sk
 from ..errors import UserError
 from ..io import NAO_ARM_JOINTS, Trajectory
-from .nao_model import NAO, WRAPPED_JOINTS, NaoArmModel
+from .nao.model import NAO, WRAPPED_JOINTS, NaoArmModel
 
 #: Maps a TED-frame vector to NAO's torso frame: ``v_nao = TED_TO_NAO @ v_ted``.
 TED_TO_NAO: np.ndarray = np.array([[0.0, 0.0, -1.0],

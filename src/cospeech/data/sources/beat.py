@@ -9,7 +9,7 @@ on ``<id>``.
 
 Per take: the BVH is read (a ``Frames:`` count larger than the data and a
 stray ``.0`` line are tolerated with a warning), mapped to the 43-joint
-skeleton by :func:`cospeech.data.retarget_bvh.bvh_to_dirvec` (mapping,
+skeleton by :func:`cospeech.data.bvh.to_ted.bvh_to_ted` (mapping,
 synthesised face, measured axes and handedness check there), resampled to
 15 Hz; audio to 16 kHz; both are trimmed to the shorter (a warning above
 0.5 s).  One clip per take, ``domain="mocap"``, speaker
@@ -30,7 +30,7 @@ from pathlib import Path
 from ... import SAMPLE_RATE
 from ...errors import UserError
 from ..bvh import read_bvh
-from ..retarget_bvh import BEAT_MAP, MIRROR_POLICIES, bvh_to_dirvec, skeleton_facts
+from ..bvh.to_ted import BEAT_MAP, MIRROR_POLICIES, bvh_to_ted, skeleton_facts
 from .common import add_common_args, clip_words, companion, finish, index_files, trim_to_shorter
 from .pipeline import PrepareReport, Unit, run_prepare
 
@@ -154,7 +154,7 @@ def convert_beat(unit: Unit, opts: BeatOptions) -> list[dict]:
         raise UserError(problem)
     wav = Path(wav)
     motion = read_bvh(bvh_path)
-    dirvec, meta = bvh_to_dirvec(motion, BEAT_MAP, mirrored=opts.mirrored)
+    dirvec, meta = bvh_to_ted(motion, BEAT_MAP, mirrored=opts.mirrored)
     audio = load_audio(wav)
     dirvec, audio, mismatch = trim_to_shorter(dirvec, audio)
     words = []
@@ -180,7 +180,7 @@ def prepare_beat(root, out, *, speakers=None, lang: str | None = None, split: st
 
     ``speakers``: ids (``"1,2"`` or ints; None = all); ``lang``: one of
     :data:`LANGUAGES` (None = all); ``mirrored``: see
-    :func:`cospeech.data.retarget_bvh.bvh_to_positions`.
+    :func:`cospeech.data.bvh.to_ted.bvh_to_positions`.
     """
     if mirrored not in MIRROR_POLICIES:
         raise UserError(f"mirrored must be one of {', '.join(MIRROR_POLICIES)}")

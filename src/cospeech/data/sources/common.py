@@ -84,7 +84,7 @@ def companion(path: Path, index: dict[str, list[Path]]) -> Path | None:
 
 def add_common_args(p, *, split: str, mirrored: bool = True) -> None:
     """``--out --split --workers --no-progress --report [--mirrored]`` of every adapter."""
-    from ..retarget_bvh import MIRROR_POLICIES
+    from ..bvh.to_ted import MIRROR_POLICIES
 
     p.add_argument("--out", required=True, metavar="CORPUS",
                    help="corpus directory (created, or appended to: items already in it are skipped)")

@@ -47,7 +47,7 @@ from ... import SAMPLE_RATE
 from ...errors import UserError
 from ...skeleton import N_JOINTS, check_ted_frame, frame_of_positions, positions_to_dirvec
 from ...timebase import resample_motion
-from ..retarget_bvh import MIRROR_POLICIES, SWAP_LR
+from ..bvh.to_ted import MIRROR_POLICIES, SWAP_LR
 from .common import add_common_args, clip_words, finish, trim_to_shorter
 from .pipeline import PrepareReport, Unit, run_prepare
 

@@ -9,8 +9,8 @@ speech-recognition JSON: ``[{"alternatives": [{"words": [{"word",
 "start_time": "1.2s", "end_time"}]}]}]``) for the words.
 
 The mapping, synthesised face, axis and handedness checks are those of
-:func:`cospeech.data.retarget_bvh.bvh_to_dirvec` with
-:data:`~cospeech.data.retarget_bvh.TRINITY_MAP` (Trinity has no ``HeadEnd``
+:func:`cospeech.data.bvh.to_ted.bvh_to_ted` with
+:data:`~cospeech.data.bvh.to_ted.TRINITY_MAP` (Trinity has no ``HeadEnd``
 joint: the head's up axis comes from the Head's End Site, else its
 rotation).  Motion and audio are trimmed to the shorter (a warning above
 0.5 s).  Trinity is one actor: every clip gets speaker ``--speaker``
@@ -32,7 +32,7 @@ from pathlib import Path
 from ... import SAMPLE_RATE
 from ...errors import UserError
 from ..bvh import read_bvh
-from ..retarget_bvh import MIRROR_POLICIES, TRINITY_MAP, bvh_to_dirvec
+from ..bvh.to_ted import MIRROR_POLICIES, TRINITY_MAP, bvh_to_ted
 from .common import add_common_args, clip_words, companion, finish, index_files, trim_to_shorter
 from .pipeline import PrepareReport, Unit, run_prepare
 
@@ -95,7 +95,7 @@ def convert_trinity(unit: Unit, opts: TrinityOptions) -> list[dict]:
     bvh_path, wav, transcript, problem = unit.payload
     if problem:
         raise UserError(problem)
-    dirvec, meta = bvh_to_dirvec(read_bvh(bvh_path), TRINITY_MAP, mirrored=opts.mirrored)
+    dirvec, meta = bvh_to_ted(read_bvh(bvh_path), TRINITY_MAP, mirrored=opts.mirrored)
     audio = load_audio(wav)
     dirvec, audio, mismatch = trim_to_shorter(dirvec, audio)
     words = []

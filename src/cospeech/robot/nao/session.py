@@ -14,7 +14,7 @@ import threading
 import time
 from urllib.parse import urlsplit
 
-from ..errors import UserError
+from ...errors import UserError
 
 #: Default NAOqi ports: plain TCP (NAOqi ≤ 2.8, virtual NAO) and TLS with authentication (NAOqi ≥ 2.9).
 TCP_PORT, TLS_PORT = 9559, 9503

@@ -1,10 +1,10 @@
 """The qi services of the virtual NAO (ALMotion, ALAudioPlayer, ALTextToSpeech, ALRobotPosture).
 
-Holds the service classes :class:`~cospeech.robot.virtual.VirtualNao`
+Holds the service classes :class:`~cospeech.robot.virtual.robot.VirtualNao`
 registers: ``ALMotion``, ``ALAudioPlayer``, ``ALTextToSpeech``,
 ``ALRobotPosture`` and the ``CospeechVirtualNAO`` introspection service.
 Their public methods are what qi registers, with the real NAOqi names and
-argument lists.  Re-exported by :mod:`cospeech.robot.virtual`.
+argument lists.  Used by :mod:`cospeech.robot.virtual.robot`.
 """
 
 from __future__ import annotations
@@ -16,21 +16,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import UserError
-from ..io import NAO_ARM_JOINTS
-from .nao import REST_POSE, move_duration
-from .virtual_checks import JOINTS, POSTURES, CommandRejected, _is_number
-from .virtual_tasks import _Item
+from ...errors import UserError
+from ...io import NAO_ARM_JOINTS
+from ..nao.player import REST_POSE, move_duration
+from .checks import JOINTS, POSTURES, CommandRejected, _is_number
+from .tasks import _Item
 
 if TYPE_CHECKING:
-    from .virtual import VirtualNao
-
-
-def _rest_speed() -> float:
-    """``cospeech.robot.virtual.REST_SPEED``, read at call time (so it can be changed there)."""
-    from . import virtual
-
-    return virtual.REST_SPEED
+    from .robot import VirtualNao
 
 
 class _Service:
@@ -82,7 +75,7 @@ class _Motion(_Service):
             r = self._robot
             with r._lock:
                 r._stiffness.update({j: 1.0 for j in JOINTS})
-            return self._move_arms("wakeUp", POSTURES["Stand"], _rest_speed())
+            return self._move_arms("wakeUp", POSTURES["Stand"], self._robot.rest_speed)
         return self._do("wakeUp", {}, fn)
 
     def rest(self):
@@ -93,7 +86,7 @@ class _Motion(_Service):
                 with r._lock:
                     r._stiffness.update({j: 0.0 for j in JOINTS})
             r.check_stiff(NAO_ARM_JOINTS, "rest")
-            return self._move_arms("rest", dict(zip(NAO_ARM_JOINTS, REST_POSE.tolist())), _rest_speed(), on_done=limp)
+            return self._move_arms("rest", dict(zip(NAO_ARM_JOINTS, REST_POSE.tolist())), self._robot.rest_speed, on_done=limp)
         return self._do("rest", {}, fn)
 
     def angleInterpolation(self, names, angleLists, timeLists, isAbsolute):  # noqa: N802,N803 - NAOqi API
@@ -244,7 +237,7 @@ class _TextToSpeech(_Service):
 
     def say(self, stringToSay):  # noqa: N803 - NAOqi API
         def fn():
-            from .. import SAMPLE_RATE, tts
+            from ... import SAMPLE_RATE, tts
 
             if not isinstance(stringToSay, str):
                 raise CommandRejected(f"say: expected a string, got {stringToSay!r}")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError
+from ...errors import UserError
 
 VALID_CHANNELS = frozenset(f"{a}{k}" for a in "XYZ" for k in ("position", "rotation"))
 

@@ -76,17 +76,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import FPS
-from ..errors import UserError
-from ..io import NAO_ARM_JOINTS, Trajectory, save_trajectory
-from .nao import REST_SPEED as _NAO_REST_SPEED, _qi, normalize_url
-from .virtual_checks import CHAINS, INITIAL_POSE, JOINTS, POSTURES, CommandRejected, _Checks, _jsonable
-from .virtual_services import _AudioPlayer, _Introspection, _Motion, _RobotPosture, _TextToSpeech
-from .virtual_tasks import _Item, _Scheduler
+from ... import FPS
+from ...errors import UserError
+from ...io import NAO_ARM_JOINTS, Trajectory, save_trajectory
+from ..nao.player import REST_SPEED
+from ..nao.session import _qi, normalize_url
+from .checks import CHAINS, INITIAL_POSE, JOINTS, POSTURES, CommandRejected, _Checks, _jsonable
+from .services import _AudioPlayer, _Introspection, _Motion, _RobotPosture, _TextToSpeech
+from .tasks import _Item, _Scheduler
 
 DEFAULT_LISTEN = "tcp://127.0.0.1:9559"
-#: Speed of the wakeUp/rest arm moves (rad/s); the services read it here at call time.
-REST_SPEED = _NAO_REST_SPEED
 
 
 class VirtualNao(_Checks, _Scheduler):
@@ -94,15 +93,20 @@ class VirtualNao(_Checks, _Scheduler):
 
     ``listen``: a ``tcp://HOST:PORT`` URL (port 0 picks a free port; see
     :attr:`url` after :meth:`start`).  ``speech_voice``: offline voice
-    whose durations ``ALTextToSpeech.say`` takes.  Thread-safe; use as a
-    context manager or call :meth:`close`.
+    whose durations ``ALTextToSpeech.say`` takes.  ``rest_speed``: peak
+    joint speed (rad/s) of the ``wakeUp``/``rest`` arm moves (default: the
+    real player's :data:`~cospeech.robot.nao.REST_SPEED`); the services read
+    :attr:`rest_speed` at call time.  Thread-safe; use as a context manager
+    or call :meth:`close`.
     """
 
-    def __init__(self, listen: str = DEFAULT_LISTEN, *, speech_voice: str = "en-us"):
+    def __init__(self, listen: str = DEFAULT_LISTEN, *, speech_voice: str = "en-us",
+                 rest_speed: float = REST_SPEED):
         self.listen_url = normalize_url(listen)
         if not self.listen_url.startswith("tcp://"):
             raise UserError("the virtual NAO serves plain tcp:// only (the qi wheel cannot load a TLS certificate)")
         self.speech_voice = speech_voice
+        self.rest_speed = float(rest_speed)
         self.epoch = time.monotonic()
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
@@ -241,7 +245,7 @@ class VirtualNao(_Checks, _Scheduler):
 
     def save(self, directory, *, render: bool = False) -> list[Path]:
         """Write ``commands.json``, ``trajectory.json`` (if anything moved), and ``robot.mp4`` if ``render``."""
-        from ..io import atomic_write
+        from ...io import atomic_write
 
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
@@ -252,8 +256,8 @@ class VirtualNao(_Checks, _Scheduler):
         if traj is not None:
             out.append(save_trajectory(d / "trajectory.json", traj))
             if render:
-                from ..audio import load_audio
-                from .render_robot import render_trajectory
+                from ...audio import load_audio
+                from ..render_robot import render_trajectory
 
                 audio = None
                 path = self.played_audio()

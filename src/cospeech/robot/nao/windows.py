@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import FPS
-from ..errors import UserError
-from ..io import NAO_ARM_JOINTS, Trajectory
-from .nao_model import NAO_JOINTS
+from ... import FPS
+from ...errors import UserError
+from ...io import NAO_ARM_JOINTS, Trajectory
+from .model import NAO_JOINTS
 
 #: The paper's window: 34 frames at 15 Hz = 2.267 s (the latency budget of one window).
 WINDOW_S: float = 34 / FPS

@@ -1,6 +1,6 @@
-"""Map a mocap BVH skeleton (BEAT, Trinity) onto the 43-joint TED skeleton.
+"""Skeleton conversion: a mocap BVH skeleton (BEAT, Trinity) onto the 43-joint TED skeleton.
 
-:func:`bvh_to_dirvec` turns a parsed BVH into 15 Hz unit dirvecs (T, 126)
+:func:`bvh_to_ted` turns a parsed BVH into 15 Hz unit dirvecs (T, 126)
 in the TED frame (x = subject's left, y = down, z = backward):
 
 1. **Joints.**  Forward kinematics gives the world position of the BVH
@@ -44,11 +44,12 @@ from importlib import resources
 
 import numpy as np
 
-from .. import FPS
-from ..errors import UserError
-from ..skeleton import (JOINT, JOINT_NAMES, MEAN_DIR_VEC, body_frame, check_ted_frame,
+from ... import FPS
+from ...errors import UserError
+from ...skeleton import (JOINT, JOINT_NAMES, MEAN_DIR_VEC, body_frame, check_ted_frame,
                         dirvec_to_positions, positions_to_dirvec)
-from .bvh import BVHMotion, forward_kinematics
+from .kinematics import forward_kinematics
+from .reader import BVHMotion
 
 #: Measured body axes within this angle (degrees) of a coordinate axis are snapped to it.
 SNAP_DEG = 30.0
@@ -297,7 +298,7 @@ def nominal_fps(frame_time: float) -> float:
     return float(whole) if whole > 0 and abs(fps - whole) <= 1e-3 * fps else fps
 
 
-def bvh_to_dirvec(bvh: BVHMotion, smap: SkeletonMap, *, mirrored: str = "error",
+def bvh_to_ted(bvh: BVHMotion, smap: SkeletonMap, *, mirrored: str = "error",
                   fps: float = FPS, snap_deg: float = SNAP_DEG) -> tuple[np.ndarray, dict]:
     """Unit dirvecs (T', 126) float32 at ``fps`` in the TED frame, and clip meta.
 

@@ -41,11 +41,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import UserError
-from ..skeleton import JOINT_NAMES, positions_to_dirvec
-from .bvh_fk import axis_rotation, forward_kinematics, local_rotations, local_transforms
-from .bvh_parse import VALID_CHANNELS, BVHMotion, parse_bvh, read_bvh
-from .bvh_write import (EULER_ORDER, JOINT_CHANNELS, ROOT_CHANNELS, TED_TO_BVH, export_hierarchy, rest_directions,
+from ...errors import UserError
+from ...skeleton import JOINT_NAMES, positions_to_dirvec
+from .kinematics import axis_rotation, forward_kinematics, local_rotations, local_transforms
+from .reader import VALID_CHANNELS, BVHMotion, parse_bvh, read_bvh
+from .writer import (EULER_ORDER, JOINT_CHANNELS, ROOT_CHANNELS, TED_TO_BVH, export_hierarchy, rest_directions,
                         swing_rotations, write_bvh)
 
 

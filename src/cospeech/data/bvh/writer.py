@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .. import FPS
-from ..errors import UserError
-from ..io import atomic_write
-from ..skeleton import DIM, JOINT_NAMES, LENGTHS, MEAN_DIR_VEC, N_BONES, N_JOINTS, PAIRS, normalize_vectors
+from ... import FPS
+from ...errors import UserError
+from ...io import atomic_write
+from ...skeleton import DIM, JOINT_NAMES, LENGTHS, MEAN_DIR_VEC, N_BONES, N_JOINTS, PAIRS, normalize_vectors
 
 #: TED -> BVH axes: (x, y, z)_BVH = (x, -y, -z)_TED.  Its own inverse.
 TED_TO_BVH = np.diag([1.0, -1.0, -1.0])

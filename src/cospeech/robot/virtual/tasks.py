@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .nao import _qi
+from ..nao.session import _qi
 
 
 @dataclass

@@ -31,7 +31,7 @@ from importlib import resources
 
 import numpy as np
 
-from ..io import NAO_ARM_JOINTS
+from ...io import NAO_ARM_JOINTS
 
 
 def _load() -> dict:

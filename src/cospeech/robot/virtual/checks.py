@@ -15,9 +15,10 @@ import math
 
 import numpy as np
 
-from ..io import NAO_ARM_JOINTS
-from .nao import LIMIT_TOL, REST_POSE
-from .nao_model import NAO_JOINTS
+from ...io import NAO_ARM_JOINTS
+from ..nao.player import REST_POSE
+from ..nao.windows import LIMIT_TOL
+from ..nao.model import NAO_JOINTS
 
 #: Every joint the virtual robot knows: name -> (lower rad, upper rad, velocity rad/s), from the URDF.
 JOINTS: dict[str, tuple[float, float, float]] = {

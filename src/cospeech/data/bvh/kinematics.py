@@ -3,7 +3,7 @@
 Holds :func:`axis_rotation`, :func:`local_rotations`, :func:`local_transforms`
 and :func:`forward_kinematics` (positions (T, J, 3), vectorised over frames,
 optionally only some joints and their ancestors, optionally with global
-rotations) for a :class:`~cospeech.data.bvh_parse.BVHMotion`.
+rotations) for a :class:`~cospeech.data.bvh.reader.BVHMotion`.
 Re-exported by :mod:`cospeech.data.bvh`.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .bvh_parse import BVHMotion
+from .reader import BVHMotion
 
 
 def axis_rotation(axis: str, degrees: np.ndarray) -> np.ndarray:

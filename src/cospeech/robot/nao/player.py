@@ -62,14 +62,14 @@ from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
-from ..errors import UserError
-from ..io import NAO_ARM_JOINTS, Trajectory
-from .nao_model import NAO_JOINTS
-from .nao_report import PlayReport, WindowTiming
-from .nao_session import (_POLL_MS, TCP_PORT, TLS_PORT, RobotError, _first_line, _sigint_deferred, connect,
+from ...errors import UserError
+from ...io import NAO_ARM_JOINTS, Trajectory
+from .model import NAO_JOINTS
+from .report import PlayReport, WindowTiming
+from .session import (_POLL_MS, TCP_PORT, TLS_PORT, RobotError, _first_line, _sigint_deferred, connect,
                           normalize_url)
-from .nao_session import _Authenticator, _AuthenticatorFactory, _qi  # noqa: F401 - re-exported for tests/virtual
-from .nao_windows import (LIMIT_TOL, RESYNC_SPEED_FRACTION, SEND_LEAD_S, WINDOW_FRAMES, WINDOW_S, TrajectoryWindow,
+from .session import _Authenticator, _AuthenticatorFactory, _qi  # noqa: F401 - re-exported for tests/virtual
+from .windows import (LIMIT_TOL, RESYNC_SPEED_FRACTION, SEND_LEAD_S, WINDOW_FRAMES, WINDOW_S, TrajectoryWindow,
                           check_window, resync_window, split_trajectory)
 
 _logger = logging.getLogger("cospeech.robot")
