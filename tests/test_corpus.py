@@ -11,7 +11,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from cospeech.data.corpus import INDEX, Corpus, CorpusError, CorpusWriter
+from cospeech.data import Corpus, CorpusError, CorpusWriter
+from cospeech.data.corpus_format import INDEX
 from cospeech.errors import UserError
 
 
@@ -143,7 +144,7 @@ def test_exception_in_new_corpus_leaves_no_corpus(tmp_path):
 KILLED_WRITER = textwrap.dedent("""
     import sys, time, json
     import numpy as np
-    import cospeech.data.corpus as corpus
+    import cospeech.data.corpus_writer as writer
     path, stage = sys.argv[1], sys.argv[2]
     rng = np.random.default_rng(0)
     v = rng.normal(size=(60, 42, 3)); v /= np.linalg.norm(v, axis=-1, keepdims=True)
@@ -153,8 +154,8 @@ KILLED_WRITER = textwrap.dedent("""
             text = json.dumps(obj)
             f.write(text[:len(text) // 2]); f.flush()
             print("ready", flush=True); time.sleep(60)
-        corpus.json.dump = dump
-    w = corpus.CorpusWriter(path, append=True)
+        writer.json.dump = dump
+    w = writer.CorpusWriter(path, append=True)
     for k in range(3):
         w.add(speaker="zed", domain="mocap", split="test", dirvec=dv, audio=au)
     if stage == "shards":
@@ -314,7 +315,8 @@ def test_the_documented_public_names():
     import subprocess
     import sys
     code = ("import sys; from cospeech.data import Clip, Corpus, CorpusError, CorpusWriter; "
-            "import cospeech.data.corpus as c; assert Corpus is c.Corpus and CorpusWriter is c.CorpusWriter; "
+            "import cospeech.data.corpus as c, cospeech.data.corpus_writer as w; "
+            "assert Corpus is c.Corpus and CorpusWriter is w.CorpusWriter; "
             "print('torch' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

@@ -5,7 +5,7 @@ import pytest
 
 from cospeech import checkpoint
 from cospeech.data.bvh import write_bvh
-from cospeech.data.corpus import CorpusWriter
+from cospeech.data import CorpusWriter
 from cospeech.errors import UserError
 from cospeech.io import save_motion
 from cospeech.personalize import enroll

@@ -8,7 +8,7 @@ from scipy.ndimage import gaussian_filter1d
 import cospeech.cli
 from cospeech import checkpoint, skeleton
 from cospeech.config import build_config
-from cospeech.data.corpus import CorpusWriter
+from cospeech.data import CorpusWriter
 from cospeech.data.windows import WindowDataset
 from cospeech.errors import UserError
 from cospeech.eval.scorers import FGDScorer

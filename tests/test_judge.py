@@ -10,7 +10,7 @@ from scipy.ndimage import gaussian_filter1d
 import cospeech.cli
 from cospeech import checkpoint, skeleton
 from cospeech.config import build_config
-from cospeech.data.corpus import Corpus, CorpusWriter
+from cospeech.data import Corpus, CorpusWriter
 from cospeech.errors import UserError
 from cospeech.eval.scorers import Judge
 from cospeech.models.style_encoder import SpeakerClassifier

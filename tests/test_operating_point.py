@@ -7,7 +7,7 @@ from scipy.ndimage import gaussian_filter1d
 
 import cospeech.cli
 from cospeech import checkpoint, skeleton
-from cospeech.data.corpus import Corpus, CorpusWriter
+from cospeech.data import Corpus, CorpusWriter
 from cospeech.data.holdout import validation_speakers
 from cospeech.errors import UserError
 from cospeech.eval.operating_point import choose, score_of, validation_set

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cospeech import cli, skeleton
-from cospeech.data.corpus import Corpus, CorpusWriter
+from cospeech.data import Corpus, CorpusWriter
 from cospeech.data.sources import PREPARE_SOURCES, pipeline
 from cospeech.data.sources.common import trim_to_shorter
 from cospeech.data.sources.pipeline import Unit, run_prepare

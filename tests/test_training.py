@@ -14,7 +14,7 @@ import torch
 import cospeech.cli
 from cospeech import checkpoint
 from cospeech.config import build_config
-from cospeech.data.corpus import CorpusWriter
+from cospeech.data import CorpusWriter
 from cospeech.errors import UserError
 from cospeech.training import EpochBatchSampler, read_scalars, train
 from cospeech.training.recipes.prior import prior_loss, prior_recipe, schedule_from_config

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from cospeech import checkpoint
-from cospeech.data.corpus import CorpusWriter
+from cospeech.data import CorpusWriter
 from cospeech.training import read_scalars
 
 TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2",

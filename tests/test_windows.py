@@ -9,7 +9,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import cospeech.cli
-from cospeech.data.corpus import Corpus, CorpusWriter
+from cospeech.data import Corpus, CorpusWriter
 from cospeech.data.windows import WindowDataset, enrollment_segments
 from cospeech.skeleton import MEAN_DIR_VEC
 from cospeech.timebase import AUDIO_WINDOW

@@ -7,7 +7,7 @@ from cospeech import skeleton
 from cospeech.cli import main
 from cospeech.data.corpus import Corpus
 from cospeech.data.world import WORLD_PRESETS, WorldPreset, make_world
-from cospeech.data.world.calibration import (energy_speed_correlation, identity_probe,
+from cospeech.eval.world_calibration import (energy_speed_correlation, identity_probe,
                                              jerk_by_domain)
 from cospeech.data.world.kinematics import pose_dirvec
 

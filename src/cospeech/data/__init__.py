@@ -5,6 +5,8 @@ and :class:`CorpusError`; the synthetic world is :mod:`cospeech.data.world`, the
 :class:`cospeech.data.windows.WindowDataset` (torch).
 """
 
-from .corpus import Clip, Corpus, CorpusError, CorpusWriter
+from .corpus import Clip, Corpus
+from .corpus_format import CorpusError
+from .corpus_writer import CorpusWriter
 
 __all__ = ["Clip", "Corpus", "CorpusError", "CorpusWriter"]

@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from collections import OrderedDict
 from pathlib import Path
 
@@ -58,20 +57,9 @@ from .. import FPS, SAMPLE_RATE
 from ..errors import UserError
 from ..io import validate_dirvec
 from ..skeleton import DIM
+from .corpus_format import DOMAINS, F32, FORMAT, INDEX, SHARD_RE, VERSION, CorpusError, check_entry
 
-FORMAT = "cospeech-corpus"
-VERSION = 1
-INDEX = "corpus.json"
-DOMAINS = ("mocap", "quest", "video")
-#: Audio and motion of a clip must agree in duration within this (seconds).
-DURATION_TOL = 0.1
-_F32 = np.dtype("<f4")
-_SHARD_RE = re.compile(r"^(motion|audio|words)-(\d+)\.(f32|jsonl)$")
 _MAX_OPEN_SHARDS = 64  # each memmap holds a file descriptor
-
-
-class CorpusError(UserError):
-    """A corpus on disk (or a clip given to a writer) is invalid."""
 
 
 def _as_filter(v):
@@ -191,7 +179,7 @@ class Corpus:
         d.setdefault("meta", {})
         for name, info in d["shards"].items():
             f = self.path / name
-            if not _SHARD_RE.match(name) or not isinstance(info, dict) or not isinstance(info.get("bytes"), int):
+            if not SHARD_RE.match(name) or not isinstance(info, dict) or not isinstance(info.get("bytes"), int):
                 raise CorpusError(f"{where}: bad shard entry {name!r}")
             if not f.is_file():
                 raise CorpusError(f"{self.path}: missing shard file {name}")
@@ -202,7 +190,7 @@ class Corpus:
         for k, c in enumerate(d["clips"]):
             try:
                 cid = c["id"]
-                _check_entry(c)
+                check_entry(c)
                 for key, n, width in (("motion", c["n_frames"], DIM * 4), ("audio", c["n_samples"], 4)):
                     ref = c[key]
                     if ref["shard"] not in d["shards"]:
@@ -228,9 +216,9 @@ class Corpus:
     def _shard(self, name: str, ndim: int) -> np.memmap:
         mm = self._mm.get(name)
         if mm is None:
-            n_items = self._index["shards"][name]["bytes"] // _F32.itemsize
+            n_items = self._index["shards"][name]["bytes"] // F32.itemsize
             shape = (n_items // DIM, DIM) if ndim == 2 else (n_items,)
-            mm = np.memmap(self.path / name, dtype=_F32, mode="r", shape=shape)
+            mm = np.memmap(self.path / name, dtype=F32, mode="r", shape=shape)
             self._mm[name] = mm
             if len(self._mm) > _MAX_OPEN_SHARDS:
                 self._mm.popitem(last=False)
@@ -312,26 +300,4 @@ class Corpus:
         return f"Corpus({str(self.path)!r}, {len(self)} clips)"
 
 
-def _check_entry(c: dict) -> None:
-    """Rates, domain, lengths and duration agreement of one index entry / new clip."""
-    if c["fps"] != FPS:
-        raise CorpusError(f"motion is {c['fps']} fps, the corpus stores {FPS} fps (resample first)")
-    if c["sr"] != SAMPLE_RATE:
-        raise CorpusError(f"audio is {c['sr']} Hz, the corpus stores {SAMPLE_RATE} Hz (resample first)")
-    if c["domain"] not in DOMAINS:
-        raise CorpusError(f"domain {c['domain']!r} is not one of {', '.join(DOMAINS)}")
-    for key in ("speaker", "split", "id"):
-        if not isinstance(c[key], str) or not c[key]:
-            raise CorpusError(f"{key} must be a non-empty string, got {c[key]!r}")
-    if not (isinstance(c["n_frames"], int) and c["n_frames"] > 0
-            and isinstance(c["n_samples"], int) and c["n_samples"] > 0):
-        raise CorpusError(f"bad lengths: {c['n_frames']!r} frames, {c['n_samples']!r} samples")
-    tm, ta = c["n_frames"] / FPS, c["n_samples"] / SAMPLE_RATE
-    if abs(tm - ta) > DURATION_TOL:
-        raise CorpusError(f"audio ({ta:.3f} s, {c['n_samples']} samples) and motion ({tm:.3f} s, "
-                          f"{c['n_frames']} frames) disagree in length by more than {DURATION_TOL} s")
-
-
-from .corpus_writer import CorpusWriter  # noqa: E402  (re-exported: the public API)
-
-__all__ = ["Clip", "Corpus", "CorpusError", "CorpusWriter", "DOMAINS"]
+__all__ = ["DOMAINS", "FORMAT", "INDEX", "VERSION", "Clip", "Corpus", "CorpusError"]

@@ -14,8 +14,8 @@ from .. import FPS, SAMPLE_RATE
 from ..errors import UserError
 from ..io import atomic_write, validate_dirvec
 from ..skeleton import DIM
-from .corpus import (_F32, _SHARD_RE, FORMAT, INDEX, VERSION, Corpus, CorpusError,
-                     _check_entry)
+from .corpus import Corpus
+from .corpus_format import F32, FORMAT, INDEX, SHARD_RE, VERSION, CorpusError, check_entry
 
 
 def _json_ok(obj, what: str):
@@ -83,7 +83,7 @@ class CorpusWriter:
             f.close()
             self._index["shards"][name] = {"bytes": n}
         self._set = {}
-        nums = [int(m.group(2)) for p in self.path.iterdir() if (m := _SHARD_RE.match(p.name))]
+        nums = [int(m.group(2)) for p in self.path.iterdir() if (m := SHARD_RE.match(p.name))]
         self._num = max(nums, default=-1) + 1
 
     def _write(self, kind: str, data: bytes, unit: int) -> dict:
@@ -123,7 +123,7 @@ class CorpusWriter:
         entry = {"id": id, "speaker": speaker, "domain": domain, "split": split,
                  "n_frames": len(dv), "n_samples": len(au), "fps": fps, "sr": sr}
         try:
-            _check_entry(entry)
+            check_entry(entry)
         except (CorpusError, TypeError) as e:
             raise CorpusError(f"{where}: {e}") from None
         if id in self._ids:
@@ -135,12 +135,12 @@ class CorpusWriter:
             raise CorpusError(f"{where}: words must be (word, start_s, end_s) triples ({e})") from None
         if any(not (math.isfinite(s) and math.isfinite(t) and s <= t) for _, s, t in words):
             raise CorpusError(f"{where}: word times must be finite with start <= end")
-        motion = np.ascontiguousarray(dv, _F32).tobytes()
+        motion = np.ascontiguousarray(dv, F32).tobytes()
         cur = (self._set or {}).get("motion")
         if self._set is None or (cur and cur[2] + len(motion) > self._limit):
             self._roll()
         entry["motion"] = self._write("motion", motion, DIM * 4)
-        entry["audio"] = self._write("audio", np.ascontiguousarray(au, _F32).tobytes(), 4)
+        entry["audio"] = self._write("audio", np.ascontiguousarray(au, F32).tobytes(), 4)
         if words:
             line = (json.dumps(words, ensure_ascii=False) + "\n").encode()
             entry["words"] = {**self._write("words", line, 1), "length": len(line)}
@@ -186,7 +186,7 @@ class CorpusWriter:
 
 def _leftover(name: str) -> bool:
     """Names a writer may find in a corpus directory besides the index."""
-    return bool(name == ".lock" or _SHARD_RE.match(name)
+    return bool(name == ".lock" or SHARD_RE.match(name)
                 or (name.startswith(f".{INDEX}.") and name.endswith(".tmp")))
 
 

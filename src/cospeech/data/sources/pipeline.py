@@ -2,7 +2,7 @@
 
 A source adapter lists its items as :class:`Unit` objects (one BVH take,
 one lmdb video, ...) and gives a picklable ``convert(unit) -> [clip, ...]``
-where each clip is a dict of :meth:`cospeech.data.corpus.CorpusWriter.add`
+where each clip is a dict of :meth:`cospeech.data.corpus_writer.CorpusWriter.add`
 keyword arguments.  :func:`run_prepare` then
 
 * skips units already in the corpus (clip meta ``source`` and
@@ -18,7 +18,7 @@ keyword arguments.  :func:`run_prepare` then
 * checks each clip as the corpus writer would *before* adding it, so a
   unit goes in whole or not at all;
 * commits the corpus every ``commit_seconds`` and at the end, each commit
-  atomic (:class:`~cospeech.data.corpus.CorpusWriter`): an interrupted run
+  atomic (:class:`~cospeech.data.corpus_writer.CorpusWriter`): an interrupted run
   keeps every committed batch and nothing half-written.  Ctrl-C commits
   the finished units first.
 
@@ -45,7 +45,9 @@ import numpy as np
 from ... import FPS, SAMPLE_RATE, __version__
 from ...errors import UserError
 from ...io import validate_dirvec
-from ..corpus import INDEX, Corpus, CorpusError, CorpusWriter, _check_entry
+from ..corpus import Corpus
+from ..corpus_format import INDEX, CorpusError, check_entry
+from ..corpus_writer import CorpusWriter
 
 DIED = "its worker process died (out of memory or a crash) while converting it; rerun to retry"
 
@@ -133,7 +135,7 @@ def check_clip(c: dict) -> None:
              "split": c["split"], "n_frames": len(dv), "n_samples": len(au), "fps": FPS,
              "sr": SAMPLE_RATE}
     try:
-        _check_entry(entry)
+        check_entry(entry)
         json.dumps(c.get("meta", {}), allow_nan=False)
     except (CorpusError, TypeError, ValueError) as e:
         raise UserError(str(e)) from None

@@ -214,7 +214,7 @@ def make_world(out: str | Path, *, preset: str | WorldPreset = "tiny", seed: int
     ``preset`` is a name from :data:`WORLD_PRESETS` or a :class:`WorldPreset`.
     The result is identical for any number of ``workers``.
     """
-    from ..corpus import CorpusWriter
+    from ..corpus_writer import CorpusWriter
 
     if isinstance(preset, WorldPreset):
         p = preset

@@ -1,4 +1,4 @@
-"""Checks that a world behaves like real co-speech data.
+"""Checks that a synthetic world (:mod:`cospeech.data.world`) behaves like real co-speech data.
 
 Three measurements, each made without the project's learned models:
 
@@ -17,9 +17,9 @@ from collections import defaultdict
 
 import numpy as np
 
-from ...eval.metrics import jerk
-from ...skeleton import JOINT, dirvec_to_positions
-from ...timebase import STRIDE, WINDOW, audio_start, motion_windows, window_starts
+from ..skeleton import JOINT, dirvec_to_positions
+from ..timebase import STRIDE, WINDOW, audio_start, motion_windows, window_starts
+from .metrics import jerk
 
 
 def jerk_by_domain(corpus, *, max_clips: int = 200) -> dict[str, float]:
@@ -98,7 +98,7 @@ def energy_speed_correlation(corpus, *, split: str | None = None, domain: str | 
 
 
 def calibration_report(corpus) -> dict:
-    """All three checks in one dictionary (used by tests and `data info`)."""
+    """All three checks in one dictionary (used by the world tests)."""
     out = {"jerk": jerk_by_domain(corpus),
            "energy_speed_r": energy_speed_correlation(corpus)}
     for dom in ("mocap", "quest"):
