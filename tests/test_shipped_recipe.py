@@ -15,9 +15,9 @@ def _defaults() -> dict[str, str]:
 def test_retrain_matches_the_manifest_script():
     d = _defaults()
     # the shipped prior is the run's raw weights (the EMA copy kept aside): a run without EMA
-    assert SHIPPED_RECIPE["prior"] == ("--max-steps", d["PRIOR_STEPS"])
+    assert SHIPPED_RECIPE["prior"] == {"max_steps": int(d["PRIOR_STEPS"])}
     assert "raw weights" in SCRIPT.read_text()
-    assert SHIPPED_RECIPE["refine"] == ("--max-steps", d["REFINE_STEPS"])
+    assert SHIPPED_RECIPE["refine"] == {"max_steps": int(d["REFINE_STEPS"])}
     for name, key in (("encoder", "ENCODER_EPOCHS"), ("fgd", "FGD_EPOCHS"), ("judge", "JUDGE_EPOCHS"),
                       ("judge_robot", "JUDGE_EPOCHS")):
         assert RETRAIN.epochs[name] == int(d[key]), name

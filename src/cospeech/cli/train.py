@@ -26,14 +26,14 @@ trains the FGD motion autoencoder on real motion (kind ``"fgd"``);
 ``"judge"``).  Both: 30 epochs unless ``--epochs``.
 
 Each recipe is one ``_register_<name>(sub)`` function listed in
-:data:`RECIPES`; its handler builds a :class:`~cospeech.training.Recipe`
-and calls :func:`run_recipe`, which holds the options every recipe shares.
+:data:`RECIPES`; its handler calls the recipe's function in
+:mod:`cospeech.training.runs` with the options every recipe shares
+(:func:`run_options`).
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 
 from .common import add_config_args, config_from_args
 
@@ -56,35 +56,13 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
-def run_config(args):
-    """The config of ``args`` (preset, file, ``--set``) with ``--epochs`` applied last."""
-    from dataclasses import replace
+def run_options(args):
+    """The :class:`~cospeech.training.runs.RunOptions` of the shared flags of ``args``."""
+    from ..training.runs import RunOptions
 
-    cfg = config_from_args(args)
-    return cfg if args.epochs is None else replace(cfg, train=replace(cfg.train, epochs=args.epochs))
-
-
-def run_recipe(args, recipe, cfg, *, on_step=None):
-    """Train ``recipe`` with the shared options of ``args``; print a summary on rank 0.
-
-    ``on_step``: passed to :func:`~cospeech.training.train`.  Returns 0 (the exit status).
-    """
-    from ..errors import UserError
-    from ..training import train
-
-    for name in ("max_steps", "checkpoint_every", "log_every", "snapshot_every"):
-        v = getattr(args, name)
-        if v is not None and v < (1 if name == "log_every" else 0):
-            raise UserError(f"--{name.replace('_', '-')} must be {'positive' if name == 'log_every' else '>= 0'}")
-    res = train(recipe, cfg=cfg, run_dir=args.out, resume=args.resume, device=args.device,
-                progress=not args.quiet, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
-                max_steps=args.max_steps, on_step=on_step, snapshot_every=args.snapshot_every)
-    if res.model_path is not None and not args.quiet:
-        loss = res.last.get("loss")
-        print(f"trained {recipe.name}: {res.steps} steps ({res.steps_this_call} now, "
-              f"{res.windows_per_s:.1f} windows/s), "
-              f"loss {'-' if loss is None else f'{loss:.4f}'} -> {res.model_path}", file=sys.stderr)
-    return 0
+    return RunOptions(resume=args.resume, device=args.device, quiet=args.quiet,
+                      checkpoint_every=args.checkpoint_every, log_every=args.log_every,
+                      max_steps=args.max_steps, snapshot_every=args.snapshot_every)
 
 
 # ----------------------------------------------------------------------------- recipes
@@ -101,10 +79,11 @@ def _register_prior(sub) -> None:
 
 
 def cmd_prior(args) -> int:
-    from ..training.recipes.prior import prior_recipe
+    from ..training.runs import train_prior
 
-    cfg = run_config(args)
-    return run_recipe(args, prior_recipe(cfg, args.data, split=args.split), cfg)
+    train_prior(config_from_args(args), args.data, args.out, split=args.split, epochs=args.epochs,
+                opts=run_options(args))
+    return 0
 
 
 def _add_encoder_choice(p) -> None:
@@ -128,25 +107,11 @@ def _register_encoder(sub) -> None:
 
 
 def cmd_encoder(args) -> int:
-    from ..training.recipes.encoder import SPLITS, ValidationLog, encoder_config, encoder_recipe, speaker_windows
+    from ..training.runs import train_encoder
 
-    cfg = encoder_config(config_from_args(args), kind=args.kind, variational=args.variational, epochs=args.epochs)
-    splits = tuple(args.splits or SPLITS)
-    data = speaker_windows(args.data, splits=splits, val_fraction=cfg.warmup.val_fraction)
-    recipe = encoder_recipe(cfg, splits=splits, data=data)
-    val = ValidationLog(recipe.model, data.val, args.out)
-    run_recipe(args, recipe, cfg, on_step=val)
-    if len(data.val) and (val.last is None or val.last["step"] != _last_step(args.out)):
-        val.run(step=_last_step(args.out), epoch=-1)
-    if val.last is not None and not args.quiet:
-        print(f"validation: accuracy {val.last['val_acc']:.3f} on {val.last['windows']} held-out windows of "
-              f"{len(data.speakers)} speakers (chance {1 / len(data.speakers):.3f})", file=sys.stderr)
+    train_encoder(config_from_args(args), args.data, args.out, splits=args.splits, kind=args.kind,
+                  variational=args.variational, epochs=args.epochs, opts=run_options(args))
     return 0
-
-
-def _last_step(run_dir) -> int:
-    from ..checkpoint import read_info
-    return int(read_info(run_dir).state.get("step", 0))
 
 
 def _register_refine(sub) -> None:
@@ -169,13 +134,12 @@ def _register_refine(sub) -> None:
 
 
 def cmd_refine(args) -> int:
-    from ..training.recipes.refine import refine_config, refine_recipe
+    from ..training.runs import train_refine
 
-    cfg = refine_config(config_from_args(args), prior=args.prior, encoder=args.encoder, kind=args.kind,
-                        variational=args.variational, epochs=args.epochs)
-    recipe = refine_recipe(cfg, args.data, prior=args.prior, encoder=args.encoder,
-                           freeze_encoder=args.freeze_encoder, split=args.split)
-    return run_recipe(args, recipe, cfg)
+    train_refine(config_from_args(args), args.data, args.out, prior=args.prior, encoder=args.encoder,
+                 split=args.split, freeze_encoder=args.freeze_encoder, kind=args.kind,
+                 variational=args.variational, epochs=args.epochs, opts=run_options(args))
+    return 0
 
 
 def _register_lora(sub) -> None:
@@ -192,10 +156,11 @@ def _register_lora(sub) -> None:
 
 
 def cmd_lora(args) -> int:
-    from ..training.recipes.lora import lora_config, lora_recipe
+    from ..training.runs import train_lora
 
-    cfg = lora_config(config_from_args(args), prior=args.prior, rank=args.rank, epochs=args.epochs)
-    return run_recipe(args, lora_recipe(cfg, args.data, prior=args.prior, speaker=args.speaker, split=args.split), cfg)
+    train_lora(config_from_args(args), args.data, args.out, prior=args.prior, speaker=args.speaker,
+               split=args.split, rank=args.rank, epochs=args.epochs, opts=run_options(args))
+    return 0
 
 
 def _register_fgd(sub) -> None:
@@ -210,10 +175,11 @@ def _register_fgd(sub) -> None:
 
 
 def cmd_fgd(args) -> int:
-    from ..training.recipes.fgd import fgd_config, fgd_recipe, parse_splits
+    from ..training.runs import train_fgd
 
-    cfg = fgd_config(config_from_args(args), epochs=args.epochs)
-    return run_recipe(args, fgd_recipe(cfg, args.data, splits=parse_splits(args.splits)), cfg)
+    train_fgd(config_from_args(args), args.data, args.out, splits=args.splits, epochs=args.epochs,
+              opts=run_options(args))
+    return 0
 
 
 def _register_judge(sub) -> None:
@@ -234,23 +200,10 @@ def _register_judge(sub) -> None:
 
 
 def cmd_judge(args) -> int:
-    from ..training.recipes.encoder import ValidationLog
-    from ..training.recipes.fgd import parse_splits
-    from ..training.recipes.judge import SPLITS, judge_config, judge_recipe, judge_windows
+    from ..training.runs import train_judge
 
-    cfg = judge_config(config_from_args(args), space=args.space, kind=args.kind, epochs=args.epochs)
-    splits = parse_splits(args.splits) if args.splits else SPLITS
-    data = judge_windows(args.data, space=args.space, splits=splits, val_fraction=cfg.warmup.val_fraction,
-                         progress=not args.quiet)
-    recipe = judge_recipe(cfg, space=args.space, data=data)
-    val = ValidationLog(recipe.model, data.val, args.out)
-    run_recipe(args, recipe, cfg, on_step=val)
-    if len(data.val) and (val.last is None or val.last["step"] != _last_step(args.out)):
-        val.run(step=_last_step(args.out), epoch=-1)
-    if val.last is not None and not args.quiet:
-        print(f"validation ({args.space} judge): accuracy {val.last['val_acc']:.3f} on {val.last['windows']} "
-              f"held-out windows of {len(data.speakers)} speakers (chance {1 / len(data.speakers):.3f})",
-              file=sys.stderr)
+    train_judge(config_from_args(args), args.data, args.out, space=args.space, kind=args.kind,
+                splits=args.splits, epochs=args.epochs, opts=run_options(args))
     return 0
 
 

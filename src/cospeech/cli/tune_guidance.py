@@ -17,7 +17,6 @@ becomes a copy of the run with that g_s as its default
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 from ..errors import UserError
@@ -48,13 +47,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from ..config import parse_number_list
-    from ..data.corpus import Corpus
-    from ..eval.conditions import load_net
-    from ..eval.operating_point import (VAL_DOMAIN, VAL_SPLIT, choose, guidance_curve, score_of,
-                                        validation_people)
-    from ..eval.protocol import EvalConfig
-    from ..eval.scorers import FGDScorer, Judge
-    from ..eval.tuned_run import write_tuned_run
+    from ..eval.operating_point import score_of
+    from ..eval.tuning import tune_guidance
 
     grid = parse_number_list(args.grid, "--grid")
     if any(not g > 0 for g in grid) or len(set(grid)) != len(grid):
@@ -69,28 +63,11 @@ def run(args) -> int:
     if not Path(args.data).is_dir():
         raise UserError(f"--data: no such corpus directory: {args.data}")
     out = output_dir(args.out)
-    t0 = time.time()
-    net = load_net(args.model, ("personalized",), "--model")
-    corpus = Corpus(args.data)
-    held_out = list(net.info.extra.get("val_speakers") or [])
-    if len(held_out) < 2 and len(corpus.speakers(split=VAL_SPLIT, domain=VAL_DOMAIN)) < 2:
-        raise UserError(f"--model {args.model}: {args.data} has no '{VAL_SPLIT}' people and the run was refined with "
-                        f"{len(held_out)} held-out identities; refine with --set refine.val_speakers=N (N >= 2)")
-    ts = validation_people(corpus, held_out, max_eval_seconds=args.max_eval_seconds)
-    speakers = [p.name for p in ts.people]
-    cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta)
-    g_a = net.info.config.diffusion.g_a
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  {m}", file=sys.stderr, flush=True))
-    say(f"{len(speakers)} validation people, g_s in {', '.join(f'{g:g}' for g in grid)}, {args.seeds} seed(s)")
-    curve = guidance_curve(net, ts, fgd=FGDScorer(args.fgd), judge=Judge(args.judge, space="human"),
-                           robot_judge=Judge(args.robot_judge, space="robot") if args.robot_judge else None,
-                           grid=grid, cfg=cfg, g_a=g_a, tick=say)
-    g_s = choose(curve)
-    settings = {"grid": list(grid), "seeds": args.seeds, "sampler": sampler, "steps": steps, "eta": eta,
-                "g_a": g_a, "max_eval_seconds": args.max_eval_seconds, "seconds": round(time.time() - t0, 1)}
-    write_tuned_run(args.model, out, g_s=g_s, curve=curve, speakers=speakers, settings=settings)
-    row = curve["points"][f"{g_s:g}"]
+    res = tune_guidance(args.model, args.data, out, fgd=args.fgd, judge=args.judge, robot_judge=args.robot_judge,
+                        grid=grid, seeds=args.seeds, sampler=sampler, steps=steps, eta=eta,
+                        max_eval_seconds=args.max_eval_seconds, say=say)
     if not args.quiet:
-        print(f"{out}: g_s = {g_s:g} (rule score {100 * score_of(row):.1f} %; previous g_s "
-              f"{net.info.config.diffusion.g_s:g}), {time.time() - t0:.0f} s; curve in {out / 'guidance.png'}")
+        print(f"{out}: g_s = {res['g_s']:g} (rule score {100 * score_of(res['row']):.1f} %; previous g_s "
+              f"{res['previous_g_s']:g}), {res['seconds']:.0f} s; curve in {out / 'guidance.png'}")
     return 0

@@ -34,6 +34,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -54,10 +55,8 @@ def _key(*parts) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def cached_run(out: Path, name: str, key: str, argv: list[str], *, quiet: bool, command: str = "train") -> Path:
-    """Run ``cospeech COMMAND ARGV --out out/name`` unless a run with ``key`` is there."""
-    from ..cli import main
-
+def cached_run(out: Path, name: str, key: str, make: Callable[[Path], object], *, what: str = "trained") -> Path:
+    """``make(out/name)`` (a training or tuning call) unless a run with ``key`` is there; returns the run."""
     run = out / name
     stamp = run / KEY_FILE
     if stamp.is_file() and json.loads(stamp.read_text()).get("key") == key and (run / "model.safetensors").is_file():
@@ -67,12 +66,19 @@ def cached_run(out: Path, name: str, key: str, argv: list[str], *, quiet: bool, 
         shutil.rmtree(run)
     run.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    rc = main([command, *argv, "--out", str(run), *(["--quiet"] if quiet else [])])
-    if rc != 0:
-        raise UserError(f"{command} {name} failed (exit {rc})")
-    stamp.write_text(json.dumps({"key": key, "argv": [command, *argv], "seconds": round(time.time() - t0, 1)}))
-    say(f"      {name}: {'trained' if command == 'train' else command} in {time.time() - t0:.0f} s")
+    make(run)
+    stamp.write_text(json.dumps({"key": key, "seconds": round(time.time() - t0, 1)}))
+    say(f"      {name}: {what} in {time.time() - t0:.0f} s")
     return run
+
+
+def _flags(options: dict) -> list[str]:
+    """Run options as the ``cospeech train`` flags they stand for (``{"max_steps": 700}`` -> ``--max-steps 700``)."""
+    return [a for k, v in options.items() for a in (f"--{k.replace('_', '-')}", str(v))]
+
+
+def _sets(overrides) -> list[str]:
+    return [a for o in overrides for a in ("--set", o)]
 
 
 def build_world(out: Path, s: DemoSettings, seed: int, *, quiet: bool) -> tuple[Path, str]:
@@ -105,42 +111,60 @@ def shipped_runs() -> dict[str, Path]:
 
 
 def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: bool) -> dict[str, Path]:
+    from ..config import build_config, sampling_choice
+    from ..eval.tuning import tune_guidance
+    from ..training import runs as T
+
     say(f"[2/5] training the models ({s.name} recipe; cached by content)")
-    sets = [a for o in s.model_overrides for a in ("--set", o)]
-    data = ["--data", str(world)]
+    sets = _sets(s.model_overrides)  # cache keys: the ``cospeech train`` options each run stands for
     ep = s.epochs
 
     def args(name: str) -> list[str]:  # the recipe's length: epochs, then its own extra options
-        return ["--epochs", str(ep[name]), *s.train_args.get(name, ())]
+        return ["--epochs", str(ep[name]), *_flags(s.train_args.get(name, {}))]
 
+    def opts(name: str) -> T.RunOptions:
+        return T.RunOptions(quiet=quiet, **s.train_args.get(name, {}))
+
+    data = str(world)
+    cfg = build_config(overrides=list(s.model_overrides))
     runs: dict[str, Path] = {}
     k_prior = _key(wkey, "prior", sets, args("prior"))
-    runs["prior"] = cached_run(out, "prior", k_prior, ["prior", *data, *sets, *args("prior")], quiet=quiet)
+    runs["prior"] = cached_run(out, "prior", k_prior, lambda run: T.train_prior(
+        cfg, data, str(run), epochs=ep["prior"], opts=opts("prior")))
     k_enc = _key(wkey, "encoder", sets, ep["encoder"])
-    runs["encoder"] = cached_run(out, "encoder", k_enc, ["encoder", *data, *sets, *args("encoder")], quiet=quiet)
-    rsets = [*sets, *(a for o in s.refine_overrides for a in ("--set", o))]
-    k_refined = _key(k_prior, k_enc, "refine", rsets, args("refine"))
-    runs["refined"] = cached_run(out, "refined", k_refined,
-                                 ["refine", "--prior", str(runs["prior"]), "--encoder", str(runs["encoder"]),
-                                  *data, *rsets, *args("refine")], quiet=quiet)
-    runs["fgd"] = cached_run(out, "fgd", _key(wkey, "fgd", sets, ep["fgd"]),
-                             ["fgd", *data, *sets, *args("fgd")], quiet=quiet)
+    runs["encoder"] = cached_run(out, "encoder", k_enc, lambda run: T.train_encoder(
+        cfg, data, str(run), epochs=ep["encoder"], opts=opts("encoder")))
+    refine_overrides = [*s.model_overrides, *s.refine_overrides]
+    k_refined = _key(k_prior, k_enc, "refine", _sets(refine_overrides), args("refine"))
+    runs["refined"] = cached_run(out, "refined", k_refined, lambda run: T.train_refine(
+        build_config(overrides=refine_overrides), data, str(run), prior=str(runs["prior"]),
+        encoder=str(runs["encoder"]),
+        epochs=ep["refine"], opts=opts("refine")))
+    runs["fgd"] = cached_run(out, "fgd", _key(wkey, "fgd", sets, ep["fgd"]), lambda run: T.train_fgd(
+        cfg, data, str(run), epochs=ep["fgd"], opts=opts("fgd")))
     # judges get their own seed, so their weights are independent of the style encoder's
-    jsets = [*sets, "--set", "train.seed=1001"]
-    runs["judge"] = cached_run(out, "judge", _key(wkey, "judge", jsets, ep["judge"]),
-                               ["judge", *data, *jsets, "--space", "human", *args("judge")], quiet=quiet)
+    judge_overrides = [*s.model_overrides, "train.seed=1001"]
+    jsets, jcfg = _sets(judge_overrides), build_config(overrides=judge_overrides)
+    runs["judge"] = cached_run(out, "judge", _key(wkey, "judge", jsets, ep["judge"]), lambda run: T.train_judge(
+        jcfg, data, str(run), space="human", epochs=ep["judge"], opts=opts("judge")))
     runs["judge_robot"] = cached_run(out, "judge_robot", _key(wkey, "judge_robot", jsets, ep["judge_robot"]),
-                                     ["judge", *data, *jsets, "--space", "robot", *args("judge_robot")],
-                                     quiet=quiet)
+                                     lambda run: T.train_judge(jcfg, data, str(run), space="robot",
+                                                               epochs=ep["judge_robot"], opts=opts("judge_robot")))
     # OUT/model: refined with g_s chosen on its held-out identities
-    tune_args = [*s.tune_args, "--sampler", s.sampler, "--eta", f"{s.eta:g}",
-                 *(("--steps", str(s.steps)) if s.sampler != "ddpm" else ())]
+    steps, eta = sampling_choice(s.sampler, s.steps if s.sampler != "ddpm" else None, s.eta)
+    tune_args = ["--grid", ",".join(f"{g:g}" for g in s.tune_grid), "--seeds", str(s.tune_seeds),
+                 "--sampler", s.sampler, "--eta", f"{s.eta:g}", *(("--steps", str(s.steps)) if s.sampler != "ddpm" else ())]
     k_tune = _key(k_refined, *(json.loads((runs[n] / KEY_FILE).read_text())["key"]
                                for n in ("fgd", "judge", "judge_robot")), "tune", tune_args)
-    runs["model"] = cached_run(out, "model", k_tune,
-                               ["--model", str(runs["refined"]), *data, "--fgd", str(runs["fgd"]),
-                                "--judge", str(runs["judge"]), "--robot-judge", str(runs["judge_robot"]),
-                                *tune_args], quiet=quiet, command="tune-guidance")
+    tick = (lambda m: None) if quiet else (lambda m: say(f"  {m}"))
+
+    def tune(run: Path) -> None:
+        res = tune_guidance(str(runs["refined"]), data, str(run), fgd=str(runs["fgd"]), judge=str(runs["judge"]),
+                            robot_judge=str(runs["judge_robot"]), grid=s.tune_grid, seeds=s.tune_seeds,
+                            sampler=s.sampler, steps=steps, eta=eta, say=tick)
+        tick(f"{run}: g_s = {res['g_s']:g} (previous g_s {res['previous_g_s']:g})")
+
+    runs["model"] = cached_run(out, "model", k_tune, tune, what="tune-guidance")
     return runs
 
 
@@ -154,28 +178,34 @@ def train_ablation_runs(out: Path, world: Path, wkey: str, runs: dict[str, Path]
     (deterministic / VAE) E_φ; ``ablation/lora/<speaker>``: per-user LoRA on
     each primary (mocap) test speaker's enrollment motion.  "ours" is ``model``.
     """
+    from ..config import build_config
     from ..data.corpus import Corpus
+    from ..training import runs as T
 
     say("[2b/5] training the encoder-selection and ablation runs (--ablations)")
-    sets = [a for o in s.model_overrides for a in ("--set", o)]
-    data = ["--data", str(world)]
+    sets = _sets(s.model_overrides)
+    data = str(world)
+    cfg = build_config(overrides=list(s.model_overrides))
     ep = s.epochs
+    quiet_opts = T.RunOptions(quiet=quiet)
     for kind in ("tcn", "gru"):
         cached_run(out, f"encoders/{kind}", _key(wkey, "encoder", kind, sets, ep["encoder"]),
-                   ["encoder", *data, *sets, "--kind", kind, "--epochs", str(ep["encoder"])], quiet=quiet)
-    rsets = [*sets, *(a for o in s.refine_overrides for a in ("--set", o))]
-    base = ["refine", "--prior", str(runs["prior"]), *data, *rsets, "--epochs", str(ep["refine"])]
+                   lambda run, kind=kind: T.train_encoder(cfg, data, str(run), kind=kind, epochs=ep["encoder"],
+                                                          opts=quiet_opts))
+    refine_overrides = [*s.model_overrides, *s.refine_overrides]
+    rsets, rcfg = _sets(refine_overrides), build_config(overrides=refine_overrides)
     k_prior, k_enc = (json.loads((runs[n] / KEY_FILE).read_text())["key"] for n in ("prior", "encoder"))
-    variants = {"frozen_ce": ["--encoder", str(runs["encoder"]), "--freeze-encoder"],
-                "det_scratch": ["--encoder", "scratch"],
-                "vae_scratch": ["--encoder", "scratch", "--variational"]}
+    variants = {"frozen_ce": dict(encoder=str(runs["encoder"]), freeze_encoder=True),
+                "det_scratch": dict(encoder="scratch"),
+                "vae_scratch": dict(encoder="scratch", variational=True)}
     for name, extra in variants.items():
-        cached_run(out, f"ablation/{name}", _key(k_prior, k_enc, "refine", name, rsets, ep["refine"]), [*base, *extra],
-                   quiet=quiet)
+        cached_run(out, f"ablation/{name}", _key(k_prior, k_enc, "refine", name, rsets, ep["refine"]),
+                   lambda run, extra=extra: T.train_refine(rcfg, data, str(run), prior=str(runs["prior"]),
+                                                           epochs=ep["refine"], opts=quiet_opts, **extra))
     for spk in Corpus(world).speakers(split="test", domain="mocap"):
         cached_run(out, f"ablation/lora/{spk}", _key(k_prior, "lora", spk, sets, ep["lora"]),
-                   ["lora", "--prior", str(runs["prior"]), *data, *sets, "--speaker", spk, "--split", "test",
-                    "--epochs", str(ep["lora"])], quiet=quiet)
+                   lambda run, spk=spk: T.train_lora(cfg, data, str(run), prior=str(runs["prior"]), speaker=spk,
+                                                     split="test", epochs=ep["lora"], opts=quiet_opts))
 
 
 def enroll_speakers(out: Path, world: Path, model: Path) -> dict[str, Path]:

@@ -25,7 +25,7 @@ class DemoSettings:
     #: ``--set`` overrides shared by every model (prior and personalized must agree).
     model_overrides: tuple[str, ...]
     epochs: dict = field(default_factory=dict)  # recipe -> epochs
-    #: recipe -> more ``cospeech train`` options (``--max-steps``, ``--set``)
+    #: recipe -> its :class:`~cospeech.training.runs.RunOptions` fields (e.g. ``{"max_steps": 700}``)
     train_args: dict = field(default_factory=dict)
     #: evaluate the models shipped with the package instead of training (stage 2)
     shipped: bool = False
@@ -39,8 +39,10 @@ class DemoSettings:
     #: ``--set`` overrides of the refinement runs only (g_s is chosen on the world's ``val`` people, whom
     #: no model sees, so refinement keeps every held-in identity)
     refine_overrides: tuple[str, ...] = ()
-    #: ``cospeech tune-guidance`` options (the sampler options above are added)
-    tune_args: tuple[str, ...] = ("--grid", "1,2,3,4,5,6,7", "--seeds", "2")
+    #: g_s grid and seeds of the operating-point search (``cospeech tune-guidance --grid --seeds``;
+    #: the sampler above is used)
+    tune_grid: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
+    tune_seeds: int = 2
     video_seconds: float = 10.0
 
 
@@ -53,12 +55,13 @@ QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encod
 TEST_PEOPLE = WorldPreset(name="demo-test", encoder_video=0, encoder_clips=0, encoder_seconds=10.0,
                           prior_speakers=0, prior_clips=0, prior_seconds=30.0, val_mocap=0, val_quest=0)
 
-#: The shipped models' recipe: ``cospeech train`` options per model, as ``scripts/train_shipped.sh`` ran them.
+#: The shipped models' recipe: run options per model (``cospeech train --max-steps``), as
+#: ``scripts/train_shipped.sh`` ran them.
 #: The shipped prior is the run's raw weights (its EMA copy, decay 0.999, moved half as much on the
 #: validation people at the same validation loss), which is what a run without EMA trains.
 SHIPPED_RECIPE = {
-    "prior": ("--max-steps", "4500"),
-    "refine": ("--max-steps", "700"),
+    "prior": {"max_steps": 4500},
+    "refine": {"max_steps": 700},
 }
 
 #: ``cospeech demo``: the shipped models on a world's unseen people.
@@ -78,4 +81,4 @@ QUICK = DemoSettings(
                      "style.hidden=48", "style.mid=32", "style.heads=2", "audio.channels=8"),
     epochs={"prior": 3, "encoder": 3, "refine": 2, "fgd": 2, "judge": 2, "judge_robot": 2, "lora": 2},
     seeds=2, steps=3, max_eval_seconds=6.0, video_seconds=4.0,
-    tune_args=("--grid", "2,6", "--seeds", "1"))
+    tune_grid=(2.0, 6.0), tune_seeds=1)

@@ -1,0 +1,164 @@
+"""Train one recipe into a run directory: the functions behind ``cospeech train``.
+
+Each ``train_<recipe>`` function takes the base config (preset, file and
+``--set`` overrides already applied), the recipe's own choices and the
+shared :class:`RunOptions`, builds the :class:`~cospeech.training.Recipe`
+and trains it with :func:`~cospeech.training.train`.  ``epochs`` is the
+recipe's own epoch count (``train.epochs`` for prior / fgd; the recipe's
+``warmup`` / ``refine`` / ``lora`` / judge epochs for the others), None for
+the config's.  The CLI (:mod:`cospeech.cli.train`) and the demo pipeline
+(:mod:`cospeech.pipeline.demo`) both call these, so a run trained either
+way is the same run.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, replace
+
+from ..config import Config
+from ..errors import UserError
+from .loop import TrainResult, train
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    """Options every recipe shares (the ``cospeech train`` flags of the same names).
+
+    ``max_steps``: stop after that many optimizer steps in total (None: the
+    epochs); ``checkpoint_every`` / ``snapshot_every`` / ``log_every``: in
+    steps (0 = only at epoch ends / none); ``device``: "auto", "cpu" or
+    "cuda"; ``quiet``: no progress bar and no summary.
+    """
+
+    resume: bool = False
+    device: str = "auto"
+    quiet: bool = False
+    checkpoint_every: int = 500
+    log_every: int = 10
+    max_steps: int | None = None
+    snapshot_every: int = 0
+
+    def check(self) -> None:
+        """UserError for a negative step count or ``log_every`` < 1."""
+        for name in ("max_steps", "checkpoint_every", "log_every", "snapshot_every"):
+            v = getattr(self, name)
+            if v is not None and v < (1 if name == "log_every" else 0):
+                raise UserError(f"--{name.replace('_', '-')} must be {'positive' if name == 'log_every' else '>= 0'}")
+
+
+def train_run(recipe, cfg: Config, out, opts: RunOptions, *, on_step=None) -> TrainResult:
+    """Train ``recipe`` into ``out`` with ``opts``; print a one-line summary (stderr) unless quiet."""
+    opts.check()
+    res = train(recipe, cfg=cfg, run_dir=out, resume=opts.resume, device=opts.device,
+                progress=not opts.quiet, checkpoint_every=opts.checkpoint_every, log_every=opts.log_every,
+                max_steps=opts.max_steps, on_step=on_step, snapshot_every=opts.snapshot_every)
+    if res.model_path is not None and not opts.quiet:
+        loss = res.last.get("loss")
+        print(f"trained {recipe.name}: {res.steps} steps ({res.steps_this_call} now, "
+              f"{res.windows_per_s:.1f} windows/s), "
+              f"loss {'-' if loss is None else f'{loss:.4f}'} -> {res.model_path}", file=sys.stderr)
+    return res
+
+
+def with_epochs(cfg: Config, epochs: int | None) -> Config:
+    """``cfg`` with ``train.epochs`` replaced (unchanged for None)."""
+    return cfg if epochs is None else replace(cfg, train=replace(cfg.train, epochs=epochs))
+
+
+def train_prior(cfg: Config, data, out, *, split: str = "prior", epochs: int | None = None,
+                opts: RunOptions = RunOptions()) -> TrainResult:
+    """The audio-conditioned diffusion prior on ``split`` of the corpus ``data`` (kind "prior")."""
+    from .recipes.prior import prior_recipe
+
+    cfg = with_epochs(cfg, epochs)
+    return train_run(prior_recipe(cfg, data, split=split), cfg, out, opts)
+
+
+def _last_step(run_dir) -> int:
+    from ..checkpoint import read_info
+    return int(read_info(run_dir).state.get("step", 0))
+
+
+def _validate_last(val, data, out, opts: RunOptions, what: str) -> None:
+    """Score the held-out windows at the final step too (if not yet), then report the accuracy."""
+    if len(data.val) and (val.last is None or val.last["step"] != _last_step(out)):
+        val.run(step=_last_step(out), epoch=-1)
+    if val.last is not None and not opts.quiet:
+        print(f"{what}: accuracy {val.last['val_acc']:.3f} on {val.last['windows']} held-out windows of "
+              f"{len(data.speakers)} speakers (chance {1 / len(data.speakers):.3f})", file=sys.stderr)
+
+
+def train_encoder(cfg: Config, data, out, *, splits=None, kind: str | None = None,
+                  variational: bool | None = None, epochs: int | None = None,
+                  opts: RunOptions = RunOptions()) -> TrainResult:
+    """CE speaker-classification warm-up of E_φ over the speakers of ``splits`` (kind "encoder").
+
+    The accuracy on each speaker's held-out tail is logged per epoch to
+    ``out/validation.jsonl`` (and once more at the last step).
+    """
+    from .recipes.encoder import SPLITS, ValidationLog, encoder_config, encoder_recipe, speaker_windows
+
+    cfg = encoder_config(cfg, kind=kind, variational=variational, epochs=epochs)
+    splits = tuple(splits or SPLITS)
+    windows = speaker_windows(data, splits=splits, val_fraction=cfg.warmup.val_fraction)
+    recipe = encoder_recipe(cfg, splits=splits, data=windows)
+    val = ValidationLog(recipe.model, windows.val, out)
+    res = train_run(recipe, cfg, out, opts, on_step=val)
+    _validate_last(val, windows, out, opts, "validation")
+    return res
+
+
+def train_refine(cfg: Config, data, out, *, prior, encoder, split: str = "prior,encoder",
+                 freeze_encoder: bool = False, kind: str | None = None, variational: bool | None = None,
+                 epochs: int | None = None, opts: RunOptions = RunOptions()) -> TrainResult:
+    """Joint refinement of E_φ and the style adapter, prior frozen (kind "personalized").
+
+    ``prior``: a prior run; ``encoder``: a CE warm-up run or "scratch".
+    """
+    from .recipes.refine import refine_config, refine_recipe
+
+    cfg = refine_config(cfg, prior=prior, encoder=encoder, kind=kind, variational=variational, epochs=epochs)
+    recipe = refine_recipe(cfg, data, prior=prior, encoder=encoder, freeze_encoder=freeze_encoder, split=split)
+    return train_run(recipe, cfg, out, opts)
+
+
+def train_lora(cfg: Config, data, out, *, prior, speaker: str, split: str | None = None,
+               rank: int | None = None, epochs: int | None = None,
+               opts: RunOptions = RunOptions()) -> TrainResult:
+    """The per-user LoRA baseline on ``speaker``'s enrollment motion (kind "lora")."""
+    from .recipes.lora import lora_config, lora_recipe
+
+    cfg = lora_config(cfg, prior=prior, rank=rank, epochs=epochs)
+    return train_run(lora_recipe(cfg, data, prior=prior, speaker=speaker, split=split), cfg, out, opts)
+
+
+def train_fgd(cfg: Config, data, out, *, splits=None, epochs: int | None = None,
+              opts: RunOptions = RunOptions()) -> TrainResult:
+    """The FGD motion autoencoder on real motion of ``splits`` (a comma list or a list; kind "fgd")."""
+    from .recipes.fgd import fgd_config, fgd_recipe, parse_splits
+
+    cfg = fgd_config(cfg, epochs=epochs)
+    return train_run(fgd_recipe(cfg, data, splits=parse_splits(splits)), cfg, out, opts)
+
+
+def train_judge(cfg: Config, data, out, *, space: str = "human", kind: str | None = None, splits=None,
+                epochs: int | None = None, opts: RunOptions = RunOptions()) -> TrainResult:
+    """An SRA judge on the held-in identities, in the ``space`` "human" (dirvecs) or "robot" (NAO angles)."""
+    from .recipes.encoder import ValidationLog
+    from .recipes.fgd import parse_splits
+    from .recipes.judge import SPLITS, judge_config, judge_recipe, judge_windows
+
+    cfg = judge_config(cfg, space=space, kind=kind, epochs=epochs)
+    splits = parse_splits(splits) if splits else SPLITS
+    windows = judge_windows(data, space=space, splits=splits, val_fraction=cfg.warmup.val_fraction,
+                            progress=not opts.quiet)
+    recipe = judge_recipe(cfg, space=space, data=windows)
+    val = ValidationLog(recipe.model, windows.val, out)
+    res = train_run(recipe, cfg, out, opts, on_step=val)
+    _validate_last(val, windows, out, opts, f"validation ({space} judge)")
+    return res
+
+
+__all__ = ["RunOptions", "train_encoder", "train_fgd", "train_judge", "train_lora", "train_prior",
+           "train_refine", "train_run", "with_epochs"]
