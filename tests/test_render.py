@@ -12,6 +12,7 @@ from PIL import Image
 
 from cospeech import cli, render, skeleton
 from cospeech.errors import UserError
+from cospeech.render.video import gif_durations
 from cospeech.io import save_motion
 from conftest import smooth_motion
 
@@ -77,7 +78,7 @@ def test_gif_frames_and_timing(tmp_path):
 
 
 def test_gif_durations_track_the_clock():
-    d = render._gif_durations(45, 15)
+    d = gif_durations(45, 15)
     assert all(x % 10 == 0 and x > 0 for x in d)
     assert abs(sum(d) - 3000) <= 10
 

@@ -40,7 +40,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from .. import render as R
+from ..render.canvas import (COLOURS, DPI, FAR_ALPHA, FOOTER_PX, TITLE_PX, Layout, StickFigureCanvas,
+                             StickPanel, as_motion_list, axis_limits, project)
+from ..render.video import check_audio, check_video_path, iter_frames, write_video
 from ..errors import UserError
 from ..io import NAO_ARM_JOINTS, Trajectory
 from .nao.model import NAO
@@ -94,7 +96,7 @@ class _RobotPanel:
         from matplotlib.patches import Circle, Polygon
 
         self.view = view
-        grey = R.COLOURS["torso"]
+        grey = COLOURS["torso"]
         outline = TORSO_OUTLINE if view == "front" else SIDE_OUTLINE
         body = [ax.add_patch(Polygon(outline, closed=True, facecolor="#e9e6e0", edgecolor=grey, linewidth=2.0,
                                      zorder=1.5)),
@@ -108,9 +110,9 @@ class _RobotPanel:
         for side in ("left", "right"):
             far = view == "side" and side == "left"
             z = 1.0 if far else 2.3
-            alpha = R.FAR_ALPHA if far else 1.0
-            colour = R.COLOURS[f"{side}_arm"]
-            lc = LineCollection([], colors=[colour, colour, R.COLOURS[f"{side}_fingers"]],
+            alpha = FAR_ALPHA if far else 1.0
+            colour = COLOURS[f"{side}_arm"]
+            lc = LineCollection([], colors=[colour, colour, COLOURS[f"{side}_fingers"]],
                                 linewidths=[ROBOT_LINE_WIDTHS[k] for k in ("upper", "fore", "hand")],
                                 alpha=alpha, capstyle="round", joinstyle="round", zorder=z)
             ax.add_collection(lc)
@@ -150,35 +152,35 @@ class RobotCanvas:
         self.n_frames = len(angles)
         self.robot2d = {v: project_robot(robot_points(angles), v) for v in ("front", "side")}
         n = 2 if human_positions is not None else 1
-        self.layout = R.Layout(n, title is not None)
+        self.layout = Layout(n, title is not None)
         w, h = self.layout.size
-        self.fig = Figure(figsize=(w / R.DPI, h / R.DPI), dpi=R.DPI, facecolor="white")
+        self.fig = Figure(figsize=(w / DPI, h / DPI), dpi=DPI, facecolor="white")
         self.canvas = FigureCanvasAgg(self.fig)
         self.human = None
         names = [labels[1]] if n == 1 else list(labels)
         if human_positions is not None:
-            limits = R.axis_limits(human_positions[None])
-            self.human_proj = {v: R.project(human_positions, v) for v in ("front", "side")}
+            limits = axis_limits(human_positions[None])
+            self.human_proj = {v: project(human_positions, v) for v in ("front", "side")}
             self.human = {}
             for view in ("front", "side"):
                 ax = self.fig.add_axes(self.layout.panel_rect(0, view))
-                R.StickFigureCanvas._style_axes(ax, view, limits[view])
-                self.human[view] = R._Panel(ax, view)
+                StickFigureCanvas.style_axes(ax, view, limits[view])
+                self.human[view] = StickPanel(ax, view)
         self.robot = {}
         for view in ("front", "side"):
             ax = self.fig.add_axes(self.layout.panel_rect(n - 1, view))
             cx, cy = ROBOT_CENTRE[view]
-            R.StickFigureCanvas._style_axes(ax, view, ((cx - ROBOT_HALF, cx + ROBOT_HALF),
+            StickFigureCanvas.style_axes(ax, view, ((cx - ROBOT_HALF, cx + ROBOT_HALF),
                                                        (cy - ROBOT_HALF, cy + ROBOT_HALF)))
             self.robot[view] = _RobotPanel(ax, view)
         for i, label in enumerate(names):
             x, y = self.layout.label_xy(i)
             self.fig.text(x, y, label, ha="center", va="center", fontsize=13, fontweight="bold", color="#202020")
         if title is not None:
-            self.fig.text(0.5, 1 - 0.5 * R.TITLE_PX / h, title, ha="center", va="center", fontsize=14)
-        self.fig.text(0.01, 0.5 * R.FOOTER_PX / h, "blue: left arm   red: right arm   (NAO arms: URDF FK)",
+            self.fig.text(0.5, 1 - 0.5 * TITLE_PX / h, title, ha="center", va="center", fontsize=14)
+        self.fig.text(0.01, 0.5 * FOOTER_PX / h, "blue: left arm   red: right arm   (NAO arms: URDF FK)",
                       ha="left", va="center", fontsize=9, color="#555555")
-        self.clock = self.fig.text(0.99, 0.5 * R.FOOTER_PX / h, "", ha="right", va="center", fontsize=9,
+        self.clock = self.fig.text(0.99, 0.5 * FOOTER_PX / h, "", ha="right", va="center", fontsize=9,
                                    color="#333333", family="monospace", animated=True)
         self._background = None
 
@@ -213,7 +215,7 @@ def _prepare(traj: Trajectory, human, fps: float):
         raise UserError(f"fps must be positive, got {fps}")
     h = None
     if human is not None:
-        h = R._as_motion_list(human)[0]
+        h = as_motion_list(human)[0]
     t_start = min(0.0, float(traj.times[0])) if h is not None else float(traj.times[0])
     t_end = float(traj.times[-1])
     if h is not None:
@@ -253,17 +255,14 @@ def render_trajectory(traj: Trajectory, out, human=None, audio=None, *, sr: int 
     starting at t = 0, muxed into the MP4 (a GIF has no sound).  The video
     covers both tracks at ``fps`` Hz; written atomically; returns ``out``.
     """
-    out = Path(out)
-    suffix = out.suffix.lower()
-    if suffix not in R.VIDEO_SUFFIXES:
-        raise UserError(f"{out.name}: output must end in {' or '.join(R.VIDEO_SUFFIXES)}")
+    out = check_video_path(out)
     if not out.parent.exists():
         raise UserError(f"output directory does not exist: {out.parent}")
     angles, pos, t_start = _prepare(traj, human, fps)
     canvas = RobotCanvas(angles, human_positions=pos, title=title, fps=fps, t_start=t_start)
     sound = None
-    if audio is not None and suffix == ".mp4":
-        a = R._check_audio(audio, sr)
+    if audio is not None and out.suffix.lower() == ".mp4":
+        a = check_audio(audio, sr)
         lead = int(round(-t_start * int(sr)))  # t_start <= 0 when a human track or the speech starts at 0
         if lead > 0:
             a = np.concatenate([np.zeros((lead,) + a.shape[1:], dtype=np.float32), np.asarray(a, np.float32)])
@@ -271,16 +270,9 @@ def render_trajectory(traj: Trajectory, out, human=None, audio=None, *, sr: int 
             a = np.asarray(a)[-lead:]
             if len(a) == 0:
                 a = np.zeros(1, dtype=np.float32)
-        sound = R._fit_audio(a, int(sr), canvas.n_frames / fps)
-    frames = R._frames(canvas, progress)
-    from ..io import atomic_path
-
-    with atomic_path(out) as tmp:
-        if suffix == ".mp4":
-            R._write_mp4(tmp, frames, canvas.layout.size, fps, sound, int(sr))
-        else:
-            R._write_gif(tmp, frames, fps)
-    return out
+        sound = a  # speech from the video's first frame; write_video fits it to the video's duration
+    return write_video(out, iter_frames(canvas, progress), size=canvas.layout.size, n_frames=canvas.n_frames,
+                       fps=fps, audio=sound, sr=sr)
 
 
 __all__ = ["RobotCanvas", "project_robot", "render_trajectory", "render_trajectory_frame", "resample_trajectory",

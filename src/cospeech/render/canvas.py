@@ -1,10 +1,9 @@
-"""Stick-figure rendering of 43-joint motion to MP4, GIF and PNG.
+"""The stick-figure canvas: 43-joint motion drawn as a grid of front and side panels.
 
 Input motions are dirvecs (T, 126) in the TED frame (x = subject's left,
-y = down, z = backward) at ``fps`` frames per second (15 inside the
-toolkit).  They are turned into joint positions (T, 43, 3) with
-:func:`cospeech.skeleton.dirvec_to_positions` and drawn in two panels per
-motion:
+y = down, z = backward).  They are turned into joint positions (T, 43, 3)
+with :func:`cospeech.skeleton.dirvec_to_positions` and drawn in two panels
+per motion:
 
 * **front** — the viewer faces the subject: horizontal = +x (the subject's
   left appears on the viewer's right), vertical = up (−y);
@@ -12,37 +11,30 @@ motion:
   subject faces right), vertical = up (−y).  The far (left) arm is drawn
   fainter.
 
-Several motions are laid out as a grid of labelled cells (the paper's
-Fig. 1: real / ours / wrong / prior); shorter motions hold their last
-frame.  Axis limits are fixed over the whole clip and shared by every
-panel, so nothing jitters and motions are comparable.  Colours: the
+Several motions are laid out as a grid of labelled cells (:class:`Layout`;
+the paper's Fig. 1: real / ours / wrong / prior); shorter motions hold
+their last frame.  Axis limits are fixed over the whole clip and shared by
+every panel, so nothing jitters and motions are comparable.  Colours: the
 subject's left arm blue, right arm red, torso dark grey; finger bones are
 thinner lines in the arm's colour with dots at the tips; the head is a
 circle (radius from the rest pose) around the face joints, with dots for
 the eyes and nose, so head turns and nods stay visible.
 
-Writers are atomic (:func:`cospeech.io.atomic_path`): a failed render
-leaves no output file.  MP4 is H.264/yuv420p through the ``imageio-ffmpeg``
-bundled ffmpeg, with optional AAC audio; GIF is written with Pillow.
+:class:`StickFigureCanvas` draws frames as (H, W, 3) uint8 images;
+:mod:`cospeech.render.video` writes them to MP4 / GIF.
 """
 
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import UserError
-from .io import atomic_path
-from .skeleton import DIM, JOINT, JOINT_NAMES, MEAN_DIR_VEC, PAIRS, dirvec_to_positions, normalize_vectors
+from ..errors import UserError
+from ..skeleton import DIM, JOINT, JOINT_NAMES, MEAN_DIR_VEC, PAIRS, dirvec_to_positions, normalize_vectors
 
-#: Output suffixes :func:`render_video` understands.
-VIDEO_SUFFIXES = (".mp4", ".gif")
 
 PANEL_PX = 320  # side of one square panel, pixels (a multiple of 16 for H.264)
 LABEL_PX = 32  # strip above each cell for its label
@@ -127,7 +119,7 @@ def project(positions: np.ndarray, view: str) -> np.ndarray:
     raise ValueError(f"unknown view {view!r} (front or side)")
 
 
-def _as_motion_list(motions) -> list[np.ndarray]:
+def as_motion_list(motions) -> list[np.ndarray]:
     """Accept one (T, 126) array or a list of them; check shapes and values."""
     if isinstance(motions, np.ndarray) and motions.ndim == 2:
         motions = [motions]
@@ -237,8 +229,8 @@ def axis_limits(positions: np.ndarray, margin: float = 0.06) -> dict[str, tuple[
 # The figure
 # ----------------------------------------------------------------------------
 
-class _Panel:
-    """Artists of one view of one motion; :meth:`update` moves them to a frame."""
+class StickPanel:
+    """Artists of one view (``front`` / ``side``) of one motion on the axes ``ax``; :meth:`update` moves them."""
 
     def __init__(self, ax, view: str):
         from matplotlib.collections import LineCollection
@@ -306,13 +298,13 @@ class StickFigureCanvas:
         limits = axis_limits(positions)
         # one projection per view for the whole clip: (M, T, 43, 2)
         self.proj = {v: project(positions, v) for v in ("front", "side")}
-        self.panels: list[dict[str, _Panel]] = []
+        self.panels: list[dict[str, StickPanel]] = []
         for i in range(len(positions)):
             cell = {}
             for view in ("front", "side"):
                 ax = self.fig.add_axes(self.layout.panel_rect(i, view))
-                self._style_axes(ax, view, limits[view])
-                cell[view] = _Panel(ax, view)
+                self.style_axes(ax, view, limits[view])
+                cell[view] = StickPanel(ax, view)
             self.panels.append(cell)
             if labels is not None:
                 x, y = self.layout.label_xy(i)
@@ -327,7 +319,8 @@ class StickFigureCanvas:
         self._background = None
 
     @staticmethod
-    def _style_axes(ax, view: str, limits) -> None:
+    def style_axes(ax, view: str, limits) -> None:
+        """Fix ``ax`` to ``limits`` ``((x0, x1), (y0, y1))`` (skeleton units), equal aspect, no ticks, a caption."""
         (x0, x1), (y0, y1) = limits
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
@@ -365,163 +358,5 @@ class StickFigureCanvas:
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
 
 
-def _check_labels(labels, n: int) -> list[str] | None:
-    if labels is None:
-        return None
-    labels = [str(s) for s in labels]
-    if len(labels) != n:
-        raise UserError(f"{len(labels)} labels for {n} motions")
-    return labels
-
-
-# ----------------------------------------------------------------------------
-# Public API
-# ----------------------------------------------------------------------------
-
-def render_frame(motions, t: int = 0, *, labels: list[str] | None = None, title: str | None = None,
-                 fps: float = 15.0) -> np.ndarray:
-    """Render frame ``t`` of one or several dirvec motions to an RGB image.
-
-    ``motions``: a (T, 126) array or a list of them (TED frame, unit
-    vectors; renormalised).  Returns (H, W, 3) uint8; the axis limits are
-    those of the whole clip, exactly as in :func:`render_video`.
-    """
-    motions = _as_motion_list(motions)
-    canvas = StickFigureCanvas(motions_to_positions(motions), labels=_check_labels(labels, len(motions)),
-                               title=title, fps=fps)
-    return canvas.frame(t)
-
-
-def save_frame_png(motions, out, t: int = 0, **kwargs) -> Path:
-    """Write :func:`render_frame` (same arguments) to a PNG file atomically."""
-    return save_png(render_frame(motions, t, **kwargs), out)
-
-
-def save_png(img: np.ndarray, out) -> Path:
-    """Write an (H, W, 3) uint8 image to ``out`` (must end in .png), atomically."""
-    from PIL import Image
-
-    out = Path(out)
-    if out.suffix.lower() != ".png":
-        raise UserError(f"{out.name}: a frame is saved as .png")
-    with atomic_path(out) as tmp:
-        Image.fromarray(img).save(tmp, format="PNG")
-    return out
-
-
-def render_video(motions, out, *, labels: list[str] | None = None, fps: float = 15,
-                 audio: np.ndarray | None = None, sr: int = 16000, title: str | None = None,
-                 progress: bool = True) -> Path:
-    """Render dirvec motions to ``out`` (``.mp4`` or ``.gif``); returns the path.
-
-    ``motions``: a (T, 126) array or a list of (T_i, 126) arrays at ``fps``
-    Hz, drawn as a labelled grid (shorter ones hold their last frame).
-    ``audio``: optional samples (N,) or (N, channels) at ``sr`` Hz, muxed
-    into the MP4 as AAC, trimmed or zero-padded to the video's duration
-    (a GIF has no sound; audio is ignored there).  A tqdm progress bar goes
-    to stderr when ``progress``.  The file appears only when complete.
-    """
-    out = Path(out)
-    suffix = out.suffix.lower()
-    if suffix not in VIDEO_SUFFIXES:
-        raise UserError(f"{out.name}: output must end in {' or '.join(VIDEO_SUFFIXES)}")
-    if not (np.isfinite(fps) and fps > 0):
-        raise UserError(f"fps must be positive, got {fps}")
-    motions = _as_motion_list(motions)
-    labels = _check_labels(labels, len(motions))
-    canvas = StickFigureCanvas(motions_to_positions(motions), labels=labels, title=title, fps=fps)
-    if audio is not None and suffix == ".mp4":
-        audio = _fit_audio(_check_audio(audio, sr), int(sr), canvas.n_frames / fps)
-    else:
-        audio = None
-    frames = _frames(canvas, progress)
-    with atomic_path(out) as tmp:
-        if suffix == ".mp4":
-            _write_mp4(tmp, frames, canvas.layout.size, fps, audio, int(sr))
-        else:
-            _write_gif(tmp, frames, fps)
-    return out
-
-
-def _frames(canvas: StickFigureCanvas, progress: bool):
-    """Yield every frame of ``canvas`` as (H, W, 3) uint8, with a tqdm bar."""
-    from tqdm import tqdm
-
-    for t in tqdm(range(canvas.n_frames), desc="render", unit="frame", file=sys.stderr,
-                  disable=not progress, leave=False):
-        yield canvas.frame(t)
-
-
-def _check_audio(audio, sr) -> np.ndarray:
-    a = np.asarray(audio)
-    if a.ndim not in (1, 2) or a.size == 0:
-        raise UserError(f"audio must be (N,) or (N, channels) samples, got shape {a.shape}")
-    if not np.issubdtype(a.dtype, np.number) or not np.all(np.isfinite(a)):
-        raise UserError("audio must contain finite numbers")
-    if not (isinstance(sr, (int, np.integer)) or float(sr).is_integer()) or int(sr) <= 0:
-        raise UserError(f"audio sample rate must be a positive integer, got {sr}")
-    return a
-
-
-def _fit_audio(audio: np.ndarray, sr: int, seconds: float) -> np.ndarray:
-    """Trim or zero-pad ``audio`` to ``seconds`` (rounded to a sample); float32."""
-    n = int(round(seconds * sr))
-    a = np.asarray(audio, dtype=np.float32)[:n]
-    if len(a) < n:
-        a = np.concatenate([a, np.zeros((n - len(a),) + a.shape[1:], np.float32)])
-    return a
-
-
-def _write_mp4(path: Path, frames, size: tuple[int, int], fps: float, audio, sr: int) -> None:
-    """Pipe RGB frames into the bundled ffmpeg: H.264 yuv420p (+ AAC audio).
-
-    ``frames`` yields (H, W, 3) uint8 with (W, H) == ``size``; ``audio`` is
-    None or float32 samples already fitted to the video's duration.
-    """
-    import imageio_ffmpeg
-    import soundfile
-
-    w, h = size
-    with tempfile.TemporaryDirectory(prefix="cospeech-render-") as td:
-        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-hide_banner", "-loglevel", "error",
-               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}", "-r", f"{fps:g}", "-i", "pipe:0"]
-        if audio is not None:
-            wav = Path(td) / "audio.wav"
-            soundfile.write(wav, audio, sr, subtype="FLOAT")
-            cmd += ["-i", str(wav), "-c:a", "aac", "-b:a", "128k"]
-        cmd += ["-c:v", "libx264", "-preset", "veryfast", "-crf", "20", "-pix_fmt", "yuv420p",
-                "-movflags", "+faststart", "-f", "mp4", str(path)]
-        log = Path(td) / "ffmpeg.log"
-        n_written = 0
-        with open(log, "wb") as err:
-            proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err)
-            try:
-                for img in frames:
-                    proc.stdin.write(img.tobytes())
-                    n_written += 1
-                proc.stdin.close()
-                rc = proc.wait()
-            except BaseException:
-                proc.kill()
-                proc.wait()
-                raise
-        if rc != 0:
-            raise RuntimeError(f"ffmpeg failed (exit {rc}) after {n_written} frames: "
-                               f"{log.read_text(errors='replace').strip()[-2000:]}")
-
-
-def _gif_durations(n: int, fps: float) -> list[int]:
-    """Per-frame GIF delays in ms (multiples of 10) whose running sum tracks ``k / fps``."""
-    cs = np.round(np.arange(n + 1) * 100.0 / fps).astype(np.int64)
-    return [int(max(d, 1) * 10) for d in np.diff(cs)]
-
-
-def _write_gif(path: Path, frames, fps: float) -> None:
-    """Quantise every frame to the first frame's palette and write an endless-loop GIF."""
-    from PIL import Image
-
-    frames = iter(frames)
-    first = Image.fromarray(next(frames)).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
-    rest = [Image.fromarray(f).quantize(palette=first, dither=Image.Dither.NONE) for f in frames]
-    first.save(path, format="GIF", save_all=True, append_images=rest, loop=0,
-               duration=_gif_durations(1 + len(rest), fps), optimize=False, disposal=1)
+__all__ = ["COLOURS", "DPI", "FAR_ALPHA", "FOOTER_PX", "LABEL_PX", "PANEL_PX", "TITLE_PX", "Layout",
+           "StickFigureCanvas", "StickPanel", "as_motion_list", "axis_limits", "motions_to_positions", "project"]
