@@ -1,4 +1,5 @@
 import json
+import os
 
 import numpy as np
 import pytest
@@ -83,3 +84,98 @@ def test_outputs_get_normal_permissions(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert (p.stat().st_mode & 0o777) == (0o666 & ~mask)
+
+
+# --- atomic_dir ---------------------------------------------------------------------------------
+
+def _tree(root) -> dict:
+    """``{relative path: file text}`` of every file under ``root`` (directories implied)."""
+    return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_atomic_dir_installs_a_new_directory_whole(tmp_path):
+    out = tmp_path / "run"
+    with io.atomic_dir(out) as tmp:
+        assert tmp.parent == tmp_path and tmp.name.startswith(".run.") and tmp.name.endswith(".tmp")
+        (tmp / "sub").mkdir()
+        (tmp / "sub" / "a.txt").write_text("a")
+        (tmp / "b.txt").write_text("b")
+        assert not out.exists()  # nothing at the target until the block ends
+    assert _tree(out) == {"b.txt": "b", "sub/a.txt": "a"}
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]  # no temp directory left
+    mask = os.umask(0)
+    os.umask(mask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~mask  # a normal new directory, not mkdtemp's 0700
+
+
+@pytest.mark.parametrize("existing", ["error", "replace", "merge"])
+def test_atomic_dir_leaves_nothing_when_the_block_fails(tmp_path, existing):
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="boom"):
+        with io.atomic_dir(out, existing=existing) as tmp:
+            (tmp / "half.txt").write_text("half")
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+    out.mkdir()
+    (out / "keep.txt").write_text("old")
+    with pytest.raises(RuntimeError, match="boom"):
+        with io.atomic_dir(out, existing=existing) as tmp:
+            (tmp / "keep.txt").write_text("new")
+            raise RuntimeError("boom")
+    assert [p.name for p in tmp_path.iterdir()] == ["run"] and _tree(out) == {"keep.txt": "old"}
+
+
+def test_atomic_dir_existing_target_error(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    with pytest.raises(FileExistsError):
+        with io.atomic_dir(out, existing="error") as tmp:
+            (tmp / "new.txt").write_text("new")
+    assert [p.name for p in tmp_path.iterdir()] == ["run"] and _tree(out) == {"old.txt": "old"}
+
+
+def test_atomic_dir_existing_target_replace(tmp_path):
+    out = tmp_path / "run"
+    (out / "sub").mkdir(parents=True)
+    (out / "sub" / "old.txt").write_text("old")
+    (out / "other.txt").write_text("other")
+    with io.atomic_dir(out, existing="replace") as tmp:
+        (tmp / "new.txt").write_text("new")
+        assert _tree(out) == {"other.txt": "other", "sub/old.txt": "old"}  # untouched while building
+    assert _tree(out) == {"new.txt": "new"}  # the old directory is gone as a whole
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]
+
+
+def test_atomic_dir_existing_target_merge_swaps_entries_in_order(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "stale.png").write_text("stale")
+    (out / "metrics.json").write_text("old")
+    (out / "notes.txt").write_text("mine")
+    moved = []
+    rename, replace = io.os.rename, io.os.replace
+    monkeypatch.setattr(io.os, "rename", lambda a, b: (moved.append(io.Path(b).name), rename(a, b))[1])
+    monkeypatch.setattr(io.os, "replace", lambda a, b: (moved.append(io.Path(b).name), replace(a, b))[1])
+    with io.atomic_dir(out, existing="merge", order=("figures", "report.md", "metrics.json")) as tmp:
+        (tmp / "figures").mkdir()
+        (tmp / "figures" / "new.png").write_text("new")
+        (tmp / "metrics.json").write_text("new")
+    # figures/ swapped whole, metrics.json replaced last, the absent report.md skipped, notes.txt kept
+    assert _tree(out) == {"figures/new.png": "new", "metrics.json": "new", "notes.txt": "mine"}
+    assert [m for m in moved if m in ("figures", "metrics.json")][-2:] == ["figures", "metrics.json"]
+    assert [p.name for p in tmp_path.iterdir()] == ["run"] and not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_atomic_dir_refuses_a_file_target_and_a_missing_parent(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(UserError, match="not a directory"):
+        with io.atomic_dir(tmp_path / "f"):
+            pass
+    with pytest.raises(UserError, match="does not exist"):
+        with io.atomic_dir(tmp_path / "missing" / "run"):
+            pass
+    with pytest.raises(ValueError):
+        with io.atomic_dir(tmp_path / "run", existing="overwrite"):
+            pass
+    assert [p.name for p in tmp_path.iterdir()] == ["f"]

@@ -12,7 +12,8 @@ Robot trajectory (``.json``)
 
 Every writer goes through :func:`atomic_write`: data land in a temporary
 file in the target directory and are renamed into place, so a crash never
-leaves a partial output file.
+leaves a partial output file.  A whole directory (a report, a tuned run, a
+capture session) is built with :func:`atomic_dir` and installed the same way.
 """
 
 from __future__ import annotations
@@ -21,7 +22,9 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import tempfile
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,10 +40,14 @@ NAO_ARM_JOINTS: tuple[str, ...] = (
 )
 
 
-def _umask_mode() -> int:
+def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
-    return 0o666 & ~mask
+    return mask
+
+
+def _umask_mode() -> int:
+    return 0o666 & ~_umask()
 
 
 @contextlib.contextmanager
@@ -87,6 +94,97 @@ def atomic_path(path: str | os.PathLike):
                 os.unlink(tmp)
             raise
     return _cm()
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """fsync a directory, so renames and new entries in it survive a crash."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+#: What :func:`atomic_dir` does when its target already exists.
+EXISTING = ("error", "replace", "merge")
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike, *, existing: str = "error", order: Sequence[str] | None = None,
+               prefix: str | None = None) -> Iterator[Path]:
+    """Build a directory under a temporary name beside ``path``; install it at ``path`` when the block succeeds.
+
+    ``with atomic_dir(out) as tmp: (tmp / "a.json").write_text(...)``.  The
+    temporary directory (``<prefix>XXXXXXXX.tmp`` in ``path``'s parent;
+    ``prefix`` defaults to ``.<name>.``) gets the normal permissions of a new
+    directory (umask), is fsynced and then installed:
+
+    * ``path`` absent: renamed to ``path`` (one atomic rename);
+    * ``existing="error"``: a :class:`FileExistsError` when ``path`` exists;
+    * ``existing="replace"``: the old ``path`` is renamed aside, the new one
+      renamed in, then the old one removed (``path`` is never missing for
+      longer than between two renames, never partial);
+    * ``existing="merge"``: each top-level entry of the new directory (in
+      ``order`` if given, else sorted by name) replaces the entry of the same
+      name in ``path`` by rename — a directory is swapped whole — and other
+      entries of ``path`` are left alone; list last the entry whose
+      presence marks a complete result.
+
+    If the block or the install raises, the temporary directory is removed
+    and ``path`` is as it was (for "merge": the entries swapped before the
+    error stay swapped).  The parent directory must exist (UserError).
+    """
+    path = Path(path)
+    if existing not in EXISTING:
+        raise ValueError(f"existing must be one of {EXISTING}, got {existing!r}")
+    if not path.parent.is_dir():
+        raise UserError(f"output directory does not exist: {path.parent}")
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{path} exists and is not a directory")
+    tmp = Path(tempfile.mkdtemp(prefix=prefix or f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700
+        yield tmp
+        fsync_dir(tmp)
+        _install_dir(tmp, path, existing, order)
+        fsync_dir(path.parent)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _install_dir(tmp: Path, path: Path, existing: str, order: Sequence[str] | None) -> None:
+    """Move the finished ``tmp`` to ``path`` by :func:`atomic_dir`'s rule for ``existing``."""
+    if not path.exists():
+        os.rename(tmp, path)
+        return
+    if existing == "error":
+        raise FileExistsError(path)
+    if existing == "replace":
+        old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
+        try:
+            os.rename(path, old / path.name)
+            try:
+                os.rename(tmp, path)
+            except BaseException:
+                os.rename(old / path.name, path)  # put the old one back
+                raise
+        finally:
+            shutil.rmtree(old, ignore_errors=True)
+        return
+    for name in (order if order is not None else sorted(os.listdir(tmp))):
+        src, dst = tmp / name, path / name
+        if not os.path.lexists(src):
+            continue
+        if src.is_dir() and not src.is_symlink():
+            old = None
+            if os.path.lexists(dst):
+                old = Path(tempfile.mkdtemp(prefix=f".{name}.old.", dir=path))
+                os.rename(dst, old / name)
+            os.rename(src, dst)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(src, dst)
 
 
 # ----------------------------------------------------------------------------

@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 from ..errors import UserError
 from ..eval.report import jsonable
+from ..io import atomic_dir
 
 #: What :func:`write_bench_report` puts in DIR (bench.json last: its presence marks a complete report).
 ARTEFACTS = ("figures", "bench.md", "bench.json")
@@ -260,8 +259,7 @@ def write_bench_report(result: dict, out_dir: str | os.PathLike) -> Path:
     if not out.parent.is_dir():
         raise UserError(f"--report: output directory does not exist: {out.parent}")
     clean = jsonable(result)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
+    with atomic_dir(out, existing="merge", order=ARTEFACTS) as tmp:
         (tmp / "figures").mkdir()
         figs = []
         if latency_figure(clean, tmp / "figures" / "latency.png"):
@@ -277,14 +275,4 @@ def write_bench_report(result: dict, out_dir: str | os.PathLike) -> Path:
                                        "speech: real motion, DDPM-500 and DDIM with each η (seed 0)."))
         (tmp / "bench.md").write_text(bench_markdown(clean, figs), encoding="utf-8")
         (tmp / "bench.json").write_text(json.dumps(clean, indent=2) + "\n", encoding="utf-8")
-        if not out.exists():
-            os.rename(tmp, out)
-            return out
-        for name in ARTEFACTS:
-            dst = out / name
-            if dst.is_dir():
-                shutil.rmtree(dst)
-            os.replace(tmp / name, dst)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return out

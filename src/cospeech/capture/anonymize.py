@@ -31,6 +31,7 @@ import numpy as np
 import soxr
 
 from ..errors import UserError
+from ..io import atomic_dir
 from .folder import new_id, read_meta, write_session
 from .session import AUDIO, MOTION
 
@@ -158,9 +159,8 @@ def export_session(session, out, *, anonymize: bool = True,
     if out.exists():
         out.rmdir()
     if not anonymize:
-        tmp = out.parent / f".export-{out.name}-{new_id()}"
-        shutil.copytree(session, tmp)
-        tmp.rename(out)
+        with atomic_dir(out, prefix=f".export-{out.name}-") as tmp:
+            shutil.copytree(session, tmp, dirs_exist_ok=True)
         return out
     data, sr = sf.read(str(session / AUDIO), dtype="float32", always_2d=True)
     voice = transform_voice(data.mean(axis=1), sr, pitch_semitones=pitch_semitones,

@@ -1,7 +1,8 @@
 """Reading and (atomically) writing session folders (format: :mod:`.session`).
 
 :func:`write_session` builds a folder from streamed motion lines and PCM
-bytes in a temporary directory beside the target and renames it into place,
+bytes in a temporary directory beside the target and renames it into place
+(:func:`cospeech.io.atomic_dir`),
 so a session folder is either complete (``meta.json``, ``motion.jsonl``,
 ``audio.wav``) or absent.  :func:`load_session` reads one into numpy arrays
 (NaN where a stream was not tracked) for conversion.
@@ -9,12 +10,10 @@ so a session folder is either complete (``meta.json``, ``motion.jsonl``,
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
 import secrets
-import shutil
 import time
 import wave
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import atomic_dir, atomic_write
 from .session import (AUDIO, FORMAT, HAND_JOINTS, META, MOTION, SCHEMA_VERSION, SessionError,
                       loads_strict, validate_meta)
 
@@ -35,26 +35,10 @@ def new_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + secrets.token_hex(4)
 
 
-def fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def write_json_atomic(path: Path, obj) -> None:
-    """Write JSON to ``path`` via a temp file + fsync + rename."""
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "w") as f:
-            json.dump(obj, f, indent=1, allow_nan=False)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    """Write JSON to ``path`` via a temp file + fsync + rename (:func:`cospeech.io.atomic_write`)."""
+    with atomic_write(path, "w") as f:
+        json.dump(obj, f, indent=1, allow_nan=False)
 
 
 def write_session(out: Path, meta: dict, motion_chunks, pcm_chunks) -> dict:
@@ -71,9 +55,7 @@ def write_session(out: Path, meta: dict, motion_chunks, pcm_chunks) -> dict:
     out = Path(out)
     if out.exists():
         raise FileExistsError(out)
-    tmp = out.parent / f".finish-{out.name}-{secrets.token_hex(4)}"
-    tmp.mkdir()
-    try:
+    with atomic_dir(out, prefix=f".finish-{out.name}-") as tmp:  # a crash leaves a .finish-* the store removes
         counts = {"head": 0, "left": 0, "right": 0, "body": 0}
         n, t_first, t_last = 0, None, -math.inf
         with open(tmp / MOTION, "wb") as f:
@@ -115,13 +97,7 @@ def write_session(out: Path, meta: dict, motion_chunks, pcm_chunks) -> dict:
                            "tracked": {k: round(v / n, 4) for k, v in counts.items()}}}
         full.setdefault("excluded", [])
         write_json_atomic(tmp / META, full)
-        fsync_dir(tmp)
-        os.rename(tmp, out)  # atomic; fails if ``out`` appeared meanwhile
-        fsync_dir(out.parent)
-        return full
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    return full
 
 
 def read_meta(path) -> dict:

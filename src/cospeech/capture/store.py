@@ -27,13 +27,12 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import secrets
 import shutil
 import threading
 from pathlib import Path
 
-from .folder import fsync_dir, new_id, read_meta, utc_now, write_json_atomic, write_session
+from ..io import atomic_write, fsync_dir
+from .folder import new_id, read_meta, utc_now, write_json_atomic, write_session
 from .session import (META, SessionError, loads_strict, parse_motion_lines, valid_id,
                       validate_client_meta, validate_intervals)
 
@@ -158,16 +157,8 @@ class TakeStore:
             if total > self.max_take_bytes:
                 raise StoreError(413, f"{what} would bring the take to {total} bytes, over the "
                                       f"per-take cap of {self.max_take_bytes} bytes (--max-take-mib)")
-            tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-            try:
-                with open(tmp, "wb") as f:
-                    f.write(data)
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, path)
-            finally:
-                with contextlib.suppress(FileNotFoundError):
-                    tmp.unlink()
+            with atomic_write(path, "wb") as f:  # temp file, fsync, rename: stored whole or not at all
+                f.write(data)
             fsync_dir(path.parent)
             return {"id": sid, "kind": kind, "chunk": n, "bytes": len(data), "stored": True}
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import FPS, SAMPLE_RATE
 from ..errors import UserError
-from ..io import atomic_write, validate_dirvec
+from ..io import atomic_write, fsync_dir, validate_dirvec
 from ..skeleton import DIM
 from .corpus import Corpus
 from .corpus_format import F32, FORMAT, INDEX, SHARD_RE, VERSION, CorpusError, check_entry
@@ -158,7 +158,7 @@ class CorpusWriter:
             self._index["clips"] = self._index["clips"] + self._new
             with atomic_write(self.path / INDEX, "w") as f:
                 json.dump(self._index, f, separators=(",", ":"), allow_nan=False)
-            _fsync_dir(self.path)
+            fsync_dir(self.path)
         except BaseException:
             self.abort()
             raise
@@ -188,11 +188,3 @@ def _leftover(name: str) -> bool:
     """Names a writer may find in a corpus directory besides the index."""
     return bool(name == ".lock" or SHARD_RE.match(name)
                 or (name.startswith(f".{INDEX}.") and name.endswith(".tmp")))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -24,13 +24,12 @@ import html
 import json
 import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import UserError
+from ..io import atomic_dir
 from .sra import mean_sd
 
 ARTEFACTS = ("figures", "report.md", "report.html", "metrics.json")
@@ -375,25 +374,6 @@ def _html(blocks, fig_dir: Path) -> str:
     return "\n".join(parts + ["</body></html>\n"])
 
 
-def _install(tmp: Path, out: Path) -> None:
-    if not out.exists():
-        os.rename(tmp, out)
-        return
-    for name in ARTEFACTS:  # metrics.json last: its presence marks a complete report
-        src, dst = tmp / name, out / name
-        if src.is_dir():
-            old = None
-            if dst.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{name}.old.", dir=out))
-                os.rename(dst, old / name)
-            os.rename(src, dst)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(src, dst)
-    shutil.rmtree(tmp, ignore_errors=True)
-
-
 def write_report(metrics: dict, out_dir: str | os.PathLike) -> Path:
     """Write metrics.json, report.md, report.html and figures/ into ``out_dir`` (atomically); returns it."""
     out = Path(out_dir)
@@ -403,23 +383,12 @@ def write_report(metrics: dict, out_dir: str | os.PathLike) -> Path:
         raise UserError(f"output directory does not exist: {out.parent}")
     clean = jsonable(metrics)
     text = json.dumps(clean, indent=2, allow_nan=False)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
-        os.chmod(tmp, 0o777 & ~_umask())
+    # into an existing OUT each artefact is swapped in, metrics.json last: its presence marks a complete report
+    with atomic_dir(out, existing="merge", order=ARTEFACTS) as tmp:
         (tmp / "figures").mkdir()
         figs = _figures(clean, tmp / "figures")
         blocks = _blocks(clean, figs)
         (tmp / "report.md").write_text(_md(blocks), encoding="utf-8")
         (tmp / "report.html").write_text(_html(blocks, tmp / "figures"), encoding="utf-8")
         (tmp / "metrics.json").write_text(text + "\n", encoding="utf-8")
-        _install(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

@@ -16,8 +16,6 @@ Everything that reads a run's g_s (``generate``, ``robot play``,
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,6 +23,7 @@ import numpy as np
 
 from .. import checkpoint as ckpt
 from ..errors import UserError
+from ..io import atomic_dir
 
 
 def plot_curve(curve: dict, chosen: float, path: Path) -> None:
@@ -69,22 +68,10 @@ def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speaker
     cfg = replace(info.config, diffusion=replace(info.config.diffusion, g_s=float(g_s)))
     record = {"g_s": float(g_s), "previous_g_s": float(info.config.diffusion.g_s), "speakers": list(speakers),
               "curve": curve, "settings": settings, "source": str(info.path), "source_fingerprint": info.fingerprint}
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with atomic_dir(out, existing="replace") as tmp:
         ckpt.save(tmp / "model.safetensors", sd, kind=info.kind, cfg=cfg,
                   extra={**info.extra, "operating_point": record}, state=info.state, mean_dir_vec=info.mean_dir_vec)
         (tmp / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
         (tmp / "guidance.json").write_text(json.dumps(record, indent=2))
         plot_curve(curve, float(g_s), tmp / "guidance.png")
-        tmp.chmod(0o755)
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            out.rename(old / "run")
-            tmp.rename(out)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
