@@ -1,7 +1,10 @@
 """Quest 3 capture (paper §III): record natural co-speech motion and audio.
 
 * :mod:`.server` — ``cospeech capture serve``: the WebXR page in
-  ``static/`` and the token-protected, chunked upload API.
+  ``static/`` and the token-protected, chunked upload API
+  (:mod:`.app`: routing and API handlers; :mod:`.request`: the streamed
+  request body and token check; :mod:`.pages`: static files and the
+  ``/sessions`` list).
 * :mod:`.store` — takes on disk: resumable chunk uploads, atomic finish.
 * :mod:`.session` — the session folder format (``meta.json``,
   ``motion.jsonl``, ``audio.wav``) and its validation; :mod:`.folder` reads
