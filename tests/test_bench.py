@@ -225,8 +225,10 @@ def test_quality_section_compares_samplers_with_ddpm(quality_inputs, tmp_path):
     assert [(x["sampler"], x["steps"], x["reference"]) for x in q] == [("ddpm", 500, True), ("ddim", 2, False)]
     assert q[0]["fgd_to_ddpm"] is None and q[1]["fgd_to_ddpm"] >= 0
     assert q[0]["windows"] == q[1]["windows"] > 0  # the same speech for every setting
-    for x in q:
-        assert x["fgd"] >= 0 and 0 <= x["sra"] <= 1 and _positive(x["speed"]) and 0 <= x["beat"] <= 1
+    for x in q:  # SRA: the mean over seeds of hits / windows, so SRA · windows · seeds is a whole number
+        hits = x["sra"] * x["windows"] * x["seeds"]
+        assert x["fgd"] >= 0 and abs(hits - round(hits)) < 1e-6 and _positive(x["speed"]), x
+        assert x["beat"] > 0  # motion beats and speech onsets were found (the score is 0 when either is missing)
         assert _positive(x["s_per_window"]) and _positive(x["amplitude"]) and _positive(x["arm_amplitude"])
     assert q[0]["bar"] is None and set(q[1]["bar"]) == {"fgd_ratio", "sra_points", "speed_ratio", "amplitude_ratio",
                                                                  "passes"}
@@ -234,9 +236,17 @@ def test_quality_section_compares_samplers_with_ddpm(quality_inputs, tmp_path):
     passing = [{"sampler": "ddim", "steps": 2, "precision": "fp32"}] if q[1]["bar"]["passes"] else []
     assert r["quality_bar"]["passing"] == passing
     real = r["quality_real"]
-    assert real["speakers"] == 2 and real["chance"] == 0.5 and 0 <= real["sra"] <= 1
+    ceiling = real["sra"] * q[0]["windows"]  # the real windows of the same speech, judged once
+    assert real["speakers"] == 2 and real["chance"] == 0.5 and abs(ceiling - round(ceiling)) < 1e-6
     assert _positive(real["amplitude"]) and _positive(real["arm_amplitude"])
-    assert 0 <= real["jitter"] <= 1 and all(0 <= x["jitter"] <= 1 for x in q)
+    # the real row is the validation people's real evaluation motion: its jitter, recomputed
+    from cospeech.data import Corpus
+    from cospeech.eval.metrics import jitter_share
+    from cospeech.eval.protocol import build_test_set
+    people = build_test_set(Corpus(world), "mocap", split="val", max_eval_seconds=3.0).people
+    assert [p.name for p in people][0] == real["trace_speaker"]
+    want = np.mean([jitter_share(x) for p in people for x in p.eval_motion])
+    assert real["jitter"] == pytest.approx(float(want), rel=1e-9, abs=1e-12)
     # the forearm traces: the same first segment for every setting (3 s of speech: 45 frames), unit-length
     # sub-vectors of unit dirvecs
     shapes = {np.asarray(x["trace"]).shape for x in [real, *q]}

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from cospeech.cli import main
+from test_eval_report import check_window_counts
 
 
 @pytest.mark.slow
@@ -29,7 +30,8 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
         main_d = m["main"][dom]
         assert set(main_d) >= {"chance", "ceiling", "prior", "wrong", "ours"}
         for cond in ("prior", "wrong", "ours"):
-            assert len(main_d[cond]["sra"]) == 2 and all(0 <= v <= 1 for v in main_d[cond]["sra"])
+            assert len(main_d[cond]["sra"]) == 2
+    check_window_counts(m)  # every SRA / owner rate is a whole number of the judged windows over their number
     assert set(m["sweep"]["mocap"]) == {"4", "5", "6", "7"} and "ours" in m["robot"] and "tts" in m["main"]
     # OUT/model is OUT/refined with g_s chosen by the rule on the world's validation people
     from cospeech import checkpoint as ckpt

@@ -2,9 +2,10 @@
 
 import json
 
+import numpy as np
 import pytest
 
-from test_eval_report import check_shape
+from test_eval_report import check_shape, check_window_counts
 from test_eval_smoke import runs, world  # noqa: F401  (module fixtures)
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest.one_thread
@@ -35,7 +36,14 @@ def test_evaluate_writes_the_report(world, runs, tmp_path, monkeypatch, capsys):
     check_shape(m, shape, seeds=2)
     assert m["config"]["sections"] == ["main", "sweep", "robot"] and m["config"]["sampler"] == "dpm_solver_pp_sde"
     assert m["config"]["eta"] == 0.0  # the default sampler: SDE-DPM-Solver++ (no DDIM eta)
-    assert all(0 <= m["stats"][k]["jitter"] <= 1 for k in ("real", "prior", "ours"))
+    check_window_counts(m)  # every SRA / owner rate is a count of the judged windows
+    # the real row is the real evaluation speech of the primary test people: its jitter, recomputed from the corpus
+    from cospeech.data import Corpus
+    from cospeech.eval.metrics import jitter_share
+    corpus = Corpus(world)
+    spans = [s for p in m["test_sets"][m["config"]["primary"]].values() for s in p["evaluation"]]
+    real = [jitter_share(np.asarray(corpus.clip(cid).dirvec[a:b])) for cid, a, b in spans]
+    assert m["stats"]["real"]["jitter"] == pytest.approx(float(np.mean(real)), rel=1e-9, abs=1e-12)
     assert (out / "report.html").is_file() and (out / "figures" / "sweep.png").is_file()
     printed = capsys.readouterr().out
     assert "report.html" in printed and "mocap ours" in printed

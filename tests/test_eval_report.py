@@ -25,15 +25,14 @@ ISSUE_SHAPE = {
     "stats": {k: {"speed": N, "jerk": N} for k in ("real", "prior", "ours")},
     "config": dict, "version": str,
 }
-def check_shape(m, shape=ISSUE_SHAPE, seeds=SEEDS, path="", frac=False):
+def check_shape(m, shape=ISSUE_SHAPE, seeds=SEEDS, path=""):
     """Assert ``m`` has the issue's shape.  Per-condition dicts (all values per-seed lists) match key for
-    key; other dicts may hold extra keys ("other keys may be added").  SRA / owner rates, chance levels
-    and encoder accuracies are fractions in [0, 1]."""
+    key; other dicts may hold extra keys ("other keys may be added").  What the rates are:
+    :func:`check_window_counts`."""
     if shape in (L, N):
         vals = m if shape == L else [m]
         assert (isinstance(m, list) and len(m) == seeds) if shape == L else isinstance(m, (int, float)), path
         assert all(isinstance(x, (int, float)) and math.isfinite(x) for x in vals), path
-        assert not frac or all(0.0 <= x <= 1.0 for x in vals), path
         return
     if shape in (dict, str):
         assert isinstance(m, shape), path
@@ -43,30 +42,65 @@ def check_shape(m, shape=ISSUE_SHAPE, seeds=SEEDS, path="", frac=False):
     if all(v == L for v in shape.values()):
         assert set(m) == set(shape), f"{path}: keys {sorted(m)} != {sorted(shape)}"
     for k, v in shape.items():
-        check_shape(m[k], v, seeds, f"{path}.{k}".strip("."),
-                    k in ("sra", "owner", "chance") or path == "encoders")
+        check_shape(m[k], v, seeds, f"{path}.{k}".strip("."))
+
+
+def _count(rate: float, n: int) -> int:
+    """``rate`` · ``n`` as the whole number of windows it must be (AssertionError otherwise)."""
+    k = round(rate * n)
+    assert abs(rate * n - k) < 1e-6 and 0 <= k <= n, f"{rate} is not a count of {n} windows"
+    return k
+
+
+def check_window_counts(m):
+    """SRA = |{x : ĉ(x) = target(x)}| / |X| over the judged windows X of a domain's test people
+    (``test_sets``): every per-seed SRA and owner rate of the main table, the sweep and (on the primary
+    domain) the robot table is a whole number of those windows over their number; a window of the
+    wrong-embedding control is assigned to its target or to its style's owner, never both (target ≠
+    owner), so the two counts add up to at most |X|; chance is 1 / (number of people)."""
+    checked = 0
+    for d, people in m["test_sets"].items():
+        n = sum(p["evaluation_windows"] for p in people.values())
+        tables = [m["main"].get(d, {}), *m.get("sweep", {}).get(d, {}).values()]
+        if d == m["config"].get("primary") and "robot" in m:
+            tables.append(m["robot"])
+        for t in tables:
+            if "chance" in t:
+                assert t["chance"] == pytest.approx(1 / len(people), abs=1e-12), d
+            rows = [t] if "sra" in t else [v for v in t.values() if isinstance(v, dict) and "sra" in v]
+            for row in rows:
+                sra = [_count(v, n) for v in row["sra"]]
+                owner = [_count(v, n) for v in row.get("owner", [])]
+                assert all(a + b <= n for a, b in zip(sra, owner)), (d, row)
+                checked += len(sra) + len(owner)
+    assert checked > 0
+
+
+#: judged windows per test person of :func:`fake_metrics` (7 mocap and 10 quest people)
+FAKE_WINDOWS = 6
 
 
 def fake_metrics(seeds=SEEDS, seed=0):
     rng = np.random.default_rng(seed)
+    n = {"mocap": 7 * FAKE_WINDOWS, "quest": 10 * FAKE_WINDOWS}
 
-    def fr():
-        return rng.uniform(0.05, 0.95, seeds).tolist()
+    def fr(d="mocap", top=None):  # per-seed rates: whole numbers of the domain's windows
+        return (rng.integers(0, (top or n[d] // 2) + 1, seeds) / n[d]).tolist()
 
     def fgd():
         return rng.uniform(5, 40, seeds).tolist()
 
-    def one_set(c):
-        return {"chance": c, "ceiling": {"sra": [0.8] * seeds}, "prior": {"sra": fr(), "fgd": fgd()},
-                "wrong": {"sra": fr(), "owner": fr(), "fgd": fgd()}, "ours": {"sra": fr(), "fgd": fgd()}}
+    def one_set(c, d):
+        return {"chance": c, "ceiling": {"sra": [round(0.8 * n[d]) / n[d]] * seeds}, "prior": {"sra": fr(d, n[d]), "fgd": fgd()},
+                "wrong": {"sra": fr(d), "owner": fr(d), "fgd": fgd()}, "ours": {"sra": fr(d, n[d]), "fgd": fgd()}}
     return {
-        "main": {"mocap": one_set(1 / 7), "quest": one_set(0.1),
+        "main": {"mocap": one_set(1 / 7, "mocap"), "quest": one_set(0.1, "quest"),
                  "tts": {"chance": 1 / 7, "ours": {"sra": fr()}, "wrong": {"sra": fr(), "owner": fr()},
                          "voices": ["a", "b"], "per_voice": {v: {"ours": fr(), "wrong": fr(), "owner": fr()}
                                                              for v in ("a", "b")}}},
         "robot": {"chance": 1 / 7, "ceiling": {"sra": [0.5] * seeds}, "prior": {"sra": fr()},
                   "wrong": {"sra": fr(), "owner": fr()}, "ours": {"sra": fr()}},
-        "sweep": {d: {g: {"sra": fr(), "fgd": fgd()} for g in ("4", "5", "6", "7")} for d in ("mocap", "quest")},
+        "sweep": {d: {g: {"sra": fr(d, n[d]), "fgd": fgd()} for g in ("4", "5", "6", "7")} for d in ("mocap", "quest")},
         "sweep_prior": {d: {"fgd": fgd()} for d in ("mocap", "quest")},
         "ablation": {k: {"sra": fr(), "fgd": fgd()}
                      for k in ("frozen_ce", "vae_scratch", "det_scratch", "ours", "lora")},
@@ -76,21 +110,37 @@ def fake_metrics(seeds=SEEDS, seed=0):
         "stats": {k: {"speed": 0.01, "jerk": 0.002, "beat": 0.5, "diversity": 3.0} for k in ("real", "prior", "ours")},
         "config": {"seeds": list(range(seeds)), "g_s": 6.0, "g_a": 1.15, "primary": "mocap", "sampler": "ddim",
                    "steps": 50, "models": {"model": {"path": "runs/model"}}},
-        "version": "0.1.0", "test_sets": {}, "elapsed_s": 12.0,
+        "version": "0.1.0", "elapsed_s": 12.0,
+        "test_sets": {d: {f"{d}-{i}": {"prototype_windows": 12, "evaluation_windows": FAKE_WINDOWS} for i in range(k)}
+                      for d, k in (("mocap", 7), ("quest", 10))},
     }
 
 
 def test_the_checker_accepts_the_issue_shape_and_rejects_deviations():
     m = fake_metrics()
     check_shape(m)
+    check_window_counts(m)
     bad = fake_metrics()
     del bad["main"]["quest"]["wrong"]["owner"]
     with pytest.raises(AssertionError):
         check_shape(bad)
-    bad = fake_metrics()
-    bad["robot"]["ours"]["sra"] = [1.5] * SEEDS  # SRA is a fraction
-    with pytest.raises(AssertionError):
-        check_shape(bad)
+    n = 7 * FAKE_WINDOWS
+    for where, value in ((("robot", "ours"), [0.5 + 0.1 / n] * SEEDS),  # not a whole number of windows
+                         (("robot", "ours"), [(n + 1) / n] * SEEDS),  # more hits than windows
+                         (("main", "mocap", "chance"), 1 / 6),  # 7 people
+                         (("main", "mocap", "wrong"), None)):  # a window counted for target and owner
+        bad = fake_metrics()
+        t = bad
+        for k in where[:-1]:
+            t = t[k]
+        if value is None:
+            t[where[-1]]["sra"] = t[where[-1]]["owner"] = [(n // 2 + 1) / n] * SEEDS
+        elif isinstance(value, list):
+            t[where[-1]]["sra"] = value
+        else:
+            t[where[-1]] = value
+        with pytest.raises(AssertionError):
+            check_window_counts(bad)
     bad = fake_metrics()
     bad["ablation"]["lora"]["fgd"] = [1.0]  # one value per seed
     with pytest.raises(AssertionError):

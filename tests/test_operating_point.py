@@ -10,7 +10,7 @@ from cospeech import checkpoint, skeleton
 from cospeech.data import Corpus, CorpusWriter
 from cospeech.data.holdout import validation_speakers
 from cospeech.errors import UserError
-from cospeech.eval.operating_point import choose, score_of, validation_set
+from cospeech.eval.operating_point import choose, score_of, validation_people, validation_set
 
 TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2", "audio.channels=8",
         "audio.out_dim=8", "style.hidden=16", "style.mid=16", "style.heads=2", "style.embed_dim=16",
@@ -145,8 +145,14 @@ def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
     info, src = checkpoint.read_info(out), checkpoint.read_info(runs["refined"])
     assert rec["g_s"] in (2.0, 5.0) and info.config.diffusion.g_s == rec["g_s"] and rec["previous_g_s"] == 6.0
     assert rec["g_s"] == choose(rec["curve"]) and set(rec["curve"]["points"]) == {"2", "5"}
+    # SRA (human and robot space) = hits / judged windows of the validation people: whole numbers of them
+    people = validation_people(Corpus(runs["data"]), src.extra.get("val_speakers") or []).people
+    n = sum(len(p.eval_windows()) for p in people)
+    assert [p.name for p in people] == rec["speakers"] and rec["curve"]["chance"] == 1 / len(people)
     for row in (rec["curve"]["prior"], *rec["curve"]["points"].values()):
-        assert set(row) == {"sra", "robot_sra", "fgd"} and all(0 <= v <= 1 for v in row["sra"] + row["robot_sra"])
+        assert set(row) == {"sra", "robot_sra", "fgd"}
+        hits = np.array(row["sra"] + row["robot_sra"]) * n
+        assert np.allclose(hits, np.round(hits), atol=1e-6) and hits.max() <= n, (row, n)
     assert info.fingerprint == src.fingerprint and info.extra["operating_point"]["speakers"] == rec["speakers"]
     assert json.loads((out / "config.json").read_text())["diffusion"]["g_s"] == rec["g_s"]
     assert (out / "guidance.png").stat().st_size > 5000
