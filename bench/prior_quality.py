@@ -4,7 +4,7 @@ Generates DDPM-500 samples for unseen test speech with (a) a trained prior
 and (b) the same architecture untrained, and compares both with real motion:
 
 * feature-FD: Fréchet distance between Gaussians of hand-made window
-  statistics (:func:`cospeech.data.world.calibration.window_features`) —
+  statistics (:func:`cospeech.eval.world_calibration.window_features`) —
   a model-free stand-in for FGD;
 * mean dirvec speed relative to real motion;
 * audio effect: mean speed for speech vs. silence with the same noise.
@@ -23,7 +23,7 @@ import torch
 
 from cospeech import checkpoint
 from cospeech.data.corpus import Corpus
-from cospeech.data.world.calibration import window_features
+from cospeech.eval.world_calibration import window_features
 from cospeech.eval.metrics import frechet_distance_of, mean_speed
 from cospeech.generate import generate
 from cospeech.timebase import motion_windows
