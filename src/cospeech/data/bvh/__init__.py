@@ -35,6 +35,12 @@ some joints (and their ancestors) and return their global rotations too
 source adapters run it only on the frames their 15 Hz grid uses).
 :func:`bvh_to_dirvec` reads a file written by :func:`write_bvh` back into
 dirvecs.
+
+Modules: :mod:`.reader` (parsing), :mod:`.kinematics` (forward
+kinematics), :mod:`.writer` (export), and :mod:`.to_ted` — the skeleton
+conversion of another mocap skeleton (BEAT, Trinity) onto the 43-joint TED
+skeleton (:func:`~.to_ted.bvh_to_ted`; not to be confused with
+:mod:`cospeech.robot.retarget`, which maps TED motion onto NAO's joints).
 """
 
 from __future__ import annotations
