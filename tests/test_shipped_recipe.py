@@ -15,9 +15,9 @@ def _defaults() -> dict[str, str]:
 def test_retrain_matches_the_manifest_script():
     d = _defaults()
     # the shipped prior is the run's raw weights (the EMA copy kept aside): a run without EMA
-    assert SHIPPED_RECIPE["prior"] == ("--max-steps", d["PRIOR_STEPS"])
+    assert SHIPPED_RECIPE["prior"] == {"max_steps": int(d["PRIOR_STEPS"])}
     assert "raw weights" in SCRIPT.read_text()
-    assert SHIPPED_RECIPE["refine"] == ("--max-steps", d["REFINE_STEPS"])
+    assert SHIPPED_RECIPE["refine"] == {"max_steps": int(d["REFINE_STEPS"])}
     for name, key in (("encoder", "ENCODER_EPOCHS"), ("fgd", "FGD_EPOCHS"), ("judge", "JUDGE_EPOCHS"),
                       ("judge_robot", "JUDGE_EPOCHS")):
         assert RETRAIN.epochs[name] == int(d[key]), name
@@ -25,5 +25,8 @@ def test_retrain_matches_the_manifest_script():
     assert RETRAIN.train_args == SHIPPED_RECIPE and not RETRAIN.shipped
     # the operating point is chosen as the manifest chose it
     tune = re.search(r"tune-guidance (.*?) --quiet", SCRIPT.read_text().replace("\\\n", " "), flags=re.S).group(1)
-    opts = re.sub(r"--(model|data|fgd|judge|robot-judge|out) \S+ ?", "", tune).split()
-    assert tuple(opts) == SHIPPED_TUNING == RETRAIN.tune_args
+    opts = dict(re.findall(r"--([\w-]+) (\S+)", tune))
+    nums = lambda v: tuple(float(x) for x in v.split(","))  # noqa: E731
+    assert {"tune_grid": nums(opts["grid"]), "tune_g_a_grid": nums(opts["g-a-grid"]),
+            "tune_scale_tolerance": float(opts["scale-tolerance"]), "tune_seeds": int(opts["seeds"])} == SHIPPED_TUNING
+    assert {k: getattr(RETRAIN, k) for k in SHIPPED_TUNING} == SHIPPED_TUNING

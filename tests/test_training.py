@@ -14,7 +14,7 @@ import torch
 import cospeech.cli
 from cospeech import checkpoint
 from cospeech.config import build_config
-from cospeech.data.corpus import CorpusWriter
+from cospeech.data import CorpusWriter
 from cospeech.errors import UserError
 from cospeech.training import EpochBatchSampler, read_scalars, train
 from cospeech.diffusion import schedule_of

@@ -20,7 +20,6 @@ within ±τ of the validation people's real motion.
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 from ..errors import UserError
@@ -55,13 +54,8 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from ..config import parse_number_list
-    from ..data.corpus import Corpus
-    from ..eval.conditions import load_net
-    from ..eval.operating_point import (VAL_DOMAIN, VAL_SPLIT, choose_pair, guidance_curve, score_of,
-                                        validation_people)
-    from ..eval.protocol import EvalConfig
-    from ..eval.scorers import FGDScorer, Judge
-    from ..eval.tuned_run import write_tuned_run
+    from ..eval.operating_point import score_of
+    from ..eval.tuning import tune_guidance
 
     grid = parse_number_list(args.grid, "--grid")
     if any(not g > 0 for g in grid) or len(set(grid)) != len(grid):
@@ -81,39 +75,13 @@ def run(args) -> int:
     if not Path(args.data).is_dir():
         raise UserError(f"--data: no such corpus directory: {args.data}")
     out = output_dir(args.out)
-    t0 = time.time()
-    net = load_net(args.model, ("personalized",), "--model")
-    corpus = Corpus(args.data)
-    held_out = list(net.info.extra.get("val_speakers") or [])
-    if len(held_out) < 2 and len(corpus.speakers(split=VAL_SPLIT, domain=VAL_DOMAIN)) < 2:
-        raise UserError(f"--model {args.model}: {args.data} has no '{VAL_SPLIT}' people and the run was refined with "
-                        f"{len(held_out)} held-out identities; refine with --set refine.val_speakers=N (N >= 2)")
-    ts = validation_people(corpus, held_out, max_eval_seconds=args.max_eval_seconds)
-    speakers = [p.name for p in ts.people]
-    cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta)
-    run_g_a = net.info.config.diffusion.g_a
-    g_as = list(g_a_grid) if g_a_grid is not None else [run_g_a]
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  {m}", file=sys.stderr, flush=True))
-    say(f"{len(speakers)} validation people, g_s in {', '.join(f'{g:g}' for g in grid)}"
-        + (f", g_a in {', '.join(f'{a:g}' for a in g_as)}" if g_a_grid is not None else "")
-        + f", {args.seeds} seed(s)")
-    fgd, judge = FGDScorer(args.fgd), Judge(args.judge, space="human")
-    robot = Judge(args.robot_judge, space="robot") if args.robot_judge else None
-    curves = {}
-    for a in g_as:
-        tick = say if g_a_grid is None else (lambda m, a=a: say(f"g_a={a:g} {m}"))
-        curves[a] = guidance_curve(net, ts, fgd=fgd, judge=judge, robot_judge=robot, grid=grid, cfg=cfg, g_a=a,
-                                   tick=tick)
-    g_a, g_s = choose_pair(curves, scale_tolerance=args.scale_tolerance)
-    settings = {"grid": list(grid), "seeds": args.seeds, "sampler": sampler, "steps": steps, "eta": eta,
-                "g_a": g_a, "g_a_grid": g_a_grid and list(g_a_grid), "scale_tolerance": args.scale_tolerance,
-                "max_eval_seconds": args.max_eval_seconds, "seconds": round(time.time() - t0, 1)}
-    others = {f"{a:g}": c for a, c in curves.items() if a != g_a} if g_a_grid is not None else None
-    write_tuned_run(args.model, out, g_s=g_s, g_a=g_a if g_a_grid is not None else None, curve=curves[g_a],
-                    other_curves=others, speakers=speakers, settings=settings)
-    row = curves[g_a]["points"][f"{g_s:g}"]
+    res = tune_guidance(args.model, args.data, out, fgd=args.fgd, judge=args.judge, robot_judge=args.robot_judge,
+                        grid=grid, seeds=args.seeds, sampler=sampler, steps=steps, eta=eta,
+                        max_eval_seconds=args.max_eval_seconds, g_a_grid=g_a_grid,
+                        scale_tolerance=args.scale_tolerance, say=say)
     if not args.quiet:
-        chose_a = f"g_a = {g_a:g} (previous {run_g_a:g}), " if g_a_grid is not None else ""
-        print(f"{out}: {chose_a}g_s = {g_s:g} (rule score {100 * score_of(row):.1f} %; previous g_s "
-              f"{net.info.config.diffusion.g_s:g}), {time.time() - t0:.0f} s; curve in {out / 'guidance.png'}")
+        chose_a = f"g_a = {res['g_a']:g} (previous {res['previous_g_a']:g}), " if g_a_grid is not None else ""
+        print(f"{out}: {chose_a}g_s = {res['g_s']:g} (rule score {100 * score_of(res['row']):.1f} %; previous g_s "
+              f"{res['previous_g_s']:g}), {res['seconds']:.0f} s; curve in {out / 'guidance.png'}")
     return 0

@@ -17,7 +17,7 @@ a directory holding ``meta.json``
     Our own export (:func:`cospeech.data.bvh.write_bvh`, the 43 TED joints by
     name), or a BEAT (75 joints, ``HeadEnd``) / Trinity (GENEA 2020, 57
     joints) mocap skeleton mapped by
-    :func:`cospeech.data.retarget_bvh.bvh_to_dirvec`; resampled to 15 Hz.
+    :func:`cospeech.data.bvh.to_ted.bvh_to_ted`; resampled to 15 Hz.
 
 :func:`cospeech.enrollment.enrollment_start` picks the 144-frame span (9.6 s)
 of a :class:`Recording` used for the style embedding.  Every failure is a
@@ -39,7 +39,7 @@ from ..skeleton import JOINT_NAMES, positions_to_dirvec
 from ..timebase import resample_motion
 from .bvh import TED_TO_BVH, forward_kinematics, read_bvh
 from .corpus import INDEX, Corpus
-from .retarget_bvh import BEAT_MAP, TRINITY_MAP, bvh_to_dirvec, nominal_fps
+from .bvh.to_ted import BEAT_MAP, TRINITY_MAP, bvh_to_ted, nominal_fps
 
 #: Kinds of recording :func:`load_recording` understands.
 KINDS = ("motion", "corpus", "bvh", "quest")
@@ -130,7 +130,7 @@ def _load_bvh(path: Path) -> Recording:
     for smap in (BEAT_MAP, TRINITY_MAP):
         if names >= set(smap.required):
             try:
-                dirvec, meta = bvh_to_dirvec(bvh, smap)
+                dirvec, meta = bvh_to_ted(bvh, smap)
             except UserError as e:
                 raise UserError(f"{path}: {e}") from None
             return Recording(dirvec, "bvh", str(path), fps_in=fps, meta={"skeleton": smap.name,

@@ -17,8 +17,6 @@ Everything that reads a run's g_s (``generate``, ``robot play``,
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -26,6 +24,7 @@ import numpy as np
 
 from .. import checkpoint as ckpt
 from ..errors import UserError
+from ..io import atomic_dir
 
 
 def plot_curve(curve: dict, chosen: float, path: Path) -> None:
@@ -78,22 +77,10 @@ def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speaker
               "curve": curve, "settings": settings, "source": str(info.path), "source_fingerprint": info.fingerprint}
     if g_a is not None:
         record.update(g_a=float(g_a), previous_g_a=float(d.g_a), other_curves=other_curves or {})
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with atomic_dir(out, existing="replace") as tmp:
         ckpt.save(tmp / "model.safetensors", sd, kind=info.kind, cfg=cfg,
                   extra={**info.extra, "operating_point": record}, state=info.state, mean_dir_vec=info.mean_dir_vec)
         (tmp / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
         (tmp / "guidance.json").write_text(json.dumps(record, indent=2))
         plot_curve(curve, float(g_s), tmp / "guidance.png")
-        tmp.chmod(0o755)
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            out.rename(old / "run")
-            tmp.rename(out)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

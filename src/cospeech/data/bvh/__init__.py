@@ -35,17 +35,23 @@ some joints (and their ancestors) and return their global rotations too
 source adapters run it only on the frames their 15 Hz grid uses).
 :func:`bvh_to_dirvec` reads a file written by :func:`write_bvh` back into
 dirvecs.
+
+Modules: :mod:`.reader` (parsing), :mod:`.kinematics` (forward
+kinematics), :mod:`.writer` (export), and :mod:`.to_ted` — the skeleton
+conversion of another mocap skeleton (BEAT, Trinity) onto the 43-joint TED
+skeleton (:func:`~.to_ted.bvh_to_ted`; not to be confused with
+:mod:`cospeech.robot.retarget`, which maps TED motion onto NAO's joints).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..errors import UserError
-from ..skeleton import JOINT_NAMES, positions_to_dirvec
-from .bvh_fk import axis_rotation, forward_kinematics, local_rotations, local_transforms
-from .bvh_parse import VALID_CHANNELS, BVHMotion, parse_bvh, read_bvh
-from .bvh_write import (EULER_ORDER, JOINT_CHANNELS, ROOT_CHANNELS, TED_TO_BVH, export_hierarchy, rest_directions,
+from ...errors import UserError
+from ...skeleton import JOINT_NAMES, positions_to_dirvec
+from .kinematics import axis_rotation, forward_kinematics, local_rotations, local_transforms
+from .reader import VALID_CHANNELS, BVHMotion, parse_bvh, read_bvh
+from .writer import (EULER_ORDER, JOINT_CHANNELS, ROOT_CHANNELS, TED_TO_BVH, export_hierarchy, rest_directions,
                         swing_rotations, write_bvh)
 
 

@@ -1,0 +1,76 @@
+"""Choose the style-guidance operating point g_s of a personalized run: the work of ``cospeech tune-guidance``.
+
+:func:`tune_guidance` scores the run's validation people (the corpus's
+``val`` split, else the identities refinement left out) at every g_s of a
+grid and at g_s = 0, picks g_s with the paper's rule
+(:mod:`cospeech.eval.operating_point`) and writes a copy of the run with
+that g_s as its default (:mod:`cospeech.eval.tuned_run`).  With a ``g_a_grid``
+the audio guidance g_a is chosen with it (:func:`~.operating_point.choose_pair`),
+and a ``scale_tolerance`` keeps the choice at human-scale motion.  The ``test``
+split is never read.  Called by the CLI and by the demo pipeline.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from ..errors import UserError
+
+
+def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds: int = 2,
+                  sampler: str, steps: int | None, eta: float, max_eval_seconds: float | None = None,
+                  g_a_grid=None, scale_tolerance: float | None = None,
+                  say: Callable[[str], None] = lambda m: None) -> dict:
+    """Tune g_s of the personalized run ``model`` on the corpus ``data``; write the tuned run to ``out``.
+
+    ``fgd`` / ``judge`` / ``robot_judge``: the FGD autoencoder and the
+    human / robot SRA judge runs (``robot_judge`` optional); ``grid``: the
+    g_s values (distinct, > 0); ``seeds``: generation seeds 0..seeds-1;
+    ``max_eval_seconds``: cap on each person's speech (None: the whole last
+    clip).  ``g_a_grid``: g_a values to choose from with g_s (None: keep
+    the run's); ``scale_tolerance``: the human-scale bound τ of the rule.
+    ``say``: progress lines.  Returns ``{"g_a", "g_s", "row" (the chosen
+    point of the curve), "previous_g_a", "previous_g_s", "seconds"}``.
+    """
+    from ..data.corpus import Corpus
+    from .conditions import load_net
+    from .operating_point import VAL_DOMAIN, VAL_SPLIT, choose_pair, guidance_curve, validation_people
+    from .protocol import EvalConfig
+    from .scorers import FGDScorer, Judge
+    from .tuned_run import write_tuned_run
+
+    grid = tuple(grid)
+    t0 = time.time()
+    net = load_net(model, ("personalized",), "--model")
+    corpus = Corpus(data)
+    held_out = list(net.info.extra.get("val_speakers") or [])
+    if len(held_out) < 2 and len(corpus.speakers(split=VAL_SPLIT, domain=VAL_DOMAIN)) < 2:
+        raise UserError(f"--model {model}: {data} has no '{VAL_SPLIT}' people and the run was refined with "
+                        f"{len(held_out)} held-out identities; refine with --set refine.val_speakers=N (N >= 2)")
+    ts = validation_people(corpus, held_out, max_eval_seconds=max_eval_seconds)
+    speakers = [p.name for p in ts.people]
+    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=sampler, steps=steps, eta=eta)
+    run_g_a = net.info.config.diffusion.g_a
+    g_as = [run_g_a] if g_a_grid is None else [float(a) for a in g_a_grid]
+    say(f"{len(speakers)} validation people, g_s in {', '.join(f'{g:g}' for g in grid)}"
+        + (f", g_a in {', '.join(f'{a:g}' for a in g_as)}" if g_a_grid is not None else "") + f", {seeds} seed(s)")
+    scorer, human = FGDScorer(fgd), Judge(judge, space="human")
+    robot = Judge(robot_judge, space="robot") if robot_judge else None
+    curves = {}
+    for a in g_as:
+        tick = say if g_a_grid is None else (lambda m, a=a: say(f"g_a={a:g} {m}"))
+        curves[a] = guidance_curve(net, ts, fgd=scorer, judge=human, robot_judge=robot, grid=grid, cfg=cfg, g_a=a,
+                                   tick=tick)
+    g_a, g_s = choose_pair(curves, scale_tolerance=scale_tolerance)
+    settings = {"grid": list(grid), "seeds": seeds, "sampler": sampler, "steps": steps, "eta": eta,
+                "g_a": g_a, "g_a_grid": None if g_a_grid is None else g_as, "scale_tolerance": scale_tolerance,
+                "max_eval_seconds": max_eval_seconds, "seconds": round(time.time() - t0, 1)}
+    others = None if g_a_grid is None else {f"{a:g}": c for a, c in curves.items() if a != g_a}
+    write_tuned_run(model, Path(out), g_s=g_s, g_a=None if g_a_grid is None else g_a, curve=curves[g_a],
+                    other_curves=others, speakers=speakers, settings=settings)
+    return {"g_a": g_a, "g_s": g_s, "row": curves[g_a]["points"][f"{g_s:g}"], "previous_g_a": run_g_a,
+            "previous_g_s": net.info.config.diffusion.g_s, "seconds": time.time() - t0}
+
+__all__ = ["tune_guidance"]
