@@ -74,7 +74,8 @@ def curves_section(c):
            "Each snapshot scored on the 7 `val` mocap people (12 s of speech each, the default sampler, 1 seed); "
            f"their real motion: arm amplitude {c['real']['arm_amplitude']:.4f}, speed {c['real']['speed']:.3f}, "
            f"jitter {pct(c['real']['jitter'])} %, speech–speed r {c['real']['coupling_r']:.2f}. Priors are scored "
-           "alone (audio guidance); refinement snapshots as ours (enrolled style, the tuned g_s). The prior's "
+           f"alone (audio guidance), refinement snapshots as ours (enrolled style), every row at g_a "
+           f"{_row_g(c, 'g_a')} and refinement rows at g_s {_row_g(c, 'g_s', styled=True)}: the shipped operating point. The prior's "
            "snapshots are its EMA weights (decay 0.999, which lag early on); the shipped prior is the raw "
            "weights of the last step (`weights` = raw): at the same loss they move twice as much.", ""]
     for name, rows in c["curves"].items():
@@ -85,6 +86,72 @@ def curves_section(c):
               num(r["speed_ratio"], ".2f"), pct(r["jitter"]), num(r.get("coupling_r_ratio"), ".2f"), num(r.get("fgd")),
               pct(r.get("sra"))] for r in rows]), ""]
     return out
+
+
+def _row_g(c, key, styled=False):
+    vals = sorted({r.get(key) for rows in c["curves"].values() for r in rows
+                   if r.get(key) is not None and (not styled or r.get("kind") == "personalized")})
+    return "/".join(f"{v:g}" for v in vals) or "—"
+
+
+def operating_point_section(op):
+    """The (g_a, g_s) search of `cospeech tune-guidance` on the validation people (the shipped model's record)."""
+    curves = {op.get("g_a", op["settings"].get("g_a")): op["curve"]}
+    curves.update({float(a): c for a, c in (op.get("other_curves") or {}).items()})
+    real = op["curve"].get("real") or {}
+    rows = []
+    for a in sorted(curves):
+        c = curves[a]
+        for g, r in [("0 (prior)", c["prior"])] + sorted(c["points"].items(), key=lambda kv: float(kv[0])):
+            chosen = a == op.get("g_a", a) and g == f"{op['g_s']:g}"
+            amp = num(mean(r["arm_amplitude"]) / real["arm_amplitude"], ".2f") if real and "arm_amplitude" in r else "—"
+            spd = num(mean(r["speed"]) / real["speed"], ".2f") if real and "speed" in r else "—"
+            rows.append([f"{a:g}", g, pct(mean(r["sra"])), pct(mean(r.get("robot_sra"))), num(mean(r["fgd"])),
+                         amp, spd, "**chosen**" if chosen else ""])
+    st = op["settings"]
+    rule = ("the highest mean of human and robot SRA among the points whose FGD is at most their prior's"
+            + (f" and whose arm amplitude and speed are within ±{100 * st['scale_tolerance']:.0f} % of the real "
+               "motion's" if st.get("scale_tolerance") else "") + ".")
+    return ["## Operating point (validation people)", "",
+            f"`cospeech tune-guidance` on the {len(op['speakers'])} `val` mocap people ({st['seeds']} seeds, "
+            f"{st['sampler']}-{st['steps']}): g_a = {op.get('g_a', st.get('g_a')):g} (was "
+            f"{op.get('previous_g_a', st.get('g_a')):g}), g_s = {op['g_s']:g} (was {op['previous_g_s']:g}). Rule: "
+            + rule, "",
+            *table(["g_a", "g_s", "SRA %", "robot SRA %", "FGD", "arm amp. / real", "speed / real", ""], rows), ""]
+
+
+#: issue #18's bar on the test people, per world: (label, test(row) -> bool)
+def bar_rows(metrics_by_seed):
+    rows = []
+    for seed, m in metrics_by_seed:
+        mc, st, rb, tts = m["main"]["mocap"], m["stats"], m.get("robot", {}), m["main"].get("tts", {})
+        real, ours, chance = st["real"], st["ours"], mc["chance"]
+        checks = [
+            ("arm amp. ≥ 0.75 × real", ours["arm_amplitude"] / real["arm_amplitude"] >= 0.75),
+            ("speed within ±25 %", abs(ours["speed"] / real["speed"] - 1) <= 0.25),
+            ("jitter ≤ 2 × real", ours["jitter"] <= 2 * real["jitter"]),
+            ("FGD ours ≤ prior", mean(mc["ours"]["fgd"]) <= mean(mc["prior"]["fgd"])),
+            ("speech r ≥ 0.7 × real", ours.get("speech_r", 0) >= 0.7 * real.get("speech_r", 0)),
+            ("ours − prior ≥ 30", mean(mc["ours"]["sra"]) - mean(mc["prior"]["sra"]) >= 0.30),
+            ("wrong ≤ chance + 5", mean(mc["wrong"]["sra"]) <= chance + 0.05),
+            ("owner ≥ 60 %", mean(mc["wrong"]["owner"]) >= 0.60),
+            ("TTS ≥ chance + 30", tts and mean(tts["ours"]["sra"]) >= chance + 0.30),
+            ("robot ours − prior ≥ 20", rb and mean(rb["ours"]["sra"]) - mean(rb["prior"]["sra"]) >= 0.20),
+            ("ceiling > ours", mean(mc["ceiling"]["sra"]) > mean(mc["ours"]["sra"])),
+            ("demo ≤ 6 min", m["demo"]["seconds"] <= 360),
+        ]
+        rows.append((seed, checks))
+    return rows
+
+
+def bar_section(metrics_by_seed):
+    rows = bar_rows(metrics_by_seed)
+    labels = [c[0] for c in rows[0][1]]
+    return ["## The bar of issue #18 (test people)", "",
+            "Each line of the issue's bar on each world's unseen mocap people (the numbers are in the table above; "
+            "the demo time of worlds 1 and 2 was measured side by side on one thread each).", "",
+            *table(["check", *[f"world {seed}" for seed, _ in rows]],
+                   [[lab, *["✓" if dict(ch)[lab] else "✗" for _, ch in rows]] for lab in labels]), ""]
 
 
 def quality_section(q):
@@ -128,7 +195,7 @@ def eval_rows(metrics_by_seed):
 def eval_section(metrics_by_seed):
     return ["## Test metrics (unseen people, shipped models, not retrained)", "",
             "`cospeech demo --seed N`: the 7 unseen mocap people of world N (12 s of speech each, 5 seeds, the "
-            "default sampler, the model's tuned g_s). SRA in %, mean ± s.d. over seeds; FGD ours / prior; "
+            "default sampler, the model's tuned g_a and g_s). SRA in %, mean ± s.d. over seeds; FGD ours / prior; "
             "robot: NAO-space SRA ours / prior; motion ratios to the same people's real motion.", "",
             *table(["world", "chance", "ceiling", "prior", "ours", "wrong", "owner", "FGD", "TTS ours",
                     "robot", "arm amp. ×", "speed ×", "jitter % ours / real", "speech r ours / real"],
@@ -161,9 +228,12 @@ def main() -> int:
     for name, fn in (("world.json", world_section), ("curves.json", curves_section), ("quality.json", quality_section)):
         f = d / name
         out += fn(json.loads(f.read_text())) if f.is_file() else [f"*({name} not measured yet)*", ""]
+    from cospeech import checkpoint
+    op = checkpoint.read_info(pretrained.path("model")).extra.get("operating_point") if man["models"] else None
+    out += operating_point_section(op) if op else []
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
                    for f in d.glob("eval_seed*/metrics.json"))
-    out += eval_section(evals) if evals else ["*(no test evaluation yet)*", ""]
+    out += (eval_section(evals) + bar_section(evals)) if evals else ["*(no test evaluation yet)*", ""]
     out += LIMITS
     (a.docs / "MODEL_CARD.md").write_text("\n".join(out))
     print(f"wrote {a.docs / 'MODEL_CARD.md'}")
