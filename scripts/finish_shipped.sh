@@ -23,7 +23,9 @@ step "$CS" demo --seed 0 --out "$DEMO/seed0" --quiet > "$DEMO/seed0.json"
 wait
 for s in 0 1 2; do mkdir -p "docs/shipped/eval_seed$s"; cp "$DEMO/seed$s/metrics.json" "docs/shipped/eval_seed$s/"; done
 GS=$("$PY" -c "from cospeech import checkpoint; print(checkpoint.read_info(\"$RUNS/model\").config.diffusion.g_s)")
-step "$PY" bench/learning_curves.py "$RUNS" --out docs/shipped --gs "$GS"  # refinement scored at the tuned g_s
+GA=$("$PY" -c "from cospeech import checkpoint; print(checkpoint.read_info(\"$RUNS/model\").config.diffusion.g_a)")
+# every snapshot scored at the shipped operating point (the tuned g_a; refinement also at the tuned g_s)
+step "$PY" bench/learning_curves.py "$RUNS" --out docs/shipped --gs "$GS" --ga "$GA"
 step "$CS" bench --sizes tiny --samplers ddpm,ddim,dpm_solver_pp_sde --steps 10,15,20 --quality-etas 1 \
     --quality-seeds 2 --recipes none --repeats 5 --model "$RUNS" --data "$RUNS/world" --json docs/shipped/quality.json --quiet
 "$PY" scripts/model_card.py

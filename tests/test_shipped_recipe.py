@@ -30,3 +30,14 @@ def test_retrain_matches_the_manifest_script():
     assert {"tune_grid": nums(opts["grid"]), "tune_g_a_grid": nums(opts["g-a-grid"]),
             "tune_scale_tolerance": float(opts["scale-tolerance"]), "tune_seeds": int(opts["seeds"])} == SHIPPED_TUNING
     assert {k: getattr(RETRAIN, k) for k in SHIPPED_TUNING} == SHIPPED_TUNING
+
+
+def test_the_torch_requirement_is_a_range():
+    """An exact pin would make `pip install .` replace a user's own torch (scripts/check_install.sh checks a
+    real install); the requirement must admit every torch 2.x from 2.1 on."""
+    import tomllib
+    from packaging.requirements import Requirement
+    deps = tomllib.loads((SCRIPT.parents[1] / "pyproject.toml").read_text())["project"]["dependencies"]
+    torch = [Requirement(d) for d in deps if Requirement(d).name == "torch"]
+    assert len(torch) == 1 and not any(s.operator in ("==", "===", "~=") for s in torch[0].specifier)
+    assert all(torch[0].specifier.contains(v) for v in ("2.1.0", "2.5.1", "2.13.0")) and not torch[0].specifier.contains("3.0.0")
