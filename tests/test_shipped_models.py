@@ -76,8 +76,10 @@ def test_ours_is_recognisable_and_the_wrong_style_is_not(evaluation):
     assert _mean(m["wrong"]["owner"]) > _mean(m["wrong"]["sra"])  # the wrong style lands on its owner
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped models gesture at about half the real arm amplitude "
-                                       "(0.49x on world 0's test people; issue #18 stays open on it)")
 def test_ours_gestures_at_human_scale(evaluation):
     st = evaluation["stats"]
     assert st["ours"]["arm_amplitude"] >= 0.6 * st["real"]["arm_amplitude"], st
+    # and not by flailing: the speed stays within a third of real's, and the speech still drives it more
+    # than the frozen prior's does (whose speech-speed correlation is about 0 on these people)
+    assert abs(st["ours"]["speed"] / st["real"]["speed"] - 1) <= 1 / 3, st
+    assert st["ours"]["speech_r"] > st["prior"]["speech_r"], st
