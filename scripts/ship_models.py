@@ -16,7 +16,7 @@ from cospeech.data.world.build import WORLD_VERSION
 from cospeech.data.world.population import POPULATION_VERSION
 
 DESCRIPTIONS = {
-    "model": "personalized: frozen prior + style encoder E_phi + zero-initialised adapters, tuned g_s",
+    "model": "personalized: frozen prior + style encoder E_phi + zero-initialised adapters, with its tuned g_a and g_s",
     "prior": "audio-conditioned diffusion prior (x0-prediction, 500-step schedule)",
     "fgd": "motion autoencoder for the Frechet gesture distance",
     "judge": "SRA judge, human space (speaker classifier, independent of E_phi)",
