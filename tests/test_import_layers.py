@@ -21,7 +21,7 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 LOWER = ("cospeech.diffusion", "cospeech.models", "cospeech.data")
-UPPER = ("cospeech.eval", "cospeech.cli", "cospeech.pipeline")
+UPPER = ("cospeech.eval", "cospeech.cli", "cospeech.pipeline", "cospeech.studio")
 
 
 def module_name(path: Path, root: Path = SRC) -> str:

@@ -124,16 +124,18 @@ class CaptureServer:
     until Ctrl-C (KeyboardInterrupt propagates, as from ``http.server``);
     :meth:`start_background` serves from a daemon thread; :meth:`shutdown`
     stops serving (requests in flight get ``SHUTDOWN_GRACE_S`` to finish) and
-    :meth:`server_close` releases the socket.
+    :meth:`server_close` releases the socket.  ``app_factory(server)`` makes
+    the ASGI application (default :class:`~.app.CaptureApp`; ``cospeech
+    studio`` serves its own app on the same stack).
     """
 
     def __init__(self, store: TakeStore, *, host: str = "127.0.0.1", port: int = 8443,
-                 token: str | None = None, ssl_context=None, quiet: bool = False):
+                 token: str | None = None, ssl_context=None, quiet: bool = False, app_factory=CaptureApp):
         self.address_family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.store, self.quiet = store, quiet
         self.token = token or secrets.token_urlsafe(18)
         self.scheme = "https" if ssl_context else "http"
-        self.app = CaptureApp(self)
+        self.app = app_factory(self)  # the ASGI app (CaptureApp; the studio passes its own)
         self.socket = socket.socket(self.address_family, socket.SOCK_STREAM)
         try:
             self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -16,7 +16,7 @@ import sys
 from .. import __version__
 from ..errors import UserError
 
-COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget", "enroll", "generate", "style", "capture", "robot", "evaluate", "tune-guidance", "bench", "models")
+COMMANDS = ("demo", "render", "export", "world", "data", "train", "retarget", "enroll", "generate", "style", "capture", "robot", "evaluate", "tune-guidance", "bench", "models", "studio")
 
 
 class _Parser(argparse.ArgumentParser):
