@@ -86,6 +86,24 @@ def static_file(name: str) -> bytes:
     return resources.files("cospeech.studio").joinpath("static", name).read_bytes()
 
 
+#: An upload over the limit but at most this large is read and dropped before the 413 is sent (a browser
+#: that is still sending when the server answers sees a network error, not the message).
+DRAIN_BYTES = 4 * MAX_UPLOAD_BYTES
+
+
+async def _drain(call: Call) -> bool:
+    """Read the request body to its end, keeping nothing; False when the client went away."""
+    while True:
+        try:
+            message = await asyncio.wait_for(call.request.receive(), 60)
+        except asyncio.TimeoutError:
+            return False
+        if message["type"] == "http.disconnect":
+            return False
+        if not message.get("more_body", False):
+            return True
+
+
 def _status(e: UserError) -> int:
     if isinstance(e, StoreError):
         return e.status
@@ -184,6 +202,8 @@ class StudioApp:
                 if e.status != 413:
                     raise
                 size = int(h.get("content-length", "0") or 0)
+                if size <= DRAIN_BYTES and await _drain(call):  # read it away so the client sees the answer
+                    call.body_read = True
                 raise StoreError(413, f"{h.get('x-filename') or 'the file'} is {size / 1e6:.1f} MB; the studio "
                                       f"takes uploads up to {MAX_UPLOAD_BYTES >> 20} MiB") from None
             extra = (h.get("x-source", ""),) if name == "upload_speech" else ()
