@@ -42,10 +42,11 @@ def stored(srv):
     return srv.store.store.count()
 
 
-def one_line_error(status, body, code=None):
+def one_line_error(status, body, code=None, *, paths=False):
+    """The message of a 4xx answer: one line, no traceback, no server temp path (unless ``paths``)."""
     assert 400 <= status < 500 and (code is None or status == code), (status, body)
     msg = body["error"]
-    assert msg and "\n" not in msg and "Traceback" not in msg and "/tmp/" not in msg, msg
+    assert msg and "\n" not in msg and "Traceback" not in msg and (paths or "/tmp/" not in msg), msg
     return msg
 
 
@@ -98,6 +99,9 @@ def test_bad_uploads_are_refused_in_plain_words_and_nothing_is_stored(studio, tm
     assert "not JSON" in one_line_error(status, body, 400)
     assert stored(srv) == before
     assert c.call("GET", "info")[0] == 200  # still serving
+    cut = bvh_bytes(good, tmp_path)
+    status, rec = c.upload("recordings", cut[:len(cut) * 3 // 4], "cut.bvh")  # cut inside MOTION: frames kept, noted
+    assert status == 201 and any("frame lines" in w for w in rec["warnings"]), rec["warnings"]
 
 
 def test_enroll_generate_export_and_play_on_the_virtual_nao(studio, tmp_path):
@@ -185,3 +189,39 @@ def test_four_clients_generate_at_once(studio, capsys):
     with capsys.disabled():
         print(f"\n[studio] one client: {alone:.2f} s, {per_alone * 1e3:.0f} ms/window; four at once: "
               f"{together:.2f} s, {per_four * 1e3:.0f} ms/window ({per_four / per_alone:.1f}x)")
+
+
+def test_compare_reads_a_report_and_shows_a_test_speaker(studio, tmp_path):
+    from cospeech.io import save_motion
+    from cospeech.render import save_frame_png
+
+    srv, c = studio
+    rep = tmp_path / "report"
+    (rep / "videos").mkdir(parents=True)
+    (rep / "figures").mkdir()
+    save_frame_png(smooth_dirvec(5), rep / "figures" / "main_sra.png")
+    audio = (0.1 * np.sin(np.arange(48000) / 10)).astype(np.float32)
+    for k, cond in enumerate(("real", "ours", "wrong", "prior")):
+        save_motion(rep / "videos" / f"spk-a_{cond}.npz", smooth_dirvec(45, seed=k), audio=audio, sr=np.int64(16000))
+    sra = {"sra": [0.5, 0.6], "fgd": [40.0, 42.0]}
+    metrics = {"main": {"mocap": {"chance": 0.5, "ceiling": {"sra": [1.0, 1.0]}, "ours": sra, "prior": sra,
+                                  "wrong": {**sra, "owner": [0.5, 0.5]}}},
+               "test_sets": {"mocap": {"spk-a": {"evaluation": [["c0", 0, 45]]}, "spk-b": {"evaluation": [["c1", 0, 45]]}}},
+               "config": {"seeds": [0, 1], "derangement": {"mocap": {"owner_of": {"spk-a": "spk-b", "spk-b": "spk-a"}}}}}
+    (rep / "metrics.json").write_text(json.dumps(metrics))
+    assert "no metrics.json" in one_line_error(*c.call("POST", "compare", {"path": str(tmp_path / "x")}), 400, paths=True)
+    status, s = c.call("POST", "compare", {"path": str(rep)})
+    assert status == 200 and s["figures"] == ["main_sra.png"]
+    t = s["tables"][0]
+    assert t["name"] == "mocap test set" and t["chance"] == 50.0
+    assert [r["condition"] for r in t["rows"]] == ["real (ceiling)", "ours", "wrong", "prior"]
+    assert t["rows"][1]["sra"]["mean"] == 55.0 and t["rows"][1]["fgd"]["mean"] == 41.0
+    assert [(x["speaker"], len(x["have"]), x["wrong_style"]) for x in s["speakers"]] == [("spk-a", 4, "spk-b"),
+                                                                                          ("spk-b", 0, "spk-a")]
+    assert c.call("GET", "compare/figure/main_sra.png")[1][:4] == b"\x89PNG"
+    status, r = c.call("POST", "compare/speaker", {"speaker": "spk-a"})
+    res = c.call("GET", f"results/{r['result']}")[1]
+    assert [x["label"] for x in res["tracks"]] == ["real", "ours", "wrong (spk-b)", "prior"]
+    msg = one_line_error(*c.call("POST", "compare/speaker", {"speaker": "spk-b"}), 400, paths=True)
+    assert "no world/ corpus" in msg, msg  # nothing to generate spk-b's conditions from
+    one_line_error(*c.call("POST", "compare/speaker", {"speaker": "nobody"}), 404)

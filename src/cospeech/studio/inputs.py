@@ -18,6 +18,7 @@ Every check happens before anything is stored; a failure is a one-line
 from __future__ import annotations
 
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +70,8 @@ def read_motion_upload(data: bytes, filename: str):
         raise UserError(f"{name}: upload a motion .npz or a .bvh file (got {suffix or 'no suffix'})")
     if not data:
         raise UserError(f"{name} is empty")
-    with tempfile.TemporaryDirectory(prefix="cospeech-studio-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="cospeech-studio-") as tmp, warnings.catch_warnings(record=True) as notes:
+        warnings.simplefilter("always")
         path = Path(tmp) / name
         path.write_bytes(data)
         try:
@@ -79,6 +81,8 @@ def read_motion_upload(data: bytes, filename: str):
         except Exception as e:  # a reader bug on strange input: still a plain message
             raise UserError(f"{name}: not a readable motion file ({type(e).__name__})") from None
     rec.source = name
+    # what the reader tolerated (e.g. a BVH cut short in its MOTION section: the frames present are used)
+    rec.meta["warnings"] = [_clean(str(w.message), tmp, name) for w in notes][:3]
     return check_recording(rec, name)
 
 
@@ -94,7 +98,8 @@ def timeline(rec) -> dict:
     return {"frames": int(rec.n_frames), "seconds": round(rec.n_frames / FPS, 3), "fps": FPS,
             "window_s": ENROLL_FRAMES / FPS, "start_s": round(start / FPS, 4),
             "speed": np.round(speed, 4).tolist(), "valid": rec.valid.astype(int).tolist(),
-            "kind": rec.kind, "source": rec.source, "speaker": rec.speaker}
+            "kind": rec.kind, "source": rec.source, "speaker": rec.speaker,
+            "warnings": list(rec.meta.get("warnings") or [])}
 
 
 def read_speech_upload(data: bytes, filename: str) -> np.ndarray:

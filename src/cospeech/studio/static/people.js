@@ -84,7 +84,8 @@ async function uploadMotion() {
   status("people-status", `reading ${f.name}…`);
   try {
     hold(await upload("recordings", f, f.name), f.name.replace(/\.[^.]*$/, ""));
-    status("people-status", `${f.name}: ${held.seconds.toFixed(1)} s of motion; move the 9.6-s window, then Enroll`, "ok");
+    const notes = held.warnings.length ? ` (note: ${held.warnings.join("; ")})` : "";
+    status("people-status", `${f.name}: ${held.seconds.toFixed(1)} s of motion; move the 9.6-s window, then Enroll${notes}`, "ok");
   } catch (e) {
     held = null; $("enroll-window").hidden = true;
     status("people-status", e.message, "error");
