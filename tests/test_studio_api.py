@@ -26,8 +26,15 @@ def studio(tmp_path_factory):
     import torch
     n = torch.get_num_threads()
     torch.set_num_threads(1)
+    from cospeech.capture.synthetic import write_synthetic_session, xr_frames
+    from cospeech.skeleton import dirvec_to_positions
+    from test_sources_make import world_motion
+
     root = tmp_path_factory.mktemp("studio")
-    srv = make_studio_server(root / "data", port=0, token=TOKEN, quiet=True)
+    frames = xr_frames(dirvec_to_positions(world_motion(170, 15.0, seed=2)), 15.0, rate=30.0)
+    write_synthetic_session(root / "caps", frames, np.zeros(int(11.5 * 48000), np.float32), speaker="quinn",
+                            excluded=[(1.0, 1.5)])
+    srv = make_studio_server(root / "data", port=0, token=TOKEN, quiet=True, captures=root / "caps")
     srv.start_background()
     try:
         yield srv, Client(f"http://127.0.0.1:{srv.server_address[1]}")
@@ -94,7 +101,9 @@ def test_bad_uploads_are_refused_in_plain_words_and_nothing_is_stored(studio, tm
     one_line_error(*c.call("POST", "speech/tts", {"text": "hi", "voice": "xx-nope"}), 400)
     one_line_error(*c.call("POST", "generate", {"speech": "nope-123456", "people": ["prior"]}), 404)
     one_line_error(*c.call("POST", "generate", {"speech": "x", "people": ["prior"], "g_s": "lots"}), 400)
-    one_line_error(*c.call("POST", "recordings/take", {"take": "x"}), 400)  # started without --captures
+    for take in ("x", "../caps", ".tls"):
+        one_line_error(*c.call("POST", "recordings/take", {"take": take}), 404)
+    assert "without --world" in one_line_error(*c.call("POST", "recordings/world", {"clip": "a"}), 400)
     status, body = c.call("POST", "people", raw=b"{not json", headers={"Content-Type": "application/json"})
     assert "not JSON" in one_line_error(status, body, 400)
     assert stored(srv) == before
@@ -225,3 +234,18 @@ def test_compare_reads_a_report_and_shows_a_test_speaker(studio, tmp_path):
     msg = one_line_error(*c.call("POST", "compare/speaker", {"speaker": "spk-b"}), 400, paths=True)
     assert "no world/ corpus" in msg, msg  # nothing to generate spk-b's conditions from
     one_line_error(*c.call("POST", "compare/speaker", {"speaker": "nobody"}), 404)
+
+
+def test_enroll_from_a_capture_take_skips_its_excluded_frames(studio):
+    srv, c = studio
+    (take,) = c.call("GET", "captures")[1]["takes"]
+    assert take["speaker"] == "quinn" and take["seconds"] > 10
+    status, rec = c.call("POST", "recordings/take", {"take": take["take"]})
+    assert status == 200 and rec["kind"] == "quest" and 0 in rec["valid"]
+    assert rec["start_s"] >= 1.5  # the first 9.6 s of valid frames start after the excluded interval
+    msg = one_line_error(*c.call("POST", "people", {"recording": rec["recording"], "start_s": 0.5}), 400)
+    assert "excluded or untracked" in msg
+    status, p = c.call("POST", "people", {"recording": rec["recording"], "name": "quinn"})
+    assert status == 200 and p["start_s"] == rec["start_s"] and p["kind"] == "quest"
+    assert c.call("DELETE", f"people/{p['id']}")[0] == 200
+    assert p["id"] not in [q["id"] for q in c.call("GET", "people")[1]["people"]]
