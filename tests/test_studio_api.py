@@ -249,3 +249,32 @@ def test_enroll_from_a_capture_take_skips_its_excluded_frames(studio):
     assert status == 200 and p["start_s"] == rec["start_s"] and p["kind"] == "quest"
     assert c.call("DELETE", f"people/{p['id']}")[0] == 200
     assert p["id"] not in [q["id"] for q in c.call("GET", "people")[1]["people"]]
+
+
+def test_the_studio_command_prints_a_token_url_and_stops_on_ctrl_c(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    from conftest import sigint_default
+    from cospeech.cli import main
+
+    assert main(["studio", "--port", "70000", "--data", str(tmp_path / "d")]) == 2
+    assert main(["studio", "--report", str(tmp_path / "none"), "--data", str(tmp_path / "d")]) == 2
+    code = ("import cospeech.cli as c; c.COMMANDS = ('studio',); "
+            f"raise SystemExit(c.main(['studio', '--data', {str(tmp_path / 'data')!r}, '--port', '0', '--quiet']))")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=sigint_default, env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+    try:
+        lines = [p.stdout.readline() for _ in range(2)]
+        url, token = lines[1].split("open: ")[1].split()[0].split("#token=")
+        assert len(token) >= 16 and (tmp_path / "data" / "people").is_dir()
+        assert Client(url, "").call("GET", "info")[0] == 401
+        assert Client(url, token).call("GET", "info")[0] == 200
+        with urllib.request.urlopen(url) as r:
+            assert b"studio.js" in r.read()
+    finally:
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    assert p.returncode == 0 and "stopped" in out, err
