@@ -278,3 +278,40 @@ def test_the_studio_command_prints_a_token_url_and_stops_on_ctrl_c(tmp_path):
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=30)
     assert p.returncode == 0 and "stopped" in out, err
+
+
+def test_a_world_person_and_a_report_speaker_generated_on_demand(studio, tmp_path, monkeypatch):
+    from cospeech.data.corpus_writer import CorpusWriter
+    from cospeech.style import save_style
+    from test_sources_make import world_motion
+
+    srv, c = studio
+    rep = tmp_path / "report"
+    rep.mkdir()
+    motions = {spk: world_motion(165, 15.0, seed=20 + k) for k, spk in enumerate(("spk-a", "spk-b"))}
+    audio = (0.2 * np.sin(np.arange(11 * 16000) * 0.05) * np.sin(np.arange(11 * 16000) * 3e-4)).astype(np.float32)
+    with CorpusWriter(rep / "world", meta={"source": "test"}) as w:
+        for spk, dv in motions.items():
+            w.add(speaker=spk, domain="mocap", split="test", dirvec=dv, audio=audio)
+    (rep / "styles").mkdir()
+    for spk, dv in motions.items():
+        save_style(rep / "styles" / f"{spk}.style.npz", srv.store.engine.pipe.enroll(dv))
+    metrics = {"main": {"mocap": {"chance": 0.5, "ours": {"sra": [0.9]}}},
+               "test_sets": {"mocap": {"spk-b": {"evaluation": [["spk-b-00000", 0, 60]]}}},
+               "config": {"derangement": {"mocap": {"owner_of": {"spk-b": "spk-a"}}}}}
+    (rep / "metrics.json").write_text(json.dumps(metrics))
+    monkeypatch.setattr(srv.store, "world", rep / "world")
+    people = c.call("GET", "world")[1]["people"]
+    assert [(p["speaker"], p["clips"]) for p in people] == [("spk-a", ["spk-a-00000"]), ("spk-b", ["spk-b-00000"])]
+    status, rec = c.call("POST", "recordings/world", {"clip": "spk-a-00000"})
+    assert status == 200 and rec["speaker"] == "spk-a" and rec["frames"] == 165
+    assert c.call("POST", "recordings/world", {"clip": "nope"})[0] == 400
+    before = len(c.call("GET", "people")[1]["people"])
+    assert c.call("POST", "compare", {"path": str(rep / "metrics.json")})[0] == 200
+    status, r = c.call("POST", "compare/speaker", {"speaker": "spk-b"})
+    assert status == 200 and "job" in r, r
+    ev = c.events(r["job"])
+    assert ev[0]["tracks"] == ["real", "ours", "wrong (spk-a)", "prior"] and ev[-1]["type"] == "done", ev[-1]
+    res = c.call("GET", f"results/{ev[-1]['result']}")[1]
+    assert [len(t["positions"]) for t in res["tracks"]] == [60] * 4
+    assert len(c.call("GET", "people")[1]["people"]) == before  # the report's styles are not added as people

@@ -84,7 +84,7 @@ class Engine:
         return load_style(self.store.path("people", person) / "style.npz")
 
     # -- speech ----------------------------------------------------------------
-    def _store_speech(self, audio: np.ndarray, meta: dict, stem: str) -> dict:
+    def store_speech(self, audio: np.ndarray, meta: dict, stem: str) -> dict:
         from ..audio import save_wav
 
         sid = self.store.new_id("speech", stem)
@@ -96,7 +96,7 @@ class Engine:
     def speech_from_upload(self, data: bytes, filename: str, source: str = "upload") -> dict:
         audio = read_speech_upload(data, filename)
         name = safe_name(filename, "speech")
-        return self._store_speech(audio, {"source": source, "name": name}, name.rsplit(".", 1)[0])
+        return self.store_speech(audio, {"source": source, "name": name}, name.rsplit(".", 1)[0])
 
     def speech_from_text(self, text: str, voice: str) -> dict:
         from ..tts import resolve_voice, speak
@@ -108,7 +108,7 @@ class Engine:
         voice = resolve_voice(voice or "en-us")
         audio, _ = speak(text.strip(), voice)
         audio = check_speech(audio, "the spoken text")
-        return self._store_speech(audio, {"source": "tts", "text": text.strip(), "voice": voice}, "tts")
+        return self.store_speech(audio, {"source": "tts", "text": text.strip(), "voice": voice}, "tts")
 
     def speech_audio(self, speech: str) -> np.ndarray:
         from ..audio import load_audio
@@ -137,17 +137,21 @@ class Engine:
         return {"g_s": number("g_s", 0, 50), "g_a": number("g_a", 0, 50), "sampler": sampler, "steps": steps,
                 "eta": eta, "seed": 0 if seed is None else int(seed)}
 
-    def generator(self, person: str, s: dict):
-        """A :class:`~cospeech.generation.Generator` for one track (a person id or :data:`PRIOR`)."""
+    def generator(self, person, s: dict):
+        """A :class:`~cospeech.generation.Generator` for one track: a person id, :data:`PRIOR`, or a
+        ``(label, Style)`` pair (a style not in the store, e.g. a report's)."""
         from ..generation import load_generator
 
         common = dict(info=self.pipe.info, g_a=s["g_a"], sampler=s["sampler"], steps=s["steps"], seed=s["seed"],
                       sampler_options=ddim_eta_options(s["eta"], s["sampler"]))
         if person == PRIOR:
             return load_generator(self.pipe.model.prior, None, **common)
-        return load_generator(self.pipe.model, self.style_of(person), g_s=s["g_s"], **common)
+        style = person[1] if isinstance(person, tuple) else self.style_of(person)
+        return load_generator(self.pipe.model, style, g_s=s["g_s"], **common)
 
-    def label(self, person: str) -> str:
+    def label(self, person) -> str:
+        if isinstance(person, tuple):
+            return person[0]
         if person == PRIOR:
             return "prior"
         return json.loads((self.store.path("people", person) / "person.json").read_text())["name"]

@@ -296,26 +296,18 @@ class Studio:
         return save_result(self.engine, job, [m[:n] for m in motions], labels, audio)
 
     def _generate_conditions(self, spk: str, info: dict, clip) -> dict:
-        from ..style import load_style, save_style
+        from ..style import load_style
 
         _, real, audio = clip
-        folder = Path(self.report)
-        ids = []
-        for who in (spk, info["wrong_style"]):
-            f = folder / "styles" / f"{who}.style.npz"
+        styles = []
+        for label, who in (("ours", spk), (f"wrong ({info['wrong_style']})", info["wrong_style"])):
+            f = Path(self.report) / "styles" / f"{who}.style.npz"
             if not who or not f.is_file():
                 raise UserError(f"the report holds no style for {who or 'the wrong-style owner'}; "
                                 "enroll the person and generate from the Generate panel")
-            style = load_style(f)
-            pid = self.store.new_id("people", who)
-            person = {"id": pid, "name": who, "source": str(f), "kind": "report", "start_s": 0,
-                      "seconds": 0, "created": ""}
-            self.store.write("people", pid, {"person.json": person, "preview.json": {"fps": 7.5, "positions": []}},
-                             writers={"style.npz": lambda p, s=style: save_style(p, s)})
-            ids.append(pid)
-        speech = self.engine._store_speech(audio, {"source": "report", "speaker": spk}, spk)
-        job = self.jobs.submit(speech["id"], [ids[0], ids[1], PRIOR], self.engine.settings({}),
-                               fixed=[("real", real)])
+            styles.append((label, load_style(f)))
+        speech = self.engine.store_speech(audio, {"source": "report", "speaker": spk}, spk)
+        job = self.jobs.submit(speech["id"], [*styles, PRIOR], self.engine.settings({}), fixed=[("real", real)])
         return {"job": job.id}
 
 

@@ -35,7 +35,8 @@ KEEP_JOBS = 64
 
 
 class Job:
-    """One generation request: ``speech`` id, ``people`` (ids or ``"prior"``), checked ``settings``."""
+    """One generation request: ``speech`` id, ``people`` (ids, ``"prior"`` or ``(label, Style)``), checked
+    ``settings``; ``fixed``: ``(label, (T, 126) dirvecs)`` tracks shown as they are (a report's real motion)."""
 
     def __init__(self, jid: str, speech: str, people: list[str], settings: dict, fixed: list | None = None) -> None:
         self.id, self.speech, self.people, self.settings = jid, speech, people, settings
@@ -115,7 +116,8 @@ def save_result(engine, job: Job, motions: list[np.ndarray], labels: list[str], 
         writers[f"track{i}.npz"] = lambda p, m=m: save_motion(p, m, fps=FPS, audio=audio, sr=np.int64(SAMPLE_RATE))
         writers[f"track{i}_nao.json"] = lambda p, tr=tr: save_trajectory(p, tr)
     meta = {"id": rid, "speech": job.speech, "frames": int(len(motions[0])),
-            "tracks": [{"person": p, "label": lab} for p, lab in zip(["real"] * len(job.fixed) + job.people, labels)],
+            "tracks": [{"person": p if isinstance(p, str) else None, "label": lab}
+                       for p, lab in zip(["real"] * len(job.fixed) + job.people, labels)],
             "settings": job.settings, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     engine.store.write("results", rid, {"result.json": meta}, writers=writers)
     return rid
@@ -135,8 +137,8 @@ class JobQueue:
         eng.store.path("speech", speech)  # 404 before queueing
         if not people or len(people) > 4:
             raise UserError("choose one to four people (or the prior) to generate for")
-        for p in people:
-            if p != "prior":
+        for p in people:  # ids must exist; (label, Style) pairs come from the server itself
+            if isinstance(p, str) and p != "prior":
                 eng.store.path("people", p)
         job = Job(eng.store.new_id("results", "gen"), speech, list(people), settings, fixed)
         with self._lock:
