@@ -98,3 +98,27 @@ Frame Time: 0.0333333
 
 def unit(dirvec) -> np.ndarray:
     return skeleton.normalize_vectors(np.asarray(dirvec, np.float32))
+
+
+def make_report(rep, dirvec_fn, audio_seconds: float = 3.0):
+    """A small evaluation report folder: metrics.json (one mocap table, two test speakers), a figure, and
+    ``videos/spk-a_{real,ours,wrong,prior}.npz`` with speech; ``dirvec_fn(T, seed)`` makes the motions."""
+    from cospeech.io import save_motion
+    from cospeech.render import save_frame_png
+
+    (rep / "videos").mkdir(parents=True)
+    (rep / "figures").mkdir()
+    save_frame_png(dirvec_fn(5, 0), rep / "figures" / "main_sra.png")
+    n = int(audio_seconds * 16000)
+    audio = (0.1 * np.sin(np.arange(n) / 10)).astype(np.float32)
+    for k, cond in enumerate(("real", "ours", "wrong", "prior")):
+        save_motion(rep / "videos" / f"spk-a_{cond}.npz", dirvec_fn(int(audio_seconds * 15), k), audio=audio,
+                    sr=np.int64(16000))
+    sra = {"sra": [0.5, 0.6], "fgd": [40.0, 42.0]}
+    metrics = {"main": {"mocap": {"chance": 0.5, "ceiling": {"sra": [1.0, 1.0]}, "ours": sra, "prior": sra,
+                                  "wrong": {**sra, "owner": [0.5, 0.5]}}},
+               "test_sets": {"mocap": {"spk-a": {"evaluation": [["c0", 0, 45]]},
+                                       "spk-b": {"evaluation": [["c1", 0, 45]]}}},
+               "config": {"seeds": [0, 1], "derangement": {"mocap": {"owner_of": {"spk-a": "spk-b", "spk-b": "spk-a"}}}}}
+    (rep / "metrics.json").write_text(json.dumps(metrics))
+    return rep

@@ -18,7 +18,7 @@ from cospeech.io import NAO_ARM_JOINTS
 from cospeech.studio import make_studio_server
 
 from conftest import smooth_dirvec
-from studio_helpers import TOKEN, WRONG_SKELETON_BVH, Client, bvh_bytes, mirrored, npz_bytes
+from studio_helpers import TOKEN, WRONG_SKELETON_BVH, Client, bvh_bytes, make_report, mirrored, npz_bytes
 
 
 @pytest.fixture(scope="module")
@@ -201,23 +201,8 @@ def test_four_clients_generate_at_once(studio, capsys):
 
 
 def test_compare_reads_a_report_and_shows_a_test_speaker(studio, tmp_path):
-    from cospeech.io import save_motion
-    from cospeech.render import save_frame_png
-
     srv, c = studio
-    rep = tmp_path / "report"
-    (rep / "videos").mkdir(parents=True)
-    (rep / "figures").mkdir()
-    save_frame_png(smooth_dirvec(5), rep / "figures" / "main_sra.png")
-    audio = (0.1 * np.sin(np.arange(48000) / 10)).astype(np.float32)
-    for k, cond in enumerate(("real", "ours", "wrong", "prior")):
-        save_motion(rep / "videos" / f"spk-a_{cond}.npz", smooth_dirvec(45, seed=k), audio=audio, sr=np.int64(16000))
-    sra = {"sra": [0.5, 0.6], "fgd": [40.0, 42.0]}
-    metrics = {"main": {"mocap": {"chance": 0.5, "ceiling": {"sra": [1.0, 1.0]}, "ours": sra, "prior": sra,
-                                  "wrong": {**sra, "owner": [0.5, 0.5]}}},
-               "test_sets": {"mocap": {"spk-a": {"evaluation": [["c0", 0, 45]]}, "spk-b": {"evaluation": [["c1", 0, 45]]}}},
-               "config": {"seeds": [0, 1], "derangement": {"mocap": {"owner_of": {"spk-a": "spk-b", "spk-b": "spk-a"}}}}}
-    (rep / "metrics.json").write_text(json.dumps(metrics))
+    rep = make_report(tmp_path / "report", lambda t, seed: smooth_dirvec(t, seed=seed))
     assert "no metrics.json" in one_line_error(*c.call("POST", "compare", {"path": str(tmp_path / "x")}), 400, paths=True)
     status, s = c.call("POST", "compare", {"path": str(rep)})
     assert status == 200 and s["figures"] == ["main_sra.png"]

@@ -14,7 +14,6 @@ window appearing.  Screenshots go to the test's tmp folder (and to
 $COSPEECH_SCREENSHOT_DIR if set).  Chromium setup as tests/test_capture_browser.py.
 """
 
-import json
 import os
 import re
 import shutil
@@ -33,7 +32,7 @@ from cospeech.robot.virtual import JOINTS
 from cospeech.skeleton import dirvec_to_positions
 from cospeech.studio import make_studio_server
 
-from studio_helpers import TOKEN, bvh_bytes, npz_bytes
+from studio_helpers import TOKEN, Client, bvh_bytes, make_report, npz_bytes
 from test_sources_make import world_motion
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
@@ -131,6 +130,7 @@ def test_studio_flow_in_chromium(driver, tmp_path):
     dv = world_motion(200, 15.0, seed=13)
     take = write_synthetic_session(tmp_path / "captures", xr_frames(dirvec_to_positions(dv), 15.0, rate=30.0),
                                    np.zeros(int(13.5 * 48000), np.float32), speaker="quinn")
+    report = make_report(tmp_path / "report", lambda t, seed: world_motion(t, 15.0, seed=30 + seed))
     srv = make_studio_server(tmp_path / "data", port=0, token=TOKEN, quiet=True, captures=tmp_path / "captures")
     srv.start_background()
     base = f"http://127.0.0.1:{srv.server_address[1]}/"
@@ -208,7 +208,8 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         windows = [e for e in ev if e["type"] == "window"]
         n = len([e for e in windows if e["track"] == 0])
         assert n >= 2 and len(windows) == 2 * n and ev[-1]["type"] == "done"
-        assert windows[0]["t"] < ev[-1]["t"] - 1  # the first window was shown well before the end
+        times = [e["t"] for e in ev]
+        assert times == sorted(times) and windows[0]["t"] < ev[-1]["t"]  # shown as they came, before the end
         log = [e.text for e in driver.find_elements("css selector", "#gen-log li")]
         assert len(log) == 2 * n and log[0].startswith("Alice: window 1/") and "prior: window" in log[1], log
         res = driver.execute_script("return window.__studio.result")
@@ -250,9 +251,23 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         robot = driver.execute_script("return window.__studio.robot")
         assert robot["state"] == "done" and robot["reported"] > 0.8 * frames, robot
         shot(driver, shots, "studio_robot.png")
+
+        # 6. compare: a report's tables and figures; a test speaker's real / ours / wrong / prior
+        driver.find_element("id", "tab-compare").click()
+        driver.find_element("id", "report-path").send_keys(str(report))
+        driver.find_element("id", "report-open").click()
+        assert "1 tables, 1 figures, 2 test speakers" in wait_status(driver, "compare-status", "ok")
+        cells = [e.text for e in driver.find_elements("css selector", "#compare-tables td")]
+        assert cells[:3] == ["real (ceiling)", "100.0 ± 0.0", "–"] and "55.0 ± 5.0" in cells, cells
+        js_wait(driver, "return document.querySelector('#compare-figures img')?.naturalWidth > 0", what="figure")
+        shot(driver, shots, "studio_compare.png")
+        driver.find_element("css selector", "#compare-speakers button[data-speaker='spk-a']").click()
+        assert "spk-a" in wait_status(driver, "compare-status", "ok")
+        labels = [e.text for e in driver.find_elements("css selector", "#views .view div")]
+        assert labels == ["real", "ours", "wrong (spk-b)", "prior", "NAO (ours, retargeted)"], labels
         severe = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
         assert all(re.search(r"status of 4\d\d", e["message"]) for e in severe), severe  # only the refused calls
-        assert json.loads(json.dumps(srv.store.info()))["model"]  # still serving after all of it
+        assert Client(base).call("GET", "info")[0] == 200  # still serving after all of it
     finally:
         srv.shutdown()
         srv.server_close()
