@@ -300,3 +300,26 @@ def test_a_world_person_and_a_report_speaker_generated_on_demand(studio, tmp_pat
     res = c.call("GET", f"results/{ev[-1]['result']}")[1]
     assert [len(t["positions"]) for t in res["tracks"]] == [60] * 4
     assert len(c.call("GET", "people")[1]["people"]) == before  # the report's styles are not added as people
+
+
+def test_the_page_is_every_static_file_with_a_strict_policy(studio):
+    import urllib.error
+    import urllib.request
+    from pathlib import Path
+
+    import cospeech.studio as pkg
+    from cospeech.studio.app import CSP, STATIC_FILES
+
+    srv, c = studio
+    assert sorted(p.name for p in (Path(pkg.__file__).parent / "static").iterdir()) == sorted(STATIC_FILES)
+    for name in STATIC_FILES:
+        with urllib.request.urlopen(f"{c.base}/{name}") as r:
+            assert r.headers["Content-Security-Policy"] == CSP and len(r.read()) > 100
+    html = urllib.request.urlopen(f"{c.base}/").read().decode()
+    assert "http://" not in html and "https://" not in html  # nothing fetched from the internet
+    for bad in ("/../../etc/passwd", "/static/../app.py", "/%2e%2e/app.py", "/app.py"):
+        try:
+            urllib.request.urlopen(f"{c.base}{bad}")
+            raise AssertionError(bad)
+        except urllib.error.HTTPError as e:
+            assert e.code == 404, bad
