@@ -85,6 +85,9 @@ def driver(tmp_path):
         opts.add_argument(f)
     opts.add_argument(f"--user-data-dir={tempfile.mkdtemp(prefix='chromium-', dir=tmp_path)}")
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    (tmp_path / "downloads").mkdir()
+    opts.add_experimental_option("prefs", {"download.default_directory": str(tmp_path / "downloads"),
+                                           "download.prompt_for_download": False})
     d = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
     try:
         yield d
@@ -120,8 +123,7 @@ def test_studio_flow_in_chromium(driver, tmp_path):
     shots.mkdir()
     files = tmp_path / "files"
     files.mkdir()
-    downloads = tmp_path / "downloads"
-    downloads.mkdir()
+    downloads = tmp_path / "downloads"  # made by the driver fixture
     # inputs: a person's BVH, a Quest take of another person, and the bad uploads
     (files / "alice.bvh").write_bytes(bvh_bytes(world_motion(300, 15.0, seed=11), files, "a0.bvh"))
     (files / "truncated.bvh").write_bytes((files / "alice.bvh").read_bytes()[:5000])
@@ -136,7 +138,10 @@ def test_studio_flow_in_chromium(driver, tmp_path):
     base = f"http://127.0.0.1:{srv.server_address[1]}/"
     timings = {}
     try:
-        driver.execute_cdp_cmd("Browser.setDownloadBehavior", {"behavior": "allow", "downloadPath": str(downloads)})
+        try:
+            driver.execute_cdp_cmd("Browser.setDownloadBehavior", {"behavior": "allow", "downloadPath": str(downloads)})
+        except Exception:  # older ChromeDriver: the page-level command
+            driver.execute_cdp_cmd("Page.setDownloadBehavior", {"behavior": "allow", "downloadPath": str(downloads)})
         # a bad token: the page says so and offers nothing
         driver.get(f"{base}#token=not-the-token-000000")
         js_wait(driver, "return document.getElementById('token-status').textContent.includes('refused')",
@@ -144,6 +149,7 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         assert driver.execute_script("return location.hash") == ""
         shot(driver, shots, "studio_bad_token.png")
         driver.execute_script("sessionStorage.clear()")
+        driver.get("about:blank")  # (a change of fragment alone would not reload the page)
         driver.get(f"{base}#token={TOKEN}")
         js_wait(driver, "return document.body.dataset.ready === '1'", what="page ready")
         assert text(driver, "token-status") == "token accepted"
@@ -186,7 +192,8 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         assert re.search(r"big.wav is 2\d\.\d MB; the studio takes uploads up to 16 MiB", msg), msg
         assert store.count() == {**before, "people": 2}  # nothing stored by the bad uploads
         driver.find_element("id", "mic-btn").click()
-        time.sleep(1.2)
+        js_wait(driver, "return parseFloat(document.getElementById('mic-status').textContent.split(' ')[1]) >= 1.5",
+                what="1.5 s of microphone")
         driver.find_element("id", "mic-btn").click()
         assert "microphone" in wait_status(driver, "speech-status", "ok")
         box = driver.find_element("id", "tts-text")
