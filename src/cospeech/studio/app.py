@@ -235,7 +235,8 @@ class StudioApp:
             while True:
                 events = job.events
                 while i < len(events):
-                    yield f"event: {events[i]['type']}\ndata: {json.dumps(events[i])}\n\n".encode()
+                    kind, text = events[i]
+                    yield f"event: {kind}\ndata: {text}\n\n".encode()
                     i += 1
                 if job.finished and i >= len(job.events):
                     return

@@ -13,12 +13,13 @@ appends an event, which the server streams to the page as server-sent events:
 
 At the end the motions (``(T, 126)`` unit dirvecs, 15 Hz) are retargeted to
 NAO (8 joints, rad) and stored as a result (:mod:`.store`).  Jobs run on a
-thread pool of :data:`WORKERS`; events are kept for the job's lifetime, so a
-page that reconnects replays them.
+thread pool of :data:`WORKERS`; events are kept (as JSON text) while the job
+is among the :data:`KEEP_JOBS` latest, so a page that reconnects replays them.
 """
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -31,7 +32,7 @@ from ..errors import UserError
 #: Jobs that generate at the same time (more wait in the pool's queue).
 WORKERS = 4
 #: Jobs remembered (their events) before the oldest finished ones are forgotten.
-KEEP_JOBS = 64
+KEEP_JOBS = 16
 
 
 class Job:
@@ -47,8 +48,9 @@ class Job:
         self.created = time.monotonic()
 
     def emit(self, event: dict) -> None:
+        """Record ``event``, serialised once (``(type, JSON text)``): every stream of the job sends the same text."""
         with self.cond:
-            self.events.append(event)
+            self.events.append((event["type"], json.dumps(event, separators=(",", ":"))))
             if event["type"] in ("done", "error"):
                 self.finished = True
             self.cond.notify_all()
