@@ -216,6 +216,7 @@ def test_compare_reads_a_report_and_shows_a_test_speaker(studio, tmp_path):
     status, r = c.call("POST", "compare/speaker", {"speaker": "spk-a"})
     res = c.call("GET", f"results/{r['result']}")[1]
     assert [x["label"] for x in res["tracks"]] == ["real", "ours", "wrong (spk-b)", "prior"]
+    assert c.call("GET", f"results/{r['result']}/audio")[1][:4] == b"RIFF"  # the report's speech
     msg = one_line_error(*c.call("POST", "compare/speaker", {"speaker": "spk-b"}), 400, paths=True)
     assert "no world/ corpus" in msg, msg  # nothing to generate spk-b's conditions from
     one_line_error(*c.call("POST", "compare/speaker", {"speaker": "nobody"}), 404)

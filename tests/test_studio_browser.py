@@ -14,6 +14,7 @@ window appearing.  Screenshots go to the test's tmp folder (and to
 $COSPEECH_SCREENSHOT_DIR if set).  Chromium setup as tests/test_capture_browser.py.
 """
 
+import json
 import os
 import re
 import shutil
@@ -56,10 +57,10 @@ def text(driver, el_id):
     return driver.find_element("id", el_id).text
 
 
-def wait_status(driver, el_id, kind, timeout=30.0):
-    """Wait until status ``el_id`` has class ``kind`` (ok / error); return its text."""
-    js_wait(driver, f"return document.getElementById('{el_id}').classList.contains('{kind}')", timeout,
-            f"{el_id} {kind}")
+def wait_status(driver, el_id, kind, timeout=30.0, contains=""):
+    """Wait until status ``el_id`` has class ``kind`` (ok / error) and its text holds ``contains``; its text."""
+    js_wait(driver, f"const e = document.getElementById('{el_id}'); return e.classList.contains('{kind}') && "
+                    f"e.textContent.includes({json.dumps(contains)})", timeout, f"{el_id} {kind} {contains!r}")
     return text(driver, el_id)
 
 
@@ -160,13 +161,13 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         for name, words in (("truncated.bvh", "truncated"), ("short.npz", "too short")):
             driver.find_element("id", "motion-file").send_keys(str(files / name))
             driver.find_element("id", "motion-upload").click()
-            msg = wait_status(driver, "people-status", "error")
+            msg = wait_status(driver, "people-status", "error", contains=name)
             assert words in msg and "\n" not in msg, msg
             if name == "short.npz":
                 shot(driver, shots, "studio_bad_upload.png")
         driver.find_element("id", "motion-file").send_keys(str(files / "alice.bvh"))
         driver.find_element("id", "motion-upload").click()
-        assert "20.0 s of motion" in wait_status(driver, "people-status", "ok")
+        wait_status(driver, "people-status", "ok", contains="alice.bvh: 20.0 s of motion")
         driver.execute_script("const r = document.getElementById('enroll-start'); r.value = 4; "
                               "r.dispatchEvent(new Event('input'))")
         assert text(driver, "enroll-range").startswith("4.00–13.60 s")
@@ -175,12 +176,12 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         name.send_keys("Alice")
         shot(driver, shots, "studio_enroll_window.png")
         driver.find_element("id", "enroll-btn").click()
-        assert "enrolled Alice from 4.00 s" in wait_status(driver, "people-status", "ok")
+        wait_status(driver, "people-status", "ok", contains="enrolled Alice from 4.00 s")
         driver.find_element("id", "take-btn").click()
-        assert take.name in wait_status(driver, "people-status", "ok")
+        wait_status(driver, "people-status", "ok", contains=take.name)
         assert driver.find_element("id", "person-name").get_attribute("value") == "quinn"
         driver.find_element("id", "enroll-btn").click()
-        wait_status(driver, "people-status", "ok")
+        wait_status(driver, "people-status", "ok", contains="enrolled quinn")
         js_wait(driver, "return document.querySelectorAll('#people-list li').length === 2", what="two people")
         names = [e.text for e in driver.find_elements("css selector", "#people-list .person-name")]
         assert names == ["Alice", "quinn"], names
@@ -195,13 +196,13 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         js_wait(driver, "return parseFloat(document.getElementById('mic-status').textContent.split(' ')[1]) >= 1.5",
                 what="1.5 s of microphone")
         driver.find_element("id", "mic-btn").click()
-        assert "microphone" in wait_status(driver, "speech-status", "ok")
+        wait_status(driver, "speech-status", "ok", contains="microphone")
         box = driver.find_element("id", "tts-text")
         box.clear()
         box.send_keys("Hello! It is lovely to meet you. Let me show you what I can do.")
         driver.execute_script("document.getElementById('tts-voice').value = 'en-gb-x-rp'")
         driver.find_element("id", "tts-btn").click()
-        assert "en-gb-x-rp" in wait_status(driver, "speech-status", "ok")
+        wait_status(driver, "speech-status", "ok", contains="(en-gb-x-rp)")
 
         # 3. generate Alice against the prior, same seed; progress arrives window by window
         assert driver.find_element("id", "gs").get_attribute("value") == f"{srv.store.engine.describe()['g_s']:g}"
@@ -238,7 +239,7 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         got = {}
         for fmt, suffix in (("npz", ".npz"), ("bvh", ".bvh"), ("json", "_nao.json"), ("mp4", ".mp4")):
             driver.find_element("id", f"exp-{fmt}").click()
-            assert "downloaded" in wait_status(driver, "export-status", "ok", 90)
+            wait_status(driver, "export-status", "ok", 90, contains=f"{suffix} (")
             got[fmt] = wait_download(downloads, suffix)
         bvh = read_bvh(got["bvh"])
         assert bvh.n_frames == frames and abs(bvh.frame_time - 1 / 15) < 1e-4
@@ -253,7 +254,7 @@ def test_studio_flow_in_chromium(driver, tmp_path):
 
         # 5. the virtual NAO plays it; the reported angles come back and are drawn over the plan
         driver.find_element("id", "robot-btn").click()
-        msg = wait_status(driver, "robot-status", "ok", 60)
+        msg = wait_status(driver, "robot-status", "ok", 60, contains="played on")
         assert "virtual NAO" in msg and "gaps 0" in msg, msg
         robot = driver.execute_script("return window.__studio.robot")
         assert robot["state"] == "done" and robot["reported"] > 0.8 * frames, robot
@@ -263,13 +264,13 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         driver.find_element("id", "tab-compare").click()
         driver.find_element("id", "report-path").send_keys(str(report))
         driver.find_element("id", "report-open").click()
-        assert "1 tables, 1 figures, 2 test speakers" in wait_status(driver, "compare-status", "ok")
+        wait_status(driver, "compare-status", "ok", contains="1 tables, 1 figures, 2 test speakers")
         cells = [e.text for e in driver.find_elements("css selector", "#compare-tables td")]
         assert cells[:3] == ["real (ceiling)", "100.0 ± 0.0", "–"] and "55.0 ± 5.0" in cells, cells
         js_wait(driver, "return document.querySelector('#compare-figures img')?.naturalWidth > 0", what="figure")
         shot(driver, shots, "studio_compare.png")
         driver.find_element("css selector", "#compare-speakers button[data-speaker='spk-a']").click()
-        assert "spk-a" in wait_status(driver, "compare-status", "ok")
+        wait_status(driver, "compare-status", "ok", 60, contains="spk-a: real / ours")
         labels = [e.text for e in driver.find_elements("css selector", "#views .view div")]
         assert labels == ["real", "ours", "wrong (spk-b)", "prior", "NAO (ours, retargeted)"], labels
         severe = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]

@@ -181,15 +181,20 @@ class Studio:
         return {**meta, "fps": FPS, "tracks": tracks}
 
     def result_audio(self, rid: str) -> bytes:
-        from ..audio import save_wav
-        import io
+        return self._speech_path(rid).read_bytes()
 
-        meta = json.loads((self.store.path("results", rid) / "result.json").read_text())
+    def _speech_path(self, rid: str) -> Path:
+        """The WAV of a result's speech: its stored speech, else written beside it from track 0's audio."""
+        from ..audio import save_wav
+
+        folder = self.store.path("results", rid)
+        meta = json.loads((folder / "result.json").read_text())
         if meta.get("speech"):
-            return self.speech_wav(meta["speech"])
-        buf = io.BytesIO()
-        save_wav(buf, self._track(rid, 0)[1])
-        return buf.getvalue()
+            return self.store.path("speech", meta["speech"]) / "speech.wav"
+        wav = folder / "speech.wav"
+        if not wav.is_file():
+            save_wav(wav, self._track(rid, 0)[1])
+        return wav
 
     def _track(self, rid: str, i: int):
         from ..io import load_motion
@@ -235,10 +240,7 @@ class Studio:
         i = int(body.get("track") or 0)
         dv, _, meta = self._track(rid, i)
         folder = self.store.path("results", rid)
-        wav = self.store.path("speech", meta["speech"]) / "speech.wav" if meta.get("speech") else folder / "speech.wav"
-        if not wav.is_file():
-            from ..audio import save_wav
-            save_wav(wav, self._track(rid, i)[1])
+        wav = self._speech_path(rid)
         traj = load_trajectory(folder / f"track{i}_nao.json")
         state = self.robot.play(traj, str(wav), body.get("url"), meta["tracks"][i]["label"])
         return {k: v for k, v in state.items() if k != "plan"}

@@ -58,8 +58,9 @@ function peopleChanged(ps) {
   const keep = [$("gen-person").value, $("gen-compare").value];
   $("gen-person").innerHTML = opts + `<option value="prior">prior (no style)</option>`;
   $("gen-compare").innerHTML = `<option value="">— none —</option><option value="prior">the prior</option>` + opts;
-  if (keep[0]) $("gen-person").value = keep[0];
-  if (keep[1] !== undefined) $("gen-compare").value = keep[1];
+  const ids = ps.map((p) => p.id);
+  $("gen-person").value = ids.includes(keep[0]) ? keep[0] : (ids[0] || "prior");  // a person over the prior
+  $("gen-compare").value = ids.includes(keep[1]) || keep[1] === "prior" ? keep[1] : "";
 }
 
 // -- speech -----------------------------------------------------------------------------
