@@ -55,10 +55,12 @@ class Engine:
     def describe(self) -> dict:
         d = self.pipe.info.config.diffusion
         from ..skeleton import PARENT
-        return {"model": self.model_name, "g_s": float(d.g_s), "g_a": float(d.g_a),
+        from ..render.canvas import HEAD_JOINTS, HEAD_RADIUS
+        return {"head": HEAD_JOINTS.tolist(), "head_radius": round(float(HEAD_RADIUS), 4), "model": self.model_name, "g_s": float(d.g_s), "g_a": float(d.g_a),
                 "g_s_max_t": d.g_s_max_t, "sampler": DEFAULT_SAMPLER, "samplers": list(SAMPLERS),
                 "steps": sampling_choice(DEFAULT_SAMPLER)[0], "voices": list(VOICES), "fps": FPS,
-                "sr": SAMPLE_RATE, "parents": PARENT.tolist(), "enroll_s": ENROLL_FRAMES / FPS}
+                "sr": SAMPLE_RATE, "parents": PARENT.tolist(),
+                "enroll_s": ENROLL_FRAMES / FPS}
 
     # -- people ----------------------------------------------------------------
     def enroll(self, rec, name: str, start_s: float | None) -> dict:

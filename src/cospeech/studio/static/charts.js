@@ -49,5 +49,6 @@ export function drawRobot(canvas, plan, reported) {
   }
   ctx.fillStyle = "#555";
   for (let s = 0; s <= tEnd; s += Math.max(1, Math.round(tEnd / 6))) ctx.fillText(`${s}s`, x(s), H - 2);
-  ctx.fillText("grey line: plan   dots: reported", W - 170, H - 2);
+  ctx.fillStyle = "#fffc"; ctx.fillRect(W - 176, 0, 176, 12);
+  ctx.fillStyle = "#555"; ctx.fillText("grey line: plan   dots: reported", W - 172, 9);
 }

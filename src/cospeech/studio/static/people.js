@@ -56,7 +56,7 @@ export async function refresh() {
     del.onclick = async () => { await api("DELETE", `people/${p.id}`); await refresh(); };
     li.append(c, name, del);
     ul.appendChild(li);
-    api("GET", `people/${p.id}/preview`).then((pv) => preview(c, pv.positions, info.parents, pv.fps)).catch(() => {});
+    api("GET", `people/${p.id}/preview`).then((pv) => preview(c, pv.positions, info.parents, pv.fps, info.head)).catch(() => {});
   }
   onChange(people);
 }

@@ -6,7 +6,7 @@ import { drawRobot } from "./charts.js";
 import { initCompare } from "./compare.js";
 import { MicRecorder } from "./mic.js";
 import { initPeople, people } from "./people.js";
-import { View, allViews, clearViews, drawAll } from "./view3d.js";
+import { View, clearViews, drawAll, setHeadRadius } from "./view3d.js";
 
 const $ = (id) => document.getElementById(id);
 const FPS = 15;
@@ -22,6 +22,7 @@ async function main() {
   takeToken();
   try {
     info = await api("GET", "info");
+    setHeadRadius(info.head_radius);
     $("token-status").textContent = "token accepted";
   } catch (e) {
     $("token-status").textContent = e.status === 401 ? "token refused: open the URL cospeech studio printed" : e.message;
@@ -136,7 +137,7 @@ async function follow(job) {
     if (ev.type === "start") {
       n = ev.n_windows;
       clearViews($("views"));
-      views = ev.tracks.map((label) => new View($("views"), label, "human", info.parents));
+      views = ev.tracks.map((label) => new View($("views"), label, "human", info.parents, info.head));
       naoView = new View($("views"), "NAO (retargeted)", "nao");
       $("gen-progress").max = n * ev.tracks.filter((l) => l !== "real").length; $("gen-progress").value = 0;
       status("gen-status", `generating ${ev.seconds.toFixed(1)} s of speech: ${n} windows × ${ev.tracks.length} tracks…`);
@@ -172,7 +173,7 @@ async function loadResult(id, views) {
   T.result = { id, tracks: result.tracks.map((t) => ({ label: t.label, frames: t.positions.length })) };
   if (!views || views.length !== result.tracks.length) {
     clearViews($("views"));
-    views = result.tracks.map((t) => new View($("views"), t.label, "human", info.parents));
+    views = result.tracks.map((t) => new View($("views"), t.label, "human", info.parents, info.head));
     naoView = new View($("views"), "NAO (retargeted)", "nao");
   }
   result.tracks.forEach((t, i) => { views[i].frames = []; views[i].add(t.positions); });

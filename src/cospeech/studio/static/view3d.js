@@ -6,7 +6,10 @@
 // [shoulder, elbow, wrist, hand], drawn with a fixed torso and head.
 // Every view shares one camera (yaw, pitch, zoom), so orbiting one orbits all.
 
-export const camera = { yaw: -0.5, pitch: 0.15, zoom: 1.0 };
+export const camera = { yaw: -0.35, pitch: 0.12, zoom: 1.0 };
+// the head circle's radius (skeleton units; the server's render.canvas.HEAD_RADIUS, set by setHeadRadius)
+let HEAD_RADIUS = 0.138;
+export function setHeadRadius(r) { if (r > 0) HEAD_RADIUS = r; }
 const views = [];
 
 // display coordinates: X = subject's left, Y = up, Z = back (towards the viewer at yaw 0 is -Z)
@@ -30,8 +33,8 @@ const NAO_TORSO = [[0, 0.098, 0.1], [0, -0.098, 0.1], [0, 0, 0.1], [0, 0, -0.05]
 
 export class View {
   // kind: "human" (frames of (43, 3) positions, parents) or "nao" (frames of (2, 4, 3) arm points)
-  constructor(container, label, kind, parents) {
-    this.kind = kind; this.parents = parents || [];
+  constructor(container, label, kind, parents, head) {
+    this.kind = kind; this.parents = parents || []; this.head = head || [];
     this.frames = []; this.frame = 0;
     this.el = document.createElement("div");
     this.el.className = "view";
@@ -62,6 +65,10 @@ export class View {
     this.center = lo.map((v, k) => (v + hi[k]) / 2);
     this.center[1] -= (hi[1] - lo[1]) * 0.1;
     this.radius = Math.max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1e-3);
+    if (this.kind === "human") {  // one scale for every person (side by side), centred on the spine
+      this.center = [f[0][0], -f[0][1] - 0.05, f[0][2]];
+      this.radius = 1.45;
+    }
     this.scale = 0.62 * Math.min(this.canvas.width, this.canvas.height) / this.radius;
   }
 
@@ -105,6 +112,14 @@ export class View {
     }
     segs.sort((a, b) => b[0] - a[0]);  // far first
     for (const s of segs) this.line(ctx, s[1], s[2], s[3], s[4]);
+    if (this.head.length) {  // a head circle around the face joints (nose, eyes, ears)
+      const c = [0, 1, 2].map((k) => this.head.reduce((a, j) => a + f[j][k], 0) / this.head.length);
+      const r = HEAD_RADIUS;
+      const p = project(humanPoint(c), this);
+      const cam = this.cam || camera;
+      ctx.strokeStyle = "#555"; ctx.lineWidth = 1.5; ctx.fillStyle = "rgba(244,240,232,0.85)";
+      ctx.beginPath(); ctx.arc(p[0], p[1], r * this.scale * cam.zoom, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+    }
   }
 
   drawNao(ctx, f) {
@@ -154,8 +169,8 @@ function attachOrbit(canvas) {
 function redraw() { for (const v of views) v.draw(v.frame); }
 
 // A small looping preview (people list): frames of (43, 3) positions at `fps` Hz.
-export function preview(canvas, frames, parents, fps) {
-  const v = { canvas, kind: "human", parents, frames, center: [0, 0, 0], radius: 1, scale: 1, frame: 0,
+export function preview(canvas, frames, parents, fps, head) {
+  const v = { canvas, kind: "human", parents, head: head || [], frames, center: [0, 0, 0], radius: 1, scale: 1, frame: 0,
     cam: { yaw: -0.4, pitch: 0.1, zoom: 1 } };
   Object.setPrototypeOf(v, View.prototype);
   if (!frames.length) return;
