@@ -237,7 +237,10 @@ class Studio:
         from ..io import load_trajectory
 
         rid = str(body.get("result") or "")
-        i = int(body.get("track") or 0)
+        try:
+            i = int(body.get("track") or 0)
+        except (TypeError, ValueError):
+            raise UserError(f"track must be a track number, got {str(body.get('track'))[:20]!r}") from None
         dv, _, meta = self._track(rid, i)
         folder = self.store.path("results", rid)
         wav = self._speech_path(rid)
