@@ -4,7 +4,9 @@
     cospeech studio --model model --port 8000 --data studio_data --world demo_out/world --captures recordings
 
 Prints a URL carrying a one-time token (in the fragment: it never reaches a
-log); every ``/api`` call without the token is refused (401).  State (people,
+log); every ``/api`` call without the token is refused (401).  A host other
+than loopback is served over HTTPS with a generated self-signed certificate
+(its fingerprint is printed), as ``capture serve`` does.  State (people,
 speech, results) lives in ``--data``.  Ctrl-C stops.
 """
 
@@ -45,6 +47,9 @@ def run(args) -> int:
                              captures=args.captures, world=args.world, report=args.report, quiet=args.quiet)
     print(f"cospeech studio: serving {srv.url} (state in {srv.store.store.root})")
     print(f"  open: {srv.url}#token={srv.token}    (Ctrl-C stops)", flush=True)
+    if srv.scheme == "https":
+        from ..capture.tls import fingerprint
+        print(f"  self-signed certificate SHA-256 {fingerprint(srv.store.store.root / '.tls' / 'cert.pem')}", flush=True)
     try:
         srv.serve_forever()
     except KeyboardInterrupt:
