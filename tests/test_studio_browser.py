@@ -230,7 +230,9 @@ def test_studio_flow_in_chromium(driver, tmp_path):
         js_wait(driver, "return window.__studio.playFrame > 8", what="playback")
         from selenium.webdriver import ActionChains
         view = driver.find_element("css selector", "#views canvas")
+        yaw = driver.execute_script("return window.__studio.camera.yaw")
         ActionChains(driver).click_and_hold(view).move_by_offset(80, 10).release().perform()
+        assert driver.execute_script("return window.__studio.camera.yaw") > yaw + 0.5  # orbited
         js_wait(driver, "return window.__studio.playFrame > 20", what="more playback")
         shot(driver, shots, "studio_playing.png")
         driver.find_element("id", "play-btn").click()

@@ -6,7 +6,7 @@ import { drawRobot } from "./charts.js";
 import { initCompare } from "./compare.js";
 import { MicRecorder } from "./mic.js";
 import { initPeople, people } from "./people.js";
-import { View, clearViews, drawAll, setHeadRadius } from "./view3d.js";
+import { View, camera, clearViews, drawAll, setHeadRadius } from "./view3d.js";
 
 const $ = (id) => document.getElementById(id);
 const FPS = 15;
@@ -16,7 +16,7 @@ let result = null;       // the loaded result (tracks with positions, nao angles
 let naoView = null;
 let playing = false;
 // what the browser test reads
-const T = window.__studio = { events: [], firstWindowMs: null, genClick: null, result: null, windows: 0 };
+const T = window.__studio = { events: [], firstWindowMs: null, genClick: null, result: null, windows: 0, camera };
 
 async function main() {
   takeToken();
