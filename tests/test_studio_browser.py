@@ -72,8 +72,8 @@ def shot(driver, folder, name):
     return path
 
 
-@pytest.fixture
-def driver(tmp_path):
+def new_driver(folder: Path):
+    """A headless Chromium with its own profile under ``folder`` and downloads to ``folder/downloads``."""
     assert Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists(), \
         "Chromium is missing: run scripts/setup.sh (installs Debian chromium + chromium-driver)"
     from selenium import webdriver
@@ -84,12 +84,17 @@ def driver(tmp_path):
     opts.binary_location = CHROMIUM
     for f in FLAGS:
         opts.add_argument(f)
-    opts.add_argument(f"--user-data-dir={tempfile.mkdtemp(prefix='chromium-', dir=tmp_path)}")
+    opts.add_argument(f"--user-data-dir={tempfile.mkdtemp(prefix='chromium-', dir=folder)}")
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    (tmp_path / "downloads").mkdir()
-    opts.add_experimental_option("prefs", {"download.default_directory": str(tmp_path / "downloads"),
+    (folder / "downloads").mkdir()
+    opts.add_experimental_option("prefs", {"download.default_directory": str(folder / "downloads"),
                                            "download.prompt_for_download": False})
-    d = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+
+
+@pytest.fixture
+def driver(tmp_path):
+    d = new_driver(tmp_path)
     try:
         yield d
     finally:
