@@ -161,7 +161,10 @@ def test_in_memory_models_and_a_single_test_set(world, runs):
                        config=EvalConfig(**FAST))
     assert set(m) >= {"robot", "config", "version"} and "main" not in m and "sweep" not in m
     assert m["config"]["seeds"] == [7] and m["config"]["models"]["prior"]["source"].startswith("the frozen prior")
-    assert all(0 <= x <= 1 for c in ("prior", "ours") for x in m["robot"][c]["sra"])
+    from test_eval_report import _count
+    n = sum(p["evaluation_windows"] for p in m["test_sets"][m["config"]["primary"]].values())
+    for c in ("prior", "ours", "wrong"):  # every robot-space rate is a whole number of the judged windows
+        assert [_count(x, n) for x in m["robot"][c]["sra"]]
     assert np.isfinite(m["robot"]["wrong"]["owner"][0])
 
 
@@ -170,6 +173,8 @@ def test_encoders_and_lora_ablation_need_no_personalized_model(world, runs):
                                   ablation={"lora": runs / "ablation/lora"}, judge=runs / "judge", fgd=runs / "fgd"),
                        world, seeds=2, only="encoders,ablation", config=EvalConfig(**FAST))
     assert list(m["ablation"]) == ["lora"] and len(m["ablation"]["lora"]["fgd"]) == 2
-    assert set(m["encoders"]) == {"tcn", "gru"} and all(0 <= v <= 1 for v in m["encoders"].values())
+    assert set(m["encoders"]) == {"tcn", "gru"}
+    # the table's number is the primary set's identification rate of the detail, per encoder
+    assert all(m["encoders"][n] == m["encoders_detail"][n][m["config"]["primary"]] for n in ("tcn", "gru"))
     assert set(m["encoders_detail"]["gru"]) == {"mocap", "quest", "chance"}
     assert m["config"]["models"]["model"] is None

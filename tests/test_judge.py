@@ -98,7 +98,8 @@ def test_human_judge_checkpoint(corpus, human_run):
     assert info.extra["speakers"] == ["p0", "p1", "p2", "v0", "v1", "v2"] and info.extra["n_speakers"] == 6
     assert info.extra["splits"] == ["encoder", "prior"] and info.extra["mean"] is None
     lines = [json.loads(x) for x in (human_run / "validation.jsonl").read_text().splitlines()]
-    assert lines and 0.0 <= lines[-1]["val_acc"] <= 1.0 and lines[-1]["windows"] > 0
+    last = lines[-1]  # the accuracy is a whole number of the validation windows
+    assert lines and last["windows"] > 0 and abs(last["val_acc"] * last["windows"] - round(last["val_acc"] * last["windows"])) < 1e-6
     model, _ = checkpoint.load(human_run)
     assert isinstance(model, SpeakerClassifier) and model.encoder.in_dim == 126
     judge = Judge(human_run)

@@ -97,10 +97,13 @@ def test_train_encoder_checkpoint_validation_and_prototypes(corpus, encoder_run)
     assert isinstance(model, SpeakerClassifier) and info.kind == "encoder"
     assert info.extra["n_speakers"] == 8 and info.extra["speakers"][0] == "p0" and info.config.train.epochs == 3
     lines = [json.loads(x) for x in (encoder_run / "validation.jsonl").read_text().splitlines()]
-    assert [x["epoch"] for x in lines] == [1, 2, 3] and all(0 <= x["val_acc"] <= 1 for x in lines)
+    assert [x["epoch"] for x in lines] == [1, 2, 3]
+    for x in lines:  # each accuracy is a whole number of the validation windows
+        assert abs(x["val_acc"] * x["windows"] - round(x["val_acc"] * x["windows"])) < 1e-6 and x["windows"] > 0
     r = prototype_identification(model, corpus, split="test")
     assert r["speakers"] == 3 and r["chance"] == pytest.approx(1 / 3)
-    assert r["windows"] == 3 * 13 and r["segments"] == 3 and 0 <= r["window_acc"] <= 1
+    assert r["windows"] == 3 * 13 and r["segments"] == 3
+    assert abs(r["window_acc"] * 39 - round(r["window_acc"] * 39)) < 1e-6  # a count of the 39 windows
 
 
 def test_encoder_variants_gru_vae(corpus, tmp_path):
