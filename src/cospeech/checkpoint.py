@@ -104,7 +104,16 @@ def _build_lora(cfg: Config, extra: dict) -> nn.Module:
                       dropout=float(extra.get("dropout", 0.0)), targets=tuple(extra.get("targets", DEFAULT_TARGETS)))
 
 
+def _build_distilled(cfg: Config, extra: dict) -> nn.Module:
+    """The guidance-(and step-)distilled student of a personalized teacher + its style encoder E_φ;
+    ``extra`` records the teacher (``teacher_fingerprint``), ``g_a``/``g_s`` and the sampler ``steps``."""
+    from .models.student import build_distilled
+    _need(extra, "distilled", "teacher_fingerprint", "steps")
+    return build_distilled(cfg)
+
+
 register_kind("prior", _build_prior)
+register_kind("distilled", _build_distilled)
 register_kind("personalized", _build_personalized)
 register_kind("encoder", _build_encoder)
 register_kind("lora", _build_lora)

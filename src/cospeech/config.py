@@ -173,6 +173,66 @@ class LoRAConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class DistillConfig:
+    """Guidance + progressive step distillation of a personalized run (``cospeech train distill``).
+
+    Stage 1 (guidance, Meng et al. 2023): ``guidance_steps`` optimizer steps
+    teach a student, initialised from the teacher, the teacher's composite
+    ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) in ONE forward, for g_a ~ U``g_a_range``
+    and g_s ~ U``g_s_range`` (``default_share`` of the examples at the run's own
+    g_a, g_s instead), the null style s∅ on ``null_style_prob`` of them, t ~ U{0..T−1}.
+    Stage 2 (progressive, Salimans & Ho 2022): from ``start_steps`` (N0) deterministic
+    DDIM steps on the nested trailing grid, rounds of ``round_steps`` optimizer steps
+    halve the steps until ``steps``; ``start_steps / steps`` must be a power of two.
+    ``lr``: Adam learning rate of every stage (replaces ``train.lr``).
+    """
+    steps: int = 4
+    start_steps: int = 32
+    guidance_steps: int = 1500
+    round_steps: int = 800
+    lr: float = 1e-4
+    g_a_range: tuple[float, float] = (1.0, 5.0)
+    g_s_range: tuple[float, float] = (0.0, 8.0)
+    default_share: float = 0.2
+    null_style_prob: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "start_steps"):
+            if getattr(self, name) < 1:
+                raise UserError(f"distill.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("guidance_steps", "round_steps"):
+            if getattr(self, name) < 0:
+                raise UserError(f"distill.{name} must be >= 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise UserError(f"distill.lr must be a finite number > 0, got {self.lr}")
+        for name in ("g_a_range", "g_s_range"):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise UserError(f"distill.{name} must be two finite numbers lo <= hi, got {(lo, hi)}")
+        for name in ("default_share", "null_style_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise UserError(f"distill.{name} must be in [0, 1], got {getattr(self, name)}")
+
+    def rounds(self, steps: int | None = None, what: str = "distill.steps") -> list[int]:
+        """The step counts of the progressive rounds, e.g. ``[16, 8, 4]`` for 32 -> 4 (empty for N0 = steps).
+
+        A one-line :class:`UserError` (naming ``what``) unless ``start_steps = steps · 2^r``."""
+        n = self.steps if steps is None else int(steps)
+        r, m = 0, self.start_steps
+        if n < 1:
+            raise UserError(f"{what} must be >= 1, got {n}")
+        while m > n and m % 2 == 0:
+            m //= 2
+            r += 1
+        if m != n:
+            halvings = [self.start_steps >> k for k in range(self.start_steps.bit_length())
+                        if (self.start_steps >> k) << k == self.start_steps]
+            raise UserError(f"{what} {n} is not distill.start_steps {self.start_steps} halved a whole number of "
+                            f"times (choose from {', '.join(map(str, halvings))})")
+        return [self.start_steps >> k for k in range(1, r + 1)]
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
     preset: str = "tiny"
     audio: AudioEncoderConfig = field(default_factory=AudioEncoderConfig)
@@ -184,6 +244,7 @@ class Config:
     warmup: WarmupConfig = field(default_factory=WarmupConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     lora: LoRAConfig = field(default_factory=LoRAConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -279,7 +340,7 @@ def _merge(obj: Any, updates: dict, prefix: str = "") -> Any:
 
 
 #: The reverse processes every command offers.
-SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp", "dpm_solver_pp_sde")
+SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp", "dpm_solver_pp_sde", "distilled")
 #: The default reverse process of ``generate``, ``robot play``, ``tune-guidance``, ``evaluate`` and the
 #: demo: SDE-DPM-Solver++(2M) with 15 steps, a stochastic few-step sampler that keeps the spread of the
 #: paper's DDPM-500 (exact Gaussian oracle: s.d. 0.493 against DDPM-500's 0.495, where DDIM-15 with
@@ -287,9 +348,15 @@ SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp", "dpm_solver_pp_sde")
 #: Its quality against DDPM-500 on the validation people: ``cospeech bench --model ... --data ...``.
 DEFAULT_SAMPLER = "dpm_solver_pp_sde"
 #: Steps when none are given: ``None`` = ddpm's whole training schedule (500).
-DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10, "dpm_solver_pp_sde": 15}
+#: ``distilled`` (deterministic DDIM on the nested grid, for a step-distilled student) defaults to
+#: ``DistillConfig.steps``; a distilled run's own step count is its default (``generation.load_generator``).
+DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10, "dpm_solver_pp_sde": 15,
+                 "distilled": DistillConfig.steps}
 #: DDIM's η when none is given (the other samplers take none: 0).
-DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0, "dpm_solver_pp_sde": 0.0}
+DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0, "dpm_solver_pp_sde": 0.0, "distilled": 0.0}
+#: ``sampler=MODEL_SAMPLER``: the run's own default (a distilled run: ``distilled`` at its steps; any
+#: other: :data:`DEFAULT_SAMPLER`), resolved when the run is loaded.
+MODEL_SAMPLER = "model"
 
 
 def sampling_choice(sampler: str, steps: int | None = None, eta: float | None = None,

@@ -41,6 +41,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = argv  # the exact command line (run manifests)
     try:
         rc = args.func(args)
         return 0 if rc is None else int(rc)

@@ -25,6 +25,11 @@ trains the FGD motion autoencoder on real motion (kind ``"fgd"``);
 [--kind K]`` trains an SRA judge on the held-in identities (kind
 ``"judge"``).  Both: 30 epochs unless ``--epochs``.
 
+``cospeech train distill --model RUN --out RUN2 [--steps 4] [--data CORPUS]``
+distils a personalized run: guidance folded into one forward, then progressive
+step distillation (kind ``"distilled"``; stages in ``RUN2/guidance``,
+``RUN2/round_N``; command lines and times in ``RUN2/manifest.log``).
+
 Each recipe is one ``_register_<name>(sub)`` function listed in
 :data:`RECIPES`; its handler calls the recipe's function in
 :mod:`cospeech.training.runs` with the options every recipe shares
@@ -207,12 +212,46 @@ def cmd_judge(args) -> int:
     return 0
 
 
+def _register_distill(sub) -> None:
+    p = sub.add_parser("distill", help="guidance + step distillation of a personalized run (one forward per step)",
+                       description="Distil a personalized run into a student that gives the composite guidance "
+                                   "eps0 + g_a(eps1 - eps0) + g_s(eps2 - eps1) in ONE forward (g_a, g_s and the "
+                                   "style stay inputs), then halve its deterministic DDIM steps by progressive "
+                                   "distillation from distill.start_steps (32) to --steps (kind 'distilled'; its "
+                                   "default sampler is 'distilled' at that step count).  Stages train into "
+                                   "RUN/guidance, RUN/round_16, ...; the command lines go to RUN/manifest.log.")
+    p.add_argument("--model", required=True, metavar="RUN", help="the personalized teacher (run or checkpoint)")
+    p.add_argument("--data", default=None, metavar="CORPUS",
+                   help="corpus to distil on (default: the teacher's training corpus)")
+    p.add_argument("--steps", type=int, default=None, metavar="N",
+                   help="sampler steps of the result (default distill.steps = 4; distill.start_steps halved "
+                        "a whole number of times)")
+    add_run_args(p)
+    p.set_defaults(func=cmd_distill)
+
+
+def cmd_distill(args) -> int:
+    import shlex
+
+    from ..errors import UserError
+    from ..training.runs import train_distill
+
+    if args.epochs is not None:
+        raise UserError("train distill counts optimizer steps per stage: use --max-steps N or "
+                        "--set distill.guidance_steps=N / distill.round_steps=N, not --epochs")
+    command = shlex.join(["cospeech", *getattr(args, "argv", [])])
+    train_distill(config_from_args(args), args.out, model=args.model, data=args.data, steps=args.steps,
+                  opts=run_options(args), command=command)
+    return 0
+
+
 #: One registration function per recipe, in help order.
-RECIPES = (_register_prior, _register_encoder, _register_refine, _register_lora, _register_fgd, _register_judge)
+RECIPES = (_register_prior, _register_encoder, _register_refine, _register_lora, _register_fgd, _register_judge,
+           _register_distill)
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train models (prior, encoder, refine, lora, fgd, judge)",
+    p = subparsers.add_parser("train", help="train models (prior, encoder, refine, lora, fgd, judge, distill)",
                               description="Train a model into a run directory (resumable; DDP under torchrun).")
     sub = p.add_subparsers(dest="recipe", metavar="RECIPE", parser_class=type(p))
     sub.required = True

@@ -50,25 +50,40 @@ BranchFn = Callable[[Tensor, Tensor], Tensor]
 __all__ = ["BranchFn", "composite_guidance"]
 
 
-def composite_guidance(branch_fn: BranchFn, g_a: float, g_s: float | None, *,
+def _scale(g: float | Tensor) -> float | Tensor:
+    return g.detach() if isinstance(g, Tensor) else float(g)
+
+
+def _per_example(g: float | Tensor | None, x_t: Tensor) -> float | Tensor | None:
+    """A float as it is; a ``(B,)`` tensor of per-example scales as ``(B, 1, ..., 1)`` in x_t's dtype."""
+    if not isinstance(g, Tensor):
+        return g
+    if g.shape != (x_t.shape[0],):
+        raise ValueError(f"a tensor guidance scale must have shape ({x_t.shape[0]},), got {tuple(g.shape)}")
+    return g.to(x_t.device, x_t.dtype).reshape((-1,) + (1,) * (x_t.dim() - 1))
+
+
+def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Tensor | None, *,
                        g_s_max_t: int | None = None) -> EpsModel:
     """``model_fn(x_t, t) = ε0 + g_a(ε1 − ε0) [+ w_s(t)(ε2 − ε1)]`` from ONE call of ``branch_fn``.
 
     ``g_s``: the style guidance scale, with 3 branches [ε0; ε1; ε2]; None: 2
     branches [ε0; ε1] (no style: ε0 + g_a(ε1 − ε0)).  ``g_s_max_t``: the
     guidance interval of the style term (see the module doc; None = g_s at
-    every step).  ``x_t: (B, ...)``, ``t: (B,)`` long (a scalar is
+    every step).  ``g_a``/``g_s`` may also be ``(B,)`` tensors, one scale per
+    example (guidance distillation trains on many scales in one batch).  ``x_t: (B, ...)``, ``t: (B,)`` long (a scalar is
     broadcast) -> ``(B, ...)`` in ``branch_fn``'s output dtype;
     ``branch_fn`` gets ``(K*B, ...)`` stacked branch-major and must return
     ``(K*B, ...)``.
     """
     k = 2 if g_s is None else 3
-    g_a, g_s = float(g_a), (None if g_s is None else float(g_s))
+    g_a, g_s = _scale(g_a), (None if g_s is None else _scale(g_s))
     if g_s_max_t is not None and g_s is None:
         raise ValueError("g_s_max_t needs the style branch (g_s is None)")
 
     def model_fn(x_t: Tensor, t: Tensor) -> Tensor:
         b = x_t.shape[0]
+        ga, gs = (_per_example(g, x_t) for g in (g_a, g_s))
         tb = torch.as_tensor(t, device=x_t.device)
         tb = tb.expand(b) if tb.dim() == 0 else tb
         if tb.shape != (b,):
@@ -79,15 +94,15 @@ def composite_guidance(branch_fn: BranchFn, g_a: float, g_s: float | None, *,
             raise ValueError(f"branch_fn returned shape {tuple(raw.shape)}, "
                              f"expected {tuple(x_stacked.shape)} ({k} branches x batch {b})")
         e = raw.reshape((k, b) + tuple(x_t.shape[1:]))
-        out = e[0] + g_a * (e[1] - e[0])
+        out = e[0] + ga * (e[1] - e[0])
         if k == 3:
             d = e[2] - e[1]
             if g_s_max_t is None:
-                out = out + g_s * d
+                out = out + gs * d
             else:
                 # per example: g_s·d at low noise, d itself (weight 1, exact) above the interval
                 low = (tb <= int(g_s_max_t)).reshape((b,) + (1,) * (x_t.dim() - 1)).to(d.device)
-                out = out + torch.where(low, g_s * d, d)
+                out = out + torch.where(low, gs * d, d)
         return out
 
     model_fn.branches = k  # type: ignore[attr-defined]  # for inspection / logs

@@ -44,8 +44,8 @@ from .schedule import EpsModel, NoiseSchedule, _randn_like
 Tensor = torch.Tensor
 Callback = Callable[[int, int, Tensor, Tensor], None]
 
-__all__ = ["timestep_grid", "ddpm_sample", "ddim_sample", "dpm_solver_pp_sample",
-           "SAMPLERS", "sample", "Callback"]
+__all__ = ["timestep_grid", "ddpm_sample", "ddim_sample", "dpm_solver_pp_sample", "distilled_sample",
+           "nested_grid", "ddim_step", "SAMPLERS", "sample", "Callback"]
 
 SPACINGS = ("trailing", "leading", "linspace")
 
@@ -282,18 +282,68 @@ def _dpm_solver_pp(model_fn: EpsModel, schedule: NoiseSchedule, x_T: Tensor, *, 
     return x.to(x_T.dtype)
 
 
+# ------------------------------------------------------------- distilled
+def nested_grid(num_train_steps: int, steps: int) -> list[int]:
+    """The ``steps``-point grid of :func:`distilled_sample`, descending: ``τ_k = round(k T / n) − 1``,
+    ``k = n..1`` (level k of n, level 0 = clean data) -- the trailing grid of :func:`timestep_grid`.
+
+    Grids nest: level ``2k`` of ``2n`` steps is level ``k`` of ``n`` (the same number ``k T / n``
+    is rounded), so every step of an ``n``-step sampler spans exactly two steps of the ``2n``-step
+    one -- what progressive distillation (Salimans & Ho 2022) needs.  For T = 500:
+    n = 4 -> [499, 374, 249, 124].
+    """
+    return timestep_grid(num_train_steps, steps, "trailing")
+
+
+def ddim_step(x: Tensor, x0: Tensor, ab_t: float, ab_s: float) -> Tensor:
+    """Deterministic DDIM from ``x`` (at ᾱ_t) to ᾱ_s given the data estimate ``x0``:
+    ``x_s = α_s x0 + (σ_s/σ_t)(x − α_t x0)``, α = √ᾱ, σ = √(1 − ᾱ) (ᾱ_s = 1: ``x0`` itself)."""
+    if ab_s >= 1.0:
+        return x0
+    a_t, a_s = math.sqrt(ab_t), math.sqrt(ab_s)
+    r = math.sqrt((1.0 - ab_s) / (1.0 - ab_t))
+    return a_s * x0 + r * (x - a_t * x0)
+
+
+@torch.no_grad()
+def distilled_sample(model_fn: EpsModel, schedule: NoiseSchedule, x_T: Tensor, *, steps: int,
+                     callback: Optional[Callback] = None) -> Tensor:
+    """The sampler of a step-distilled student: ``steps`` deterministic DDIM steps on :func:`nested_grid`.
+
+    Exactly ``steps`` calls of ``model_fn`` (one per grid point τ_n .. τ_1), each followed by
+    :func:`ddim_step` to the next level (clean data after τ_1); no noise, so the result is a
+    function of ``x_T`` alone.  With ``steps = n`` it is what a student distilled for ``n`` steps
+    was trained to do (each of its steps = two steps of its ``2n``-step teacher).  Returns
+    ``(B, ...)`` in ``x_T``'s dtype.
+    """
+    _check(schedule, x_T)
+    grid = nested_grid(schedule.steps, steps)
+    x = x_T.to(_work_dtype(x_T))
+    for i, t in enumerate(grid):
+        s = grid[i + 1] if i + 1 < len(grid) else -1
+        ab_t = _abar(schedule, t)
+        eps = _call(model_fn, x, t, x_T.dtype)
+        x0 = (x - math.sqrt(1.0 - ab_t) * eps) / math.sqrt(ab_t)
+        x = ddim_step(x, x0, ab_t, _abar(schedule, s))
+        if callback is not None:
+            callback(i, t, x, x0)
+    return x.to(x_T.dtype)
+
+
 # -------------------------------------------------------------- registry
 SAMPLERS: dict[str, Callable[..., Tensor]] = {
     "ddpm": ddpm_sample,
     "ddim": ddim_sample,
     "dpm_solver_pp": dpm_solver_pp_sample,
     "dpm_solver_pp_sde": dpm_solver_pp_sde_sample,
+    "distilled": distilled_sample,
 }
 
 
 def sample(name: str, model_fn: EpsModel, schedule: NoiseSchedule, x_T: Tensor, *,
            steps: Optional[int] = None, **kwargs) -> Tensor:
-    """Dispatch to ``SAMPLERS[name]`` (``"ddpm"``, ``"ddim"``, ``"dpm_solver_pp"``, ``"dpm_solver_pp_sde"``).
+    """Dispatch to ``SAMPLERS[name]`` (``"ddpm"``, ``"ddim"``, ``"dpm_solver_pp"``, ``"dpm_solver_pp_sde"``,
+    ``"distilled"``).
 
     ``steps``: number of model calls.  DDPM always runs all ``T`` steps
     (``steps`` must be ``None`` or ``T``); the others need it.

@@ -167,7 +167,10 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 def _check_resumable(saved: dict, cfg: Config, run_dir: Path) -> None:
     a, b = (_flat(json.loads(json.dumps(d))) for d in (saved, cfg.to_dict()))  # tuples == lists
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUMABLE_CHANGES)
+    # a config section added to cospeech after the run started (e.g. ``distill``) is not a change
+    new_sections = {k.split(".")[0] for k in b} - {k.split(".")[0] for k in a}
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUMABLE_CHANGES
+                  and k.split(".")[0] not in new_sections)
     if diff:
         raise UserError(f"{run_dir}: cannot resume with a different config ({', '.join(diff[:6])} differ); "
                         "use the run's config or a new --out")

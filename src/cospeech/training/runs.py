@@ -160,5 +160,87 @@ def train_judge(cfg: Config, data, out, *, space: str = "human", kind: str | Non
     return res
 
 
-__all__ = ["RunOptions", "train_encoder", "train_fgd", "train_judge", "train_lora", "train_prior",
+#: the run log of ``cospeech train distill``: the exact command lines, with start and end times
+MANIFEST = "manifest.log"
+
+
+def _stamp() -> str:
+    import datetime
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def _append(path, line: str) -> None:
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(line.rstrip("\n") + "\n")
+
+
+def distill_stages(dc) -> list[tuple[str, int]]:
+    """``[(stage directory, sampler steps)]`` of a distillation: ``("guidance", N0)``, then one
+    ``("round_n", n)`` per progressive round (:meth:`~cospeech.config.DistillConfig.rounds`)."""
+    return [("guidance", dc.start_steps)] + [(f"round_{n}", n) for n in dc.rounds()]
+
+
+def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = None,
+                  opts: RunOptions = RunOptions(), command: str | None = None) -> TrainResult:
+    """Distil the personalized run ``model`` into ``out`` (kind "distilled"): guidance, then progressive rounds.
+
+    ``cfg``: its ``distill`` section is used (the architecture, schedule and guidance come from the
+    teacher); ``steps``: the final sampler steps (default ``distill.steps``); ``data``: the corpus
+    (default: the teacher's, ``extra["corpus"]``).  Stages train into ``out/guidance``,
+    ``out/round_16``, ... (each a resumable run of :func:`~cospeech.training.train`; a finished
+    stage is skipped on ``--resume``); the last one is written as ``out/model.safetensors``.
+    ``opts.max_steps``: the optimizer steps of EVERY stage (default ``distill.guidance_steps`` /
+    ``distill.round_steps``).  ``command`` is appended to ``out/manifest.log`` with times.
+    Every input is checked (one-line :class:`UserError`) before anything is written.
+    """
+    import time
+    from pathlib import Path
+
+    from .. import checkpoint as ckpt
+    from .recipes.distill import SPLITS, distill_dataset, guidance_recipe, progressive_recipe
+
+    opts.check()
+    tinfo = ckpt.read_info(model)
+    if tinfo.kind != "personalized":
+        raise UserError(f"{tinfo.path} is a {tinfo.kind!r} checkpoint; distillation needs a personalized run "
+                        "(cospeech train refine)")
+    dc = cfg.distill if steps is None else replace(cfg.distill, steps=int(steps))
+    dc.rounds(what="--steps")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} exists and is not a directory")
+    if not out.parent.is_dir():
+        raise UserError(f"output directory does not exist: {out.parent}")
+    if out.is_dir() and any(out.iterdir()) and not opts.resume:
+        raise UserError(f"{out} already holds a run (pass --resume to continue it, or choose another --out)")
+    data = data if data is not None else tinfo.extra.get("corpus")
+    if data is None or not Path(data).is_dir():
+        raise UserError(f"no corpus {data!r} to distil on (the teacher records none that exists): pass --data CORPUS")
+    stage_cfg = replace(tinfo.config, distill=dc, train=replace(tinfo.config.train, lr=dc.lr, epochs=10 ** 6))
+    dataset = distill_dataset(data, split=tuple(tinfo.extra.get("split", SPLITS)),
+                              exclude=tinfo.extra.get("val_speakers") or (), ref_windows=stage_cfg.refine.ref_windows)
+    out.mkdir(exist_ok=True)
+    _append(out / MANIFEST, f"[start {_stamp()}] {command or 'train_distill'}")
+    t0 = time.perf_counter()
+    parent, res, record = None, None, []
+    for name, n in distill_stages(dc):
+        n_opt = opts.max_steps if opts.max_steps is not None else (
+            dc.guidance_steps if name == "guidance" else dc.round_steps)
+        if parent is None:
+            recipe = guidance_recipe(stage_cfg, data, teacher=tinfo.path, dataset=dataset)
+        else:
+            recipe = progressive_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, n=n, dataset=dataset)
+        res = train_run(recipe, stage_cfg, out / name, replace(opts, max_steps=n_opt))
+        parent = out / name
+        info = ckpt.read_info(parent)
+        record.append({"stage": name, "steps": n, "optimizer_steps": res.steps, "fingerprint": info.fingerprint})
+    sd, last = ckpt.load_state(parent)
+    ckpt.save(out / ckpt.RUN_MODEL, sd, kind="distilled", cfg=last.config, state=last.state,
+              extra={**last.extra, "stages": record})
+    _append(out / MANIFEST, f"[done  {_stamp()}] {time.perf_counter() - t0:.0f} s this call: "
+            + ", ".join(f"{r['stage']} {r['optimizer_steps']} steps" for r in record) + f" -> {out / ckpt.RUN_MODEL}")
+    return res
+
+
+__all__ = ["RunOptions", "train_distill", "distill_stages", "train_encoder", "train_fgd", "train_judge", "train_lora", "train_prior",
            "train_refine", "train_run", "with_epochs"]

@@ -1,0 +1,300 @@
+"""Recipes: guidance distillation, then progressive step distillation, of a personalized run (issue #20).
+
+**Stage 1, guidance** (Meng et al., CVPR 2023).  Student f_ψ
+(:class:`~cospeech.models.student.GuidedStudent`, initialised from the
+teacher: at step 0 it *is* the teacher's style branch ε2) and the frozen
+teacher, on the refinement's data (:class:`~.refine.ReferenceWindowDataset`:
+target windows x0 ``(B, 34, 126)``, seeds, audio, and a same-speaker
+reference segment whose frozen-E_φ embedding is s).  Per example::
+
+    t ~ U{0..T−1},  ε ~ N(0, I),  x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε
+    (g_a, g_s) ~ U[g_a_range] × U[g_s_range]   (default_share of them: the run's own g_a, g_s)
+    s -> s∅ with probability null_style_prob   (then the target is ε0 + g_a(ε1 − ε0))
+    target = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1)  of the frozen teacher (3 branches, no gradient)
+    L = ‖w ⊙ (f_ψ(x_t, t, a, s, g_a, g_s) − target)‖²
+
+in the network's own parameterization (x̂0 for the shipped models; the
+guidance weights sum to one so the combination is the same in x̂0 or ε), with
+``w`` the refinement's arm weighting (``refine.arm_weight``).  Uniform scales:
+the bar is set at one operating point, but users turn g_a and g_s, so the
+student must be right over the whole box; the ``default_share`` draws at the
+run's own (g_a, g_s) give that point extra weight.  Uniform rather than
+log-uniform because g_s = 0 (no style) is a valid scale and the box is
+narrow (about one decade).
+
+**Stage 2, progressive** (Salimans & Ho, ICLR 2022), from N0 =
+``distill.start_steps`` steps down to ``distill.steps``.  In a round with
+``n`` student steps on the nested grid (:func:`~cospeech.diffusion.nested_grid`:
+level k of n is timestep ``round(k T / n) − 1``, level 0 = clean data), the
+teacher is the previous student, frozen, taking two deterministic DDIM steps
+(levels 2k → 2k−1 → 2k−2 of the 2n grid) and the new student, initialised
+from it, learns to take them in one.  With α = √ᾱ, σ = √(1−ᾱ), t = level 2k,
+t'' = level 2k−2, the x̂0 that makes one DDIM step from x_t land exactly on
+the teacher's x_t'' is::
+
+    x̃ = (x_t'' − (σ_t''/σ_t) x_t) / (α_t'' − (σ_t''/σ_t) α_t)     (x̃ = x_t'' when t'' is clean)
+
+and L = ‖w ⊙ (x̂0_ψ(x_t) − x̃)‖², the student's output converted to x̂0.  The
+scales and styles are drawn as in stage 1 and given to teacher and student
+alike.  Seeds, audio and the window geometry are the training windows', so
+the seed-frame conditioning and window-after-window streaming are unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from ... import checkpoint as ckpt
+from ...config import Config, DistillConfig
+from ...data.windows import WindowDataset
+from ...diffusion import NoiseSchedule, composite_guidance, nested_grid, schedule_of
+from ...errors import UserError
+from ...models import PersonalizedDenoiser, PersonalizedModel
+from ...models.denoiser import parameterization_of
+from ...models.student import DistilledModel, GuidedStudent
+from ...skeleton import MEAN_DIR_VEC
+from ..loop import LossFn, Recipe
+from .prior import prior_dataset
+from .refine import SPLITS, ReferenceWindowDataset, arm_feature_weight
+
+GUIDANCE = "distill_guidance"
+PROGRESSIVE = "distill_progressive"
+
+__all__ = ["GUIDANCE", "PROGRESSIVE", "distill_dataset", "draw_conditions", "reference_styles", "guidance_loss",
+           "progressive_target", "progressive_loss", "guidance_recipe", "progressive_recipe", "distilled_extra",
+           "frozen"]
+
+
+def frozen(module: nn.Module) -> nn.Module:
+    """``module`` with no gradients and in eval mode (in place); returns it."""
+    module.requires_grad_(False)
+    return module.eval()
+
+
+def distill_dataset(corpus, *, split=SPLITS, exclude: list[str] | tuple[str, ...] = (),
+                    ref_windows: int = 12) -> ReferenceWindowDataset:
+    """The refinement's windows of ``split`` with same-speaker reference segments, minus ``exclude``
+    (the teacher's held-out identities, ``extra["val_speakers"]``)."""
+    base = prior_dataset(corpus, split=tuple(split))
+    if exclude:
+        keep = [sp for sp in base.speakers if sp not in set(exclude)]
+        base = WindowDataset(base.corpus, split=tuple(split), speakers=keep, with_audio=True)
+    ds = ReferenceWindowDataset(base, ref_windows=ref_windows)
+    if len(ds) == 0:
+        raise UserError(f"{base.corpus.path}: no window with a same-speaker reference to distil on")
+    return ds
+
+
+def draw_conditions(b: int, generator: torch.Generator, dc: DistillConfig, g_a: float, g_s: float,
+                    device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per example ``(g_a (B,), g_s (B,), null_style (B,) bool)`` (module doc), from ``generator``
+    in this order: uniform g_a, uniform g_s, the default-share draw, the null-style draw."""
+    gd = generator.device
+    u_a = torch.rand(b, generator=generator, device=gd, dtype=torch.float64)
+    u_s = torch.rand(b, generator=generator, device=gd, dtype=torch.float64)
+    at_default = torch.rand(b, generator=generator, device=gd) < dc.default_share
+    null = torch.rand(b, generator=generator, device=gd) < dc.null_style_prob
+    ga = dc.g_a_range[0] + (dc.g_a_range[1] - dc.g_a_range[0]) * u_a
+    gs = dc.g_s_range[0] + (dc.g_s_range[1] - dc.g_s_range[0]) * u_s
+    ga = torch.where(at_default, torch.full_like(ga, g_a), ga)
+    gs = torch.where(at_default, torch.full_like(gs, g_s), gs)
+    return ga.float().to(device), gs.float().to(device), null.to(device)
+
+
+def reference_styles(encoder: nn.Module, batch: dict) -> torch.Tensor:
+    """s = mean over each reference segment of the frozen E_φ's μ, ``(B, 256)`` (no gradient); target
+    windows of one clip with references from another clip share the first one's (as ``share_refs``)."""
+    ref = batch["ref"]
+    b, r = ref.shape[:2]
+    first: dict[str, int] = {}
+    rep = [first.setdefault(c, i) if rc != c else i for i, (c, rc) in enumerate(zip(batch["clip"], batch["ref_clip"]))]
+    uniq = sorted(set(rep))
+    pos = {k: j for j, k in enumerate(uniq)}
+    with torch.no_grad():
+        sub = ref[torch.tensor(uniq, device=ref.device)]
+        mu = encoder.encode(sub.reshape(len(uniq) * r, *ref.shape[2:])).mu.reshape(len(uniq), r, -1).mean(dim=1)
+    return mu[torch.tensor([pos[k] for k in rep], device=ref.device)]
+
+
+def _draw_xt(schedule: NoiseSchedule, x0: torch.Tensor, t: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    noise = torch.randn(x0.shape, generator=generator, device=generator.device, dtype=x0.dtype).to(x0.device)
+    return schedule.q_sample(x0, t, noise)
+
+
+def _weighted_mse(out: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    err = (out - target).pow(2)
+    return (err * weight.to(err) if weight is not None else err).mean()
+
+
+def teacher_composite(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch.Tensor, *, audio: torch.Tensor,
+                      seed: torch.Tensor, style: torch.Tensor, null: torch.Tensor, g_a: torch.Tensor,
+                      g_s: torch.Tensor) -> torch.Tensor:
+    """The frozen teacher's ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) for a batch (its raw output, no gradient).
+
+    ``style: (B, 256)``; ``null: (B,)`` bool: those examples' ε2 takes the null style s∅ too (so ε2 = ε1);
+    ``g_a``, ``g_s``: ``(B,)``.  One batched call of the 3 branches
+    (:meth:`PersonalizedDenoiser.branch_fn`, the one builder of them)."""
+    b = x_t.shape[0]
+    with torch.no_grad():
+        dev = teacher.adapter.null_style.device
+        drop = torch.cat([torch.ones(2 * b, dtype=torch.bool, device=dev), null.to(dev)])
+        mod = teacher.style_modulation(torch.cat([style] * 3), 3 * b, drop_style=drop)
+        fn = PersonalizedDenoiser.branch_fn(teacher.prior, audio_feat=teacher.encode_audio(audio), seed=seed,
+                                            style_mod=mod)
+        return composite_guidance(fn, g_a, g_s)(x_t, t)
+
+
+def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: DistillConfig, *, g_a: float,
+                  g_s: float, weight: torch.Tensor | None = None) -> LossFn:
+    """``loss_fn(distilled_model, batch, generator)`` of stage 1 (module doc).  Draws from the generator,
+    in order: t, ε, then :func:`draw_conditions`.  Scalars: ``null_style_frac``, ``g_s_mean``."""
+
+    def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
+        x0, seed, audio = batch["motion"], batch["seed"], batch["audio"]
+        b = x0.shape[0]
+        s = reference_styles(model.encoder, batch)
+        t = schedule.sample_timesteps(b, generator, device=x0.device)
+        x_t = _draw_xt(schedule, x0, t, generator)
+        ga, gs, null = draw_conditions(b, generator, dc, g_a, g_s, x0.device)
+        target = teacher_composite(teacher, x_t, t, audio=audio, seed=seed, style=s, null=null, g_a=ga, g_s=gs)
+        student: GuidedStudent = model.denoiser
+        mod = student.modulation(torch.where(null[:, None], student.adapter.null_style[None], s), ga, gs, b)
+        out = student(x_t, t, g_a=ga, g_s=gs, audio=audio, seed=seed, style_mod=mod)
+        loss = _weighted_mse(out, target, weight)
+        return loss, {"null_style_frac": null.float().mean(), "g_s_mean": gs.mean()}
+
+    return loss_fn
+
+
+def _levels(schedule: NoiseSchedule, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(timestep of level j, ᾱ of level j)`` for j = 0..n of the n-step nested grid, float64/long
+    tensors of length n+1 (level 0: clean, ᾱ = 1, its timestep entry −1 unused)."""
+    grid = nested_grid(schedule.steps, n)[::-1]  # ascending: level 1..n
+    ts = torch.tensor([-1] + grid, dtype=torch.long)
+    ab = torch.cat([torch.ones(1, dtype=torch.float64), schedule.alpha_bar[torch.tensor(grid)]])
+    return ts, ab
+
+
+def progressive_target(x_t: torch.Tensor, x_tpp: torch.Tensor, ab_t: torch.Tensor, ab_tpp: torch.Tensor) -> torch.Tensor:
+    """x̃ with one DDIM step from ``x_t`` (ᾱ_t) landing on ``x_tpp`` (ᾱ_t''), per example (module doc).
+
+    ``ab_t``, ``ab_tpp``: ``(B,)`` float64; ᾱ_t'' = 1 (clean) gives x̃ = x_t''."""
+    shape = (-1,) + (1,) * (x_t.dim() - 1)
+    a_t, s_t = ab_t.sqrt(), (1 - ab_t).sqrt()
+    a_pp, s_pp = ab_tpp.sqrt(), (1 - ab_tpp).clamp_min(0).sqrt()
+    r = s_pp / s_t
+    num_c, den = r.reshape(shape).to(x_t), (a_pp - r * a_t).reshape(shape).to(x_t)
+    return (x_tpp - num_c * x_t) / den
+
+
+def _ddim_to(x: torch.Tensor, x0: torch.Tensor, ab_from: torch.Tensor, ab_to: torch.Tensor) -> torch.Tensor:
+    """Per-example deterministic DDIM step (:func:`~cospeech.diffusion.ddim_step`), ᾱ as ``(B,)`` float64."""
+    shape = (-1,) + (1,) * (x.dim() - 1)
+    a_f, a_t = ab_from.sqrt().reshape(shape).to(x), ab_to.sqrt().reshape(shape).to(x)
+    r = ((1 - ab_to) / (1 - ab_from)).sqrt().reshape(shape).to(x)
+    return a_t * x0 + r * (x - a_f * x0)
+
+
+def progressive_loss(teacher: GuidedStudent, schedule: NoiseSchedule, n: int, dc: DistillConfig, *, g_a: float,
+                     g_s: float, param, weight: torch.Tensor | None = None) -> LossFn:
+    """``loss_fn(distilled_model, batch, generator)`` of a progressive round to ``n`` steps (module doc):
+    ``teacher`` = the frozen 2n-step student.  Draws, in order: the level k ~ U{1..n}, ε, then
+    :func:`draw_conditions`.  Scalars: ``null_style_frac``."""
+    ts, ab = _levels(schedule, 2 * n)
+
+    def x0_of(net: GuidedStudent, x: torch.Tensor, t: torch.Tensor, mod, audio, seed) -> torch.Tensor:
+        out = net(param.net_input(schedule, x, t), t, g_a=0.0, g_s=0.0, audio=audio, seed=seed, style_mod=mod)
+        return param.to_x0(schedule, out, x, t)
+
+    def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
+        x0, seed, audio = batch["motion"], batch["seed"], batch["audio"]
+        b, dev = x0.shape[0], x0.device
+        s = reference_styles(model.encoder, batch)
+        k = torch.randint(1, n + 1, (b,), generator=generator, device=generator.device).cpu()
+        j = 2 * k  # levels of the 2n grid: t = 2k, t' = 2k − 1, t'' = 2k − 2
+        t, t1 = ts[j].to(dev), ts[j - 1].to(dev)
+        x_t = _draw_xt(schedule, x0, t, generator)
+        ga, gs, null = draw_conditions(b, generator, dc, g_a, g_s, dev)
+        with torch.no_grad():
+            tmod = teacher.modulation(torch.where(null[:, None], teacher.adapter.null_style[None], s), ga, gs, b)
+            x1 = _ddim_to(x_t, x0_of(teacher, x_t, t, tmod, audio, seed), ab[j], ab[j - 1])
+            t1c = t1.clamp_min(0)  # level 1 -> 0 never happens here (j - 1 >= 1)
+            x2 = _ddim_to(x1, x0_of(teacher, x1, t1c, tmod, audio, seed), ab[j - 1], ab[j - 2])
+            target = progressive_target(x_t, x2, ab[j], ab[j - 2])
+        student: GuidedStudent = model.denoiser
+        mod = student.modulation(torch.where(null[:, None], student.adapter.null_style[None], s), ga, gs, b)
+        loss = _weighted_mse(x0_of(student, x_t, t, mod, audio, seed), target, weight)
+        return loss, {"null_style_frac": null.float().mean()}
+
+    return loss_fn
+
+
+def distilled_extra(tinfo, *, steps: int, stage: str, parent: str | None, dataset: ReferenceWindowDataset) -> dict:
+    """The ``extra`` of a ``"distilled"`` checkpoint: the teacher's path and fingerprint, its g_a/g_s,
+    the sampler steps this student is for, the stage and its parent's fingerprint."""
+    d = tinfo.config.diffusion
+    return {"teacher": str(tinfo.path), "teacher_fingerprint": tinfo.fingerprint, "g_a": d.g_a, "g_s": d.g_s,
+            "steps": int(steps), "stage": stage, "parent_fingerprint": parent,
+            "corpus": str(dataset.base.corpus.path), "windows": len(dataset)}
+
+
+def _teacher(teacher) -> tuple[PersonalizedModel, object]:
+    model, info = ckpt.load(teacher, kinds=("personalized",))
+    if isinstance(model, DistilledModel):  # pragma: no cover - kinds excludes it
+        raise UserError(f"{info.path}: the teacher must be a personalized (not distilled) run")
+    if not np.array_equal(info.mean_dir_vec, MEAN_DIR_VEC):
+        raise UserError(f"{info.path}: the teacher was trained with another normaliser (mean_dir_vec)")
+    return frozen(model), info
+
+
+def _weight(cfg: Config) -> torch.Tensor | None:
+    return None if cfg.refine.arm_weight == 1.0 else arm_feature_weight(cfg.refine.arm_weight)
+
+
+def guidance_recipe(cfg: Config, corpus, *, teacher, dataset: ReferenceWindowDataset | None = None) -> Recipe:
+    """Stage 1 (kind ``"distilled"``, ``extra["steps"] = distill.start_steps``): the student from the
+    teacher's weights, trainable prior + adapter + guidance embedding; E_φ and the teacher frozen.
+    ``cfg``: the teacher's config with the run's ``distill`` section."""
+    tmodel, tinfo = _teacher(teacher)
+    if dataset is None:
+        dataset = distill_dataset(corpus, split=tuple(tinfo.extra.get("split", SPLITS)),
+                                  exclude=tinfo.extra.get("val_speakers") or (), ref_windows=cfg.refine.ref_windows)
+    student = GuidedStudent.from_teacher(tmodel.denoiser)
+    model = DistilledModel(denoiser=student, encoder=frozen(tmodel.encoder))
+    d = tinfo.config.diffusion
+    loss_fn = guidance_loss(tmodel.denoiser, schedule_of(cfg), cfg.distill, g_a=d.g_a, g_s=d.g_s, weight=_weight(cfg))
+    trainable = [k for k, _ in model.named_parameters() if k.startswith("denoiser.")]
+    extra = distilled_extra(tinfo, steps=cfg.distill.start_steps, stage="guidance", parent=tinfo.fingerprint,
+                            dataset=dataset)
+    return Recipe(name=GUIDANCE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
+                  trainable=trainable, extra=extra)
+
+
+def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
+                       dataset: ReferenceWindowDataset | None = None) -> Recipe:
+    """A progressive round to ``n`` steps: ``parent`` (the previous stage's ``distilled`` run, for 2n
+    steps) frozen as the teacher, the student initialised from it (kind ``"distilled"``, ``steps = n``).
+    ``teacher``: the original personalized run (recorded, and the source of the data)."""
+    tinfo = ckpt.read_info(teacher)
+    prev, pinfo = ckpt.load(parent, kinds=("distilled",))
+    if int(pinfo.extra["steps"]) != 2 * n:
+        raise UserError(f"{pinfo.path} is a student for {pinfo.extra['steps']} steps; a round to {n} needs {2 * n}")
+    if pinfo.extra["teacher_fingerprint"] != tinfo.fingerprint:
+        raise UserError(f"{pinfo.path} was distilled from another teacher than {tinfo.path}")
+    if dataset is None:
+        dataset = distill_dataset(corpus, split=tuple(tinfo.extra.get("split", SPLITS)),
+                                  exclude=tinfo.extra.get("val_speakers") or (), ref_windows=cfg.refine.ref_windows)
+    model, _ = ckpt.load(parent, kinds=("distilled",))
+    model.encoder.requires_grad_(False)
+    model.denoiser.requires_grad_(True)
+    d = tinfo.config.diffusion
+    loss_fn = progressive_loss(frozen(prev.denoiser), schedule_of(cfg), n, cfg.distill, g_a=d.g_a, g_s=d.g_s,
+                               param=parameterization_of(cfg), weight=_weight(cfg))
+    trainable = [k for k, _ in model.named_parameters() if k.startswith("denoiser.")]
+    extra = distilled_extra(tinfo, steps=n, stage=f"round_{n}", parent=pinfo.fingerprint, dataset=dataset)
+    return Recipe(name=PROGRESSIVE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
+                  trainable=trainable, extra=extra)
