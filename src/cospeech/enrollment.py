@@ -157,7 +157,7 @@ def enroll_style(model: Any, recording: Any, *, start_s: float | None = None,
     package mean is used).
     """
     if isinstance(model, (str, os.PathLike)):
-        net, info = load(model, device=device, kinds=("personalized",))
+        net, info = load(model, device=device, kinds=("personalized", "distilled"))
     else:
         net = model
     if not isinstance(net, PersonalizedModel):

@@ -158,13 +158,17 @@ def check_compatible(style: Style, model: Any) -> None:
     """Refuse ``style`` unless it was enrolled with ``model``.
 
     ``model``: a :class:`~cospeech.checkpoint.CheckpointInfo`, a fingerprint
-    string, or a :class:`~cospeech.models.PersonalizedModel` (hashed).
+    string, or a :class:`~cospeech.models.PersonalizedModel` (hashed).  A
+    ``distilled`` checkpoint also takes the styles of its teacher
+    (``extra["teacher_fingerprint"]``: the same style encoder E_φ).
     The :class:`StyleError` names both fingerprints and how to re-enroll.
     """
     where = "the model"
     dim = None
     if isinstance(model, CheckpointInfo):
         fp, where, dim = model.fingerprint, str(model.path), model.config.style.embed_dim
+        if model.kind == "distilled" and style.model_fingerprint == model.extra.get("teacher_fingerprint"):
+            fp = style.model_fingerprint  # a distilled run keeps its teacher's E_φ: the teacher's styles hold
     elif isinstance(model, str):
         fp = model
     else:

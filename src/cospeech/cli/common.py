@@ -20,13 +20,15 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
     """``--sampler``, ``--steps`` and ``--eta``, defaulting (None) to :data:`cospeech.config.DEFAULT_SAMPLER`
     and its steps and η; :func:`sampling_from_args` fills them in."""
     from ..config import DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_STEPS, SAMPLERS
-    p.add_argument("--sampler", choices=SAMPLERS, default=DEFAULT_SAMPLER,
-                   help=f"reverse process: ddpm (all training steps, the paper's), ddim, dpm_solver_pp or "
-                        f"its stochastic dpm_solver_pp_sde (default {DEFAULT_SAMPLER})")
+    p.add_argument("--sampler", choices=SAMPLERS, default=None,
+                   help=f"reverse process: ddpm (all training steps, the paper's), ddim, dpm_solver_pp, "
+                        f"its stochastic dpm_solver_pp_sde, or distilled (a distilled run's few deterministic "
+                        f"steps) (default: the model's -- distilled for a distilled run, else {DEFAULT_SAMPLER})")
     p.add_argument("--steps", type=int, default=None, metavar="N",
                    help=f"denoising steps per window for ddim / dpm_solver_pp / dpm_solver_pp_sde (default "
                         f"{DEFAULT_STEPS['ddim']} / {DEFAULT_STEPS['dpm_solver_pp']} / "
-                        f"{DEFAULT_STEPS['dpm_solver_pp_sde']}; ddpm runs its whole schedule)")
+                        f"{DEFAULT_STEPS['dpm_solver_pp_sde']}; ddpm runs its whole schedule; distilled: "
+                        f"the run's own)")
     p.add_argument("--eta", type=float, default=None,
                    help=f"ddim only: noise per step, 0 deterministic, 1 = DDPM's ancestral noise "
                         f"(default {DEFAULT_ETA['ddim']:g})")
@@ -56,10 +58,33 @@ def g_s_max_t_from_args(args) -> dict:
 
 
 def sampling_from_args(args) -> tuple[str, int | None, float]:
-    """``(sampler, steps, eta)`` of :func:`add_sampling_args`' flags with the defaults filled in (UserError if bad)."""
-    from ..config import sampling_choice
+    """``(sampler, steps, eta)`` of :func:`add_sampling_args`' flags with the defaults filled in (UserError if bad).
+
+    Without ``--sampler``: ``(MODEL_SAMPLER, --steps or None, 0)``, the run's own default, resolved when
+    it is loaded (:func:`cospeech.generation.load_generator`; :func:`model_sampling` from its header)."""
+    from ..config import MODEL_SAMPLER, sampling_choice
+    if args.sampler is None:
+        if args.eta:
+            raise UserError("--eta goes with --sampler ddim")
+        if args.steps is not None and int(args.steps) < 1:
+            raise UserError(f"--steps must be >= 1, got {args.steps}")
+        return MODEL_SAMPLER, args.steps, 0.0
     steps, eta = sampling_choice(args.sampler, args.steps, args.eta)
+    if args.sampler == "distilled" and args.steps is None:
+        steps = None  # the distilled run's own step count
     return args.sampler, steps, eta
+
+
+def model_sampling(info, sampler: str, steps: int | None) -> tuple[str, int | None]:
+    """``(sampler, steps)`` with :data:`~cospeech.config.MODEL_SAMPLER` resolved from a checkpoint header:
+    a distilled run's ``distilled`` sampler and ``extra["steps"]``, else the package default."""
+    from ..config import DEFAULT_SAMPLER, DEFAULT_STEPS, MODEL_SAMPLER
+    distilled = info is not None and info.kind == "distilled"
+    if sampler == MODEL_SAMPLER:
+        sampler = "distilled" if distilled else DEFAULT_SAMPLER
+    if steps is None and sampler != "ddpm":
+        steps = int(info.extra["steps"]) if distilled and sampler == "distilled" else DEFAULT_STEPS[sampler]
+    return sampler, steps
 
 
 def config_from_args(args):

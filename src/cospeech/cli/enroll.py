@@ -47,7 +47,7 @@ def run(args) -> int:
     args.model = resolve(args.model)
     out = output_path(args.out, ".npz")
     t0 = time.perf_counter()
-    model, info = load(args.model, device=args.device, kinds=("personalized",))
+    model, info = load(args.model, device=args.device, kinds=("personalized", "distilled"))
     style = enroll_style(model, args.recording, start_s=args.start, speaker=args.speaker, info=info,
                          device=args.device)
     save_style(out, style)

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from ..config import parse_number_list
 from ..errors import UserError
-from .common import add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, output_dir, sampling_from_args
+from .common import (add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, model_sampling, output_dir,
+                     sampling_from_args)
 
 
 def _mapping(values: list[str] | None, flag: str) -> dict[str, str]:
@@ -101,6 +102,11 @@ def run(args) -> int:
     models.encoders = {**models.encoders, **_mapping(args.encoders, "--encoders")}
     models.ablation = {**models.ablation, **_mapping(args.ablation, "--ablation")}
     resolve_sections(args.only, models)  # reject unknown sections before any work
+    if isinstance(models.model, (str, Path)):  # no --sampler: the run's own (a distilled run's: distilled)
+        from ..checkpoint import read_info
+        sampler, steps = model_sampling(read_info(models.model), sampler, steps)
+    else:
+        sampler, steps = model_sampling(None, sampler, steps)
     domains = tuple(dict.fromkeys(("mocap", "quest", args.primary)))
     cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta, g_a=args.ga, g_s=args.gs,
                      g_s_max_t=g_s_max_t_from_args(args).get("g_s_max_t", "model"),

@@ -30,12 +30,15 @@ import numpy as np
 from .. import FPS, SAMPLE_RATE, __version__
 from ..config import ddim_eta_options
 from ..errors import UserError
-from .common import add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, output_path, sampling_from_args
+from .common import (add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, model_sampling, output_path,
+                     sampling_from_args)
 
 #: ``--precision`` choices (a torch-free copy of :data:`cospeech.generation.PRECISIONS`: the CLI starts without torch).
 PRECISIONS = ("auto", "fp32", "bf16")
 #: Checkpoint kinds that generate: personalized (with a style), the prior and the per-user LoRA baseline.
-MODEL_KINDS = ("personalized", "prior", "lora")
+MODEL_KINDS = ("personalized", "prior", "lora", "distilled")
+#: Kinds that take a style (a distilled run: the personalized teacher's guidance in one forward per step).
+STYLED_KINDS = ("personalized", "distilled")
 DEFAULT_VOICE = "en-us"
 DESCRIPTION = ("Generate co-speech gestures for a speech file or text (offline TTS) in the style of an "
                "enrolled person: writes a motion .npz and optionally a stick-figure video and a BVH.")
@@ -137,19 +140,20 @@ def run(args) -> int:
         if args.style is not None:
             print("cospeech generate: note: --prior-only ignores --style", file=sys.stderr)
     elif args.style is not None:
-        if info.kind != "personalized":
+        if info.kind not in STYLED_KINDS:
             raise UserError(f"{args.model} is a {info.kind!r} model without a style encoder/adapter (the prior "
                             "alone); drop --style or use a personalized model")
         style = load_style(args.style)
         check_compatible(style, info)
-    elif info.kind == "personalized":
-        raise UserError("--style is required with a personalized model (or --prior-only for no style)")
-    _, steps, eta = sampling_from_args(args)
-    options = ddim_eta_options(eta, args.sampler)
+    elif info.kind in STYLED_KINDS:
+        raise UserError(f"--style is required with a {info.kind} model (or --prior-only for no style)")
+    sampler, steps, eta = sampling_from_args(args)
+    sampler, steps = model_sampling(info, sampler, steps)
+    options = ddim_eta_options(eta, sampler)
     max_t = g_s_max_t_from_args(args)
     audio, speech = _speech(args)
     t0 = time.perf_counter()
-    gen = load_generator(args.model, style, device=args.device, g_a=args.ga, g_s=args.gs, sampler=args.sampler,
+    gen = load_generator(args.model, style, device=args.device, g_a=args.ga, g_s=args.gs, sampler=sampler,
                          steps=steps, seed=args.seed, precision=precision, compile=args.compile,
                          sampler_options=options, **max_t)
     motion, ginfo = gen.generate(audio, progress=not args.quiet, return_info=True)
@@ -158,7 +162,7 @@ def run(args) -> int:
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "g_s_max_t": ginfo["g_s_max_t"], "sampler": args.sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
+              "g_s_max_t": ginfo["g_s_max_t"], "sampler": sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
               "seed": args.seed,
               **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (
@@ -167,7 +171,7 @@ def run(args) -> int:
     for p in outs.values():
         print(p)
     print(f"{len(motion)} frames ({len(motion) / FPS:.2f} s) in {ginfo['n_windows']} windows, "
-          f"{ginfo['guidance']} guidance g_a={ginfo['g_a']:g} g_s={ginfo['g_s']:g}, {args.sampler} "
+          f"{ginfo['guidance']} guidance g_a={ginfo['g_a']:g} g_s={ginfo['g_s']:g}, {sampler} "
           f"{ginfo['steps']} steps{f' η={eta:g}' if eta else ''}; {secs:.1f} s "
           f"(real-time factor {ginfo['real_time_factor']:.2f})",
           file=sys.stderr)

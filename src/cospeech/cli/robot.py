@@ -210,12 +210,12 @@ def _source_factory(args):
             raise UserError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
     args.model = resolve(args.model)
-    _, steps, eta = sampling_from_args(args)
-    steps = None if args.sampler == "ddpm" else steps
+    sampler, steps, eta = sampling_from_args(args)  # no --sampler: the run's own (a distilled run's: distilled)
+    steps = None if sampler == "ddpm" else steps
     gen = load_generator(args.model, args.style or None, device=args.device, g_a=args.g_a, g_s=args.g_s,
-                         sampler=args.sampler, steps=steps, seed=args.seed,
+                         sampler=sampler, steps=steps, seed=args.seed,
                          precision=resolve_precision(args.precision), compile=args.compile,
-                         sampler_options=ddim_eta_options(eta, args.sampler), **g_s_max_t_from_args(args))
+                         sampler_options=ddim_eta_options(eta, sampler), **g_s_max_t_from_args(args))
     gen.stream()  # validate the options before anything moves
     return gen.stream
 

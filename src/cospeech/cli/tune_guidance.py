@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 from ..errors import UserError
-from .common import add_sampling_args, output_dir, sampling_from_args
+from .common import add_sampling_args, model_sampling, output_dir, sampling_from_args
 
 DESCRIPTION = ("Choose the style-guidance scale g_s of a personalized run on validation people (the corpus's 'val' "
                "split; else identities that refinement left out, refine.val_speakers), and write a copy of the "
@@ -68,6 +68,7 @@ def run(args) -> int:
     if args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     sampler, steps, eta = sampling_from_args(args)
+    sampler, steps = model_sampling(None, sampler, steps)  # tune-guidance takes personalized runs only
     for flag in ("model", "fgd", "judge", "robot_judge"):
         v = getattr(args, flag)
         if v is not None and not Path(v).exists():

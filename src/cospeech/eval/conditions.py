@@ -130,13 +130,18 @@ def load_models(models: EvalModels, sections: tuple[str, ...], lora_speakers: li
     dev = cfg.device
     out = Loaded()
     if "model" in need or ("ablation" in sections and "ours" not in models.ablation and models.model):
-        out.model = load_net(models.model, ("personalized",), "--model", dev)
+        out.model = load_net(models.model, ("personalized", "distilled"), "--model", dev)
         if models.prior is not None:
             from ..checkpoint import fingerprint
             out.prior = load_net(models.prior, ("prior",), "--prior", dev)
             out.prior_source = "the prior run"
             out.prior_matches_model = fingerprint(out.prior.module.state_dict()) == fingerprint(
                 out.model.module.prior.state_dict())
+        elif out.model.info is not None and out.model.info.kind == "distilled":
+            # the student's own prior copy is trained: the prior condition is the student with the null
+            # style s∅, which was distilled from the frozen prior's audio-only guidance ε0 + g_a(ε1 − ε0)
+            out.prior = Net(out.model.module, out.model.info, out.model.source + " (null style)")
+            out.prior_source = "the distilled student with the null style (the prior's audio-only guidance)"
         else:
             out.prior = Net(out.model.module.prior, out.model.info, out.model.source + " (its frozen prior)")
             out.prior_source = "the frozen prior network inside the personalized model"

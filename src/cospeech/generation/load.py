@@ -4,8 +4,10 @@
 ``cospeech robot``, the evaluation's conditions, the benchmarks, the demo,
 :class:`cospeech.GesturePipeline`).  It
 
-1. loads the checkpoint (``personalized``, ``prior`` or ``lora``) or takes an
+1. loads the checkpoint (``personalized``, ``prior``, ``lora`` or ``distilled``) or takes an
    in-memory module with its optional :class:`~cospeech.checkpoint.CheckpointInfo`;
+   a ``distilled`` run (:mod:`cospeech.models.student`) generates with ONE forward per step
+   and defaults to the ``distilled`` sampler at its own step count (``extra["steps"]``);
 2. refuses a checkpoint trained with its own normaliser (generation
    normalises with the package ``MEAN_DIR_VEC``);
 3. fills in the guidance defaults from the checkpoint's ``DiffusionConfig``
@@ -38,6 +40,7 @@ from ..config import DiffusionConfig, check_g_s_max_t
 from ..diffusion import schedule_of
 from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser, PersonalizedModel
+from ..models.student import DistilledModel, GuidedStudent
 from ..skeleton import MEAN_DIR_VEC
 from ..style import Style, check_compatible, load_style
 from .stream import WindowStream, generate
@@ -100,8 +103,33 @@ class Generator:
         return WindowStream(self.denoiser, style=self.style, **{**self.options, **call})
 
 
+def _sampling_defaults(net: Any, info: CheckpointInfo | None, overrides: dict) -> dict:
+    """``{"sampler", "steps"}`` when the caller left them to the run.
+
+    A distilled student (kind ``"distilled"``) defaults to the ``distilled`` sampler at the step count
+    it was distilled for (``extra["steps"]``); any other run to ``"ddpm"`` when no sampler is given
+    (the Python API's default) or to :data:`cospeech.config.DEFAULT_SAMPLER` and its steps for
+    ``sampler=MODEL_SAMPLER`` (the CLI without ``--sampler``)."""
+    from ..config import DEFAULT_SAMPLER, DEFAULT_STEPS, MODEL_SAMPLER
+
+    distilled = isinstance(net, (DistilledModel, GuidedStudent))
+    own = int(info.extra["steps"]) if distilled and info is not None and "steps" in info.extra else (
+        DEFAULT_STEPS["distilled"])
+    sampler = overrides.get("sampler")
+    if distilled and sampler in (None, MODEL_SAMPLER, "distilled"):
+        return {"sampler": "distilled", "steps": own if overrides.get("steps") is None else overrides["steps"]}
+    if sampler == MODEL_SAMPLER:
+        return {"sampler": DEFAULT_SAMPLER,
+                "steps": DEFAULT_STEPS[DEFAULT_SAMPLER] if overrides.get("steps") is None else overrides["steps"]}
+    if sampler is None:
+        return {"sampler": "ddpm", "steps": overrides.get("steps")}
+    if sampler == "distilled" and overrides.get("steps") is None:
+        return {"steps": own}
+    return {}
+
+
 def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None = None, device: str = "cpu",
-                   kinds: tuple[str, ...] = ("personalized", "prior", "lora"), **overrides) -> Generator:
+                   kinds: tuple[str, ...] = ("personalized", "prior", "lora", "distilled"), **overrides) -> Generator:
     """Load ``run`` for generation with ``style``; see the module doc for what is decided here.
 
     ``run``: a run directory or checkpoint path (of one of ``kinds``), or a
@@ -117,7 +145,8 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     paper symbols of ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1)); ``g_s_max_t``
     (the style term's guidance interval: g_s only at timesteps
     t <= g_s_max_t, weight 1 above; None = g_s at every step; :data:`MODEL`
-    = the checkpoint's); ``sampler`` (default ``"ddpm"``), ``steps``,
+    = the checkpoint's); ``sampler`` (default ``"ddpm"``; for a distilled run ``"distilled"``
+    at its steps; ``"model"``: the run's own default, see :func:`_sampling_defaults`), ``steps``,
     ``seed``, ``sampler_options``, ``precision``, ``compile``, ``schedule``
     (default: the checkpoint's training schedule).  A bad value is a
     one-line :class:`UserError`.
@@ -138,7 +167,7 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     diff = info.config.diffusion if info is not None else DiffusionConfig()
 
     opts = {"sampler": "ddpm", "steps": None, "seed": 0, "sampler_options": None, "precision": "fp32",
-            "compile": False, **overrides}
+            "compile": False, **overrides, **_sampling_defaults(net, info, overrides)}
     opts["g_a"] = diff.g_a if overrides.get("g_a") is None else float(overrides["g_a"])
     opts["g_s"] = diff.g_s if overrides.get("g_s") is None else float(overrides["g_s"])
     if opts.get("schedule") is None:
@@ -150,7 +179,7 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
 
     if isinstance(style, (str, os.PathLike)):
         style = load_style(style)
-    if isinstance(net, (PersonalizedModel, PersonalizedDenoiser)):
+    if isinstance(net, (PersonalizedModel, PersonalizedDenoiser, GuidedStudent)):
         if isinstance(style, Style) and (info is not None or isinstance(net, PersonalizedModel)):
             check_compatible(style, info if info is not None else net)  # (a bare denoiser has no fingerprint)
         denoiser = net.denoiser if isinstance(net, PersonalizedModel) else net

@@ -27,6 +27,7 @@ from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, as_eps_model, composi
 from ..diffusion.schedule import EpsModel
 from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser
+from ..models.student import GuidedStudent
 from ..skeleton import DIM, normalize, normalize_vectors
 from ..timebase import SEED_FRAMES, WINDOW
 
@@ -118,7 +119,7 @@ def _inference_net(prior: Denoiser, precision: str, compiled: bool) -> torch.nn.
     while the prior's weights are unchanged."""
     if precision == "fp32" and not compiled:
         return prior
-    key, version = (precision, compiled, str(prior.pos_emb.device)), _weights_version(prior)
+    key, version = (precision, compiled, str(next(prior.parameters()).device)), _weights_version(prior)
     cached = _NETS.setdefault(prior, {}).get(key)
     if cached is not None and cached[0] == version:
         return cached[1]
@@ -195,7 +196,8 @@ class WindowGenerator:
             21 ms per forward; fp32 73 -> 70 ms).
     """
 
-    def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
+    def __init__(self, model: Denoiser | PersonalizedDenoiser | GuidedStudent, *, style: Any = None,
+                 sampler: str = "ddpm",
                  steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
                  g_s_max_t: int | None = None, seed: int = 0,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
@@ -203,7 +205,9 @@ class WindowGenerator:
                  compile: bool = False) -> None:
         if precision not in PRECISIONS:
             raise UserError(f"unknown precision {precision!r} (choose from {', '.join(PRECISIONS)})")
-        if isinstance(model, PersonalizedDenoiser):
+        #: a guidance-distilled student (issue #20): ONE forward per step, see :meth:`_student_model_fn`
+        self.student = isinstance(model, GuidedStudent)
+        if isinstance(model, (PersonalizedDenoiser, GuidedStudent)):
             self.prior = model.prior
         elif isinstance(model, Denoiser):
             if style is not None:
@@ -244,14 +248,20 @@ class WindowGenerator:
 
         personalised = isinstance(model, PersonalizedDenoiser)
         self.styled = style is not None
-        #: guidance branches per forward: 3 = [ε0; ε1; ε2] (composite), 2 = [ε0; ε1] (audio only).
-        self.branches = 3 if self.styled else 2
+        #: guidance branches per forward: 3 = [ε0; ε1; ε2] (composite), 2 = [ε0; ε1] (audio only),
+        #: 1 for a distilled student (the guidance is inside its one forward).
+        self.branches = 1 if self.student else (3 if self.styled else 2)
         self.style = None
         with torch.inference_mode():
             if self.styled:
                 self.style = _to_style(style, model.adapter.style_dim).to(self.device, self.dtype)
             # the style enters through the one door (PersonalizedDenoiser.style_modulation), once per call
-            self.style_mod = model.guidance_modulation(self.style, 1) if personalised else None
+            if self.student and self.g_s_max_t is not None:
+                raise UserError("a distilled student takes g_a and g_s, not a guidance interval g_s_max_t")
+            if self.student:  # b(s) + e(g_a, g_s), γ_ℓ(s), β_ℓ(s): once per call (None: the null style s∅)
+                self.style_mod = model.modulation(self.style, self.g_a, self.g_s, 1)
+            else:
+                self.style_mod = model.guidance_modulation(self.style, 1) if personalised else None
         #: the network the sampler's forwards run on, in ``net_dtype``: the prior, or its bfloat16 and/or
         #: compiled version (cached per prior, so a robot session compiles once, not once per utterance).
         self.precision, self.compiled = precision, bool(compile)
@@ -297,9 +307,18 @@ class WindowGenerator:
         result is bit for bit the prior's.  The branches' raw outputs (ε, x̂0,
         v) are combined first and converted to ε once: the weights sum to one.
         """
+        if self.student:
+            return self._student_model_fn(audio_feat, seed)
         guided = composite_guidance(self.branch_fn(audio_feat, seed), self.g_a, self.g_s if self.styled else None,
                                     g_s_max_t=self.g_s_max_t if self.styled else None)
         return as_eps_model(guided, self.schedule, self.prior.parameterization)
+
+    def _student_model_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> EpsModel:
+        """A distilled student's ``model_fn(x_t (1, 34, 126), t (1,)) -> ε̂``: ONE forward of its prior
+        copy with the modulation b(s) + e(g_a, g_s), γ_ℓ(s), β_ℓ(s) fixed for the call (K = 1 branch).
+        (The guidance interval ``g_s_max_t`` is not an input of the student: refused in ``__init__``.)"""
+        fn = GuidedStudent.net_fn(self.net, audio_feat=audio_feat, seed=seed, style_mod=self.style_mod)
+        return as_eps_model(fn, self.schedule, self.prior.parameterization)
 
     def noise_generator(self, index: int) -> torch.Generator:
         """CPU generator of window ``index``: seeded with ``SeedSequence([seed, index])``."""
