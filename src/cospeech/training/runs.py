@@ -181,7 +181,7 @@ def distill_stages(dc) -> list[tuple[str, int]]:
 
 
 def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = None,
-                  opts: RunOptions = RunOptions(), command: str | None = None) -> TrainResult:
+                  opts: RunOptions = RunOptions(), command: str | None = None, on_step=None) -> TrainResult:
     """Distil the personalized run ``model`` into ``out`` (kind "distilled"): guidance, then progressive rounds.
 
     ``cfg``: its ``distill`` section is used (the architecture, schedule and guidance come from the
@@ -191,6 +191,7 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
     stage is skipped on ``--resume``); the last one is written as ``out/model.safetensors``.
     ``opts.max_steps``: the optimizer steps of EVERY stage (default ``distill.guidance_steps`` /
     ``distill.round_steps``).  ``command`` is appended to ``out/manifest.log`` with times.
+    ``on_step(stage, step_info)``: after every optimizer step (tests; an exception aborts like a kill).
     Every input is checked (one-line :class:`UserError`) before anything is written.
     """
     import time
@@ -230,7 +231,8 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
             recipe = guidance_recipe(stage_cfg, data, teacher=tinfo.path, dataset=dataset)
         else:
             recipe = progressive_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, n=n, dataset=dataset)
-        res = train_run(recipe, stage_cfg, out / name, replace(opts, max_steps=n_opt))
+        hook = None if on_step is None else (lambda info, _name=name: on_step(_name, info))
+        res = train_run(recipe, stage_cfg, out / name, replace(opts, max_steps=n_opt), on_step=hook)
         parent = out / name
         info = ckpt.read_info(parent)
         record.append({"stage": name, "steps": n, "optimizer_steps": res.steps, "fingerprint": info.fingerprint})

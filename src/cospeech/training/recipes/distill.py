@@ -58,6 +58,7 @@ from ...models.denoiser import parameterization_of
 from ...models.student import DistilledModel, GuidedStudent
 from ...skeleton import MEAN_DIR_VEC
 from ..loop import LossFn, Recipe
+from ..state import seed_everything
 from .prior import prior_dataset
 from .refine import SPLITS, ReferenceWindowDataset, arm_feature_weight
 
@@ -167,6 +168,7 @@ def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: Di
         loss = _weighted_mse(out, target, weight)
         return loss, {"null_style_frac": null.float().mean(), "g_s_mean": gs.mean()}
 
+    loss_fn.teacher = teacher  # type: ignore[attr-defined]  # (tests: frozen, bit-identical)
     return loss_fn
 
 
@@ -230,6 +232,7 @@ def progressive_loss(teacher: GuidedStudent, schedule: NoiseSchedule, n: int, dc
         loss = _weighted_mse(x0_of(student, x_t, t, mod, audio, seed), target, weight)
         return loss, {"null_style_frac": null.float().mean()}
 
+    loss_fn.teacher = teacher  # type: ignore[attr-defined]
     return loss_fn
 
 
@@ -258,11 +261,16 @@ def _weight(cfg: Config) -> torch.Tensor | None:
 def guidance_recipe(cfg: Config, corpus, *, teacher, dataset: ReferenceWindowDataset | None = None) -> Recipe:
     """Stage 1 (kind ``"distilled"``, ``extra["steps"] = distill.start_steps``): the student from the
     teacher's weights, trainable prior + adapter + guidance embedding; E_φ and the teacher frozen.
-    ``cfg``: the teacher's config with the run's ``distill`` section."""
+    ``cfg``: the teacher's config with the run's ``distill`` section; ``corpus`` None: the teacher's
+    (``extra["corpus"]``)."""
     tmodel, tinfo = _teacher(teacher)
     if dataset is None:
+        corpus = corpus if corpus is not None else tinfo.extra.get("corpus")
+        if corpus is None:
+            raise UserError(f"{tinfo.path} records no corpus: pass one")
         dataset = distill_dataset(corpus, split=tuple(tinfo.extra.get("split", SPLITS)),
                                   exclude=tinfo.extra.get("val_speakers") or (), ref_windows=cfg.refine.ref_windows)
+    seed_everything(cfg.train.seed)  # the guidance embedding's first layer: initialised from the seed only
     student = GuidedStudent.from_teacher(tmodel.denoiser)
     model = DistilledModel(denoiser=student, encoder=frozen(tmodel.encoder))
     d = tinfo.config.diffusion
@@ -286,6 +294,9 @@ def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
     if pinfo.extra["teacher_fingerprint"] != tinfo.fingerprint:
         raise UserError(f"{pinfo.path} was distilled from another teacher than {tinfo.path}")
     if dataset is None:
+        corpus = corpus if corpus is not None else tinfo.extra.get("corpus")
+        if corpus is None:
+            raise UserError(f"{tinfo.path} records no corpus: pass one")
         dataset = distill_dataset(corpus, split=tuple(tinfo.extra.get("split", SPLITS)),
                                   exclude=tinfo.extra.get("val_speakers") or (), ref_windows=cfg.refine.ref_windows)
     model, _ = ckpt.load(parent, kinds=("distilled",))

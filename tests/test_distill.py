@@ -1,0 +1,263 @@
+"""Guidance + step distillation (issue #20): the student, the recipes, the sampler, the run and its loading."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import cospeech.cli
+from cospeech import checkpoint
+from cospeech.audio import save_wav
+from cospeech.config import DistillConfig, build_config
+from cospeech.data import CorpusWriter
+from cospeech.diffusion import (SAMPLERS, composite_guidance, ddim_sample, ddim_step, distilled_sample, linear_schedule,
+                                nested_grid, sample)
+from cospeech.enrollment import enroll_style
+from cospeech.errors import UserError
+from cospeech.generation import load_generator
+from cospeech.io import save_motion
+from cospeech.models import PersonalizedDenoiser, build_personalized
+from cospeech.models.student import DistilledModel, GuidedStudent
+from cospeech.style import StyleError, save_style
+from cospeech.training import train
+from cospeech.training.recipes.distill import guidance_recipe, progressive_target, teacher_composite
+from cospeech.training.runs import RunOptions, train_distill
+from conftest import smooth_dirvec
+from test_recipes import TINY, person_clip
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+#: a 4-step start and 2 final steps: one guidance stage and one progressive round (round_2)
+QUICK = [*TINY, "distill.start_steps=4", "distill.steps=2"]
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    """A corpus (prior split, 2 speakers x 2 clips) and a personalized teacher on it whose adapter is
+    perturbed (so ε2 ≠ ε1), recording the corpus and the split the way a refinement run does."""
+    root = tmp_path_factory.mktemp("distill")
+    with CorpusWriter(root / "corpus") as w:
+        for k in range(2):
+            for take in range(2):
+                d, a = person_clip(170, k, take)
+                w.add(speaker=f"p{k}", domain="mocap", split="prior", dirvec=d, audio=a)
+    cfg = build_config(preset_name="tiny", overrides=TINY)
+    torch.manual_seed(0)
+    m = build_personalized(cfg)
+    with torch.no_grad():
+        g = torch.Generator().manual_seed(1)
+        for p in m.denoiser.adapter.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g))
+    (root / "teacher").mkdir()
+    checkpoint.save(root / "teacher" / "model.safetensors", m, kind="personalized", cfg=cfg,
+                    extra={"corpus": str(root / "corpus"), "split": ["prior"], "val_speakers": []})
+    save_motion(root / "alice.npz", smooth_dirvec(160, seed=1))
+    return root
+
+
+def _inputs(model, b=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(b, 34, 126, generator=g)
+    t = torch.randint(0, 500, (b,), generator=g)
+    audio = 0.1 * torch.randn(b, 36267, generator=g)
+    sd = 0.1 * torch.randn(b, 4, 126, generator=g)
+    s = torch.randn(b, model.adapter.style_dim, generator=g)
+    return x, t, audio, sd, s
+
+
+def test_student_starts_as_the_teachers_style_branch(env):
+    teacher, _ = checkpoint.load(env / "teacher")
+    student = GuidedStudent.from_teacher(teacher.denoiser)
+    x, t, audio, sd, s = _inputs(teacher.denoiser)
+    with torch.no_grad():
+        eps2 = teacher.denoiser(x, t, style=s, audio=audio, seed=sd)
+        eps1 = teacher.denoiser(x, t, style=None, audio=audio, seed=sd)
+        ours = student(x, t, style=s, audio=audio, seed=sd, g_a=3.5, g_s=5.0)
+        ours_null = student(x, t, style=None, audio=audio, seed=sd, g_a=torch.tensor([1.0, 3.0, 5.0]), g_s=0.0)
+    assert torch.equal(ours, eps2) and torch.equal(ours_null, eps1)
+    assert not torch.equal(eps2, eps1)  # the teacher's style term is not zero: the check can fail
+    # copies, not shared weights: training the student leaves the teacher alone
+    assert all(p.data_ptr() != q.data_ptr() for p, q in zip(student.prior.parameters(), teacher.prior.parameters()))
+
+
+def test_guidance_distillation_learns_the_composite_and_keeps_the_teacher_bit_identical(env, tmp_path):
+    cfg = build_config(preset_name="tiny", overrides=[*QUICK, "train.lr=3e-3"])
+    recipe = guidance_recipe(cfg, None, teacher=env / "teacher")
+    teacher = recipe.loss_fn.teacher
+    assert isinstance(teacher, PersonalizedDenoiser)
+    before_sd = {k: v.clone() for k, v in teacher.state_dict().items()}
+    enc_sd = {k: v.clone() for k, v in recipe.model.encoder.state_dict().items()}
+    batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(0, len(recipe.dataset), 5)])
+
+    def fixed_loss():
+        with torch.no_grad():
+            return float(np.mean([recipe.loss_fn(recipe.model, batch, torch.Generator().manual_seed(k))[0]
+                                  for k in range(3)]))
+
+    # the loss compares the student with the teacher's composite at the drawn scales
+    x, t, audio, sd, s = _inputs(teacher, b=2)
+    ga, gs, null = torch.tensor([2.0, 4.0]), torch.tensor([0.5, 7.0]), torch.tensor([False, True])
+    with torch.no_grad():
+        e = [teacher(x, t, style=st, audio=audio, seed=sd, drop_context=torch.tensor([dc, dc]))
+             for st, dc in ((None, True), (None, False), (s, False))]
+        e[2][1] = e[1][1]  # the null-style example: ε2 = ε1
+        want = e[0] + ga[:, None, None] * (e[1] - e[0]) + gs[:, None, None] * (e[2] - e[1])
+        got = teacher_composite(teacher, x, t, audio=audio, seed=sd, style=s, null=null, g_a=ga, g_s=gs)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+
+    before = fixed_loss()
+    train(recipe, cfg=cfg, run_dir=tmp_path / "g", progress=False, max_steps=40)
+    after = fixed_loss()
+    assert after < 0.6 * before, (before, after)
+    for k, v in before_sd.items():  # teacher (prior + adapter) bit-identical and never trainable
+        assert torch.equal(teacher.state_dict()[k], v), k
+    assert all(not p.requires_grad for p in teacher.parameters())
+    for k, v in enc_sd.items():  # E_φ is the teacher's, unchanged
+        assert torch.equal(recipe.model.encoder.state_dict()[k], v), k
+    assert checkpoint.read_info(env / "teacher").fingerprint == checkpoint.fingerprint(
+        checkpoint.load_state(env / "teacher")[0])
+
+
+def test_progressive_target_makes_one_step_land_on_the_teachers_two():
+    sched = linear_schedule()
+    g = torch.Generator().manual_seed(0)
+    x_t = torch.randn(4, 34, 126, generator=g, dtype=torch.float64)
+    grid2 = nested_grid(500, 8)  # the 2n grid of a round to n = 4 steps
+    for k, clean in ((2, False), (1, True)):  # levels 2k -> 2k-1 -> 2k-2 of 8 (k = 1 ends at clean data)
+        t, t1 = grid2[::-1][2 * k - 1], grid2[::-1][2 * k - 2]
+        ab = lambda tt: float(sched.alpha_bar[tt])  # noqa: E731
+        ab_pp = 1.0 if clean else ab(grid2[::-1][2 * k - 3])
+        x0a, x0b = torch.randn_like(x_t), torch.randn_like(x_t)  # the teacher's two x̂0 (any values)
+        x1 = ddim_step(x_t, x0a, ab(t), ab(t1))
+        x2 = ddim_step(x1, x0b, ab(t1), ab_pp)
+        tilde = progressive_target(x_t, x2, torch.full((4,), ab(t), dtype=torch.float64),
+                                   torch.full((4,), ab_pp, dtype=torch.float64))
+        torch.testing.assert_close(ddim_step(x_t, tilde, ab(t), ab_pp), x2, rtol=0, atol=1e-10)
+        if clean:
+            assert torch.equal(tilde, x2)
+
+
+def test_distilled_sampler_is_deterministic_counts_its_forwards_and_nests():
+    sched = linear_schedule()
+    assert nested_grid(500, 4) == [499, 374, 249, 124]
+    for n in (4, 8, 16):  # level 2k of the 2n grid is level k of the n grid
+        assert nested_grid(500, 2 * n)[::-1][1::2] == nested_grid(500, n)[::-1]
+    assert SAMPLERS["distilled"] is distilled_sample
+    calls = []
+
+    def model_fn(x, t):
+        calls.append(int(t[0]))
+        return 0.3 * x + 0.01 * t.double().reshape(-1, 1, 1).to(x)
+
+    x_T = torch.randn(2, 34, 126, generator=torch.Generator().manual_seed(0))
+    a = sample("distilled", model_fn, sched, x_T, steps=4)
+    assert calls == [499, 374, 249, 124]
+    b = distilled_sample(model_fn, sched, x_T, steps=4)
+    assert torch.equal(a, b)  # no noise: the same x_T gives the same window
+    # = DDIM η 0 on the trailing grid (the same step written as α_s x̂0 + (σ_s/σ_t)(x − α_t x̂0))
+    torch.testing.assert_close(a, ddim_sample(model_fn, sched, x_T, steps=4, eta=0.0), rtol=1e-5, atol=1e-4)
+    assert len(calls) == 12
+
+
+def test_rounds_of_a_distillation():
+    assert DistillConfig().rounds() == [16, 8, 4]
+    assert DistillConfig(start_steps=16).rounds(4) == [8, 4]
+    assert DistillConfig(start_steps=4, steps=4).rounds() == []
+    with pytest.raises(UserError, match="--steps 3 is not distill.start_steps 32 halved"):
+        DistillConfig().rounds(3, "--steps")
+
+
+def _argv(env, out, *extra):
+    return ["train", "distill", "--model", str(env / "teacher"), "--out", str(out), "--quiet",
+            *[a for s in QUICK for a in ("--set", s)], "--max-steps", "4", "--checkpoint-every", "2", *extra]
+
+
+def test_train_distill_resumes_exactly_and_writes_a_manifest(env, tmp_path):
+    assert cospeech.cli.main(_argv(env, tmp_path / "a")) == 0
+    cfg = build_config(preset_name="tiny", overrides=QUICK)
+    opts = RunOptions(quiet=True, max_steps=4, checkpoint_every=2)
+
+    def kill(stage, info):
+        if stage == "round_2" and info.step == 3:
+            raise KeyboardInterrupt  # a kill after the step-2 checkpoint of the round
+
+    with pytest.raises(KeyboardInterrupt):
+        train_distill(cfg, tmp_path / "b", model=env / "teacher", opts=opts, on_step=kill, command="first")
+    assert not (tmp_path / "b" / "model.safetensors").exists()
+    train_distill(cfg, tmp_path / "b", model=env / "teacher", opts=RunOptions(**{**opts.__dict__, "resume": True}),
+                  command="second")
+    fa, fb = (checkpoint.read_info(tmp_path / r).fingerprint for r in ("a", "b"))
+    assert fa == fb
+    for stage in ("guidance", "round_2"):
+        assert checkpoint.read_info(tmp_path / "a" / stage).fingerprint == checkpoint.read_info(
+            tmp_path / "b" / stage).fingerprint
+    log = (tmp_path / "a" / "manifest.log").read_text().splitlines()
+    assert log[0].split("] ", 1)[1] == "cospeech " + " ".join(_argv(env, tmp_path / "a"))
+    assert log[1].startswith("[done ") and "guidance 4 steps, round_2 4 steps" in log[1]
+    blog = (tmp_path / "b" / "manifest.log").read_text()
+    assert "] first" in blog and "] second" in blog and blog.count("[done ") == 1
+
+
+@pytest.fixture(scope="module")
+def distilled(env, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "student"
+    assert cospeech.cli.main(_argv(env, out)) == 0
+    return out
+
+
+def test_checkpoint_loads_and_generates_with_its_own_sampler(env, distilled, tmp_path):
+    model, info = checkpoint.load(distilled)
+    tinfo = checkpoint.read_info(env / "teacher")
+    assert isinstance(model, DistilledModel) and isinstance(model.denoiser, GuidedStudent)
+    assert info.kind == "distilled" and info.extra["steps"] == 2
+    assert info.extra["teacher_fingerprint"] == tinfo.fingerprint
+    assert (info.extra["g_a"], info.extra["g_s"]) == (tinfo.config.diffusion.g_a, tinfo.config.diffusion.g_s)
+    assert [s["stage"] for s in info.extra["stages"]] == ["guidance", "round_2"]
+    style = enroll_style(env / "teacher", env / "alice.npz")  # the teacher's style works with its student
+    gen = load_generator(distilled, style)
+    assert (gen.options["sampler"], gen.options["steps"]) == ("distilled", 2)
+    audio = (0.1 * np.random.default_rng(0).normal(size=40_000)).astype(np.float32)
+    motion, ginfo = gen.generate(audio, return_info=True)
+    assert motion.shape == (37, 126) and ginfo["forwards"] == [2, 2] and ginfo["branches"] == 1
+    again = load_generator(distilled, style).generate(audio)
+    assert np.array_equal(motion, again)
+    other = load_generator(distilled, style, sampler="ddim", steps=3, g_s=2.0).generate(audio)
+    assert not np.allclose(other, motion)
+    # a style of another model is refused
+    from test_style import make_run
+    make_run(tmp_path / "other")
+    with pytest.raises(StyleError):
+        load_generator(distilled, enroll_style(tmp_path / "other", env / "alice.npz"))
+    # the CLI without --sampler: the run's own sampler, one forward per step
+    save_wav(tmp_path / "s.wav", audio)
+    save_style(tmp_path / "a.style.npz", style)
+    assert cospeech.cli.main(["generate", "--audio", str(tmp_path / "s.wav"), "--model", str(distilled),
+                              "--style", str(tmp_path / "a.style.npz"), "--out", str(tmp_path / "m.npz"),
+                              "--quiet", "--precision", "fp32"]) == 0
+    rec = json.loads(str(np.load(tmp_path / "m.npz")["generation"]))
+    assert (rec["sampler"], rec["steps"], rec["model_kind"]) == ("distilled", 2, "distilled")
+    assert np.load(tmp_path / "m.npz")["dirvec"].shape == (37, 126)
+
+
+@pytest.mark.parametrize("case", ["steps3", "missing", "prior", "epochs"])
+def test_bad_input_is_one_line_and_writes_nothing(env, tmp_path, capsys, case):
+    out = tmp_path / "out"
+    argv = _argv(env, out)
+    if case == "steps3":
+        argv += ["--steps", "3"]
+        want = "--steps 3 is not distill.start_steps 4 halved"
+    elif case == "missing":
+        argv[argv.index("--model") + 1] = str(tmp_path / "nothing")
+        want = "no such checkpoint"
+    elif case == "prior":
+        m, _ = checkpoint.load(env / "teacher")
+        checkpoint.save(tmp_path / "prior.safetensors", m.prior, kind="prior", cfg=build_config(overrides=TINY))
+        argv[argv.index("--model") + 1] = str(tmp_path / "prior.safetensors")
+        want = "distillation needs a personalized run"
+    else:
+        argv += ["--epochs", "2"]
+        want = "optimizer steps per stage"
+    assert cospeech.cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and want in err[0], err
+    assert not out.exists()
