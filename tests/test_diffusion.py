@@ -281,7 +281,7 @@ def test_clip_x0_and_dispatcher_errors(sched):
     big = lambda x, t: -5.0 * torch.ones_like(x)  # noqa: E731  (x0_hat blows up)
     out = ddpm_sample(big, sched, x_T, clip_x0=1.0, generator=torch.Generator().manual_seed(0))
     assert out.abs().max().item() <= 1.0 + 1e-6
-    assert set(SAMPLERS) == {"ddpm", "ddim", "dpm_solver_pp", "dpm_solver_pp_sde"}
+    assert set(SAMPLERS) == {"ddpm", "ddim", "dpm_solver_pp", "dpm_solver_pp_sde", "distilled"}
     with pytest.raises(ValueError, match="unknown sampler"):
         sample("euler", toy_model, sched, x_T, steps=3)
     with pytest.raises(ValueError, match="steps"):

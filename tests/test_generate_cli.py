@@ -208,23 +208,30 @@ def test_api_checks_the_style_and_accepts_raw_embeddings(env):
 
 def test_default_sampler_is_sde_dpm_solver_pp_15():
     """The default that keeps DDPM-500's spread (cospeech.config.DEFAULT_SAMPLER), for generate and
-    robot play alike; another sampler gets its own defaults."""
+    robot play alike; another sampler gets its own defaults.  Without --sampler the choice is the
+    model's (MODEL_SAMPLER, resolved from its header: a distilled run's is ``distilled``)."""
     from cospeech.cli import build_parser
-    from cospeech.cli.common import sampling_from_args
+    from cospeech.cli.common import model_sampling, sampling_from_args
+
+    def resolved(a):
+        sampler, steps, eta = sampling_from_args(a)
+        return (*model_sampling(None, sampler, steps), eta)
 
     args = build_parser().parse_args(["generate", "--audio", "a.wav", "--style", "s.npz", "--model", "m",
                                       "--out", "o.npz"])
-    assert (args.sampler, args.steps, args.eta) == ("dpm_solver_pp_sde", None, None)
-    assert sampling_from_args(args) == ("dpm_solver_pp_sde", 15, 0.0)
+    assert (args.sampler, args.steps, args.eta) == (None, None, None)
+    assert sampling_from_args(args) == ("model", None, 0.0)
+    assert resolved(args) == ("dpm_solver_pp_sde", 15, 0.0)
     robot = build_parser().parse_args(["robot", "play", "--url", "tcp://127.0.0.1:9559", "--model", "m",
                                        "--text", "hi"])
-    assert sampling_from_args(robot) == ("dpm_solver_pp_sde", 15, 0.0)
+    assert resolved(robot) == ("dpm_solver_pp_sde", 15, 0.0)
     assert args.precision == "auto" and robot.precision == "auto"
     for argv, want in ((["--sampler", "ddpm"], ("ddpm", None, 0.0)), (["--steps", "7"], ("dpm_solver_pp_sde", 7, 0.0)),
                        (["--sampler", "ddim"], ("ddim", 15, 1.0)), (["--sampler", "ddim", "--eta", "0"], ("ddim", 15, 0.0)),
-                       (["--sampler", "dpm_solver_pp"], ("dpm_solver_pp", 10, 0.0))):
+                       (["--sampler", "dpm_solver_pp"], ("dpm_solver_pp", 10, 0.0)),
+                       (["--sampler", "distilled"], ("distilled", 4, 0.0))):
         a = build_parser().parse_args(["generate", "--audio", "a.wav", "--model", "m", "--out", "o.npz", *argv])
-        assert sampling_from_args(a) == want
+        assert resolved(a) == want
 
 
 def test_precision_bf16_is_recorded_and_matches_the_api(env, tmp_path):

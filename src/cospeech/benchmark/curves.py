@@ -142,19 +142,24 @@ def val_loss(net, bench: ValidationBench) -> float | None:
 
 
 def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
-                 g_a: float | None = None) -> dict:
-    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own."""
-    kind = ckpt.read_info(path).kind
-    net = load_net(str(path), ("prior", "personalized"), "snapshot")
-    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=DEFAULT_SAMPLER, steps=DEFAULT_STEPS[DEFAULT_SAMPLER],
-                     eta=DEFAULT_ETA[DEFAULT_SAMPLER])
+                 g_a: float | None = None, sampler: str | None = None, steps: int | None = None) -> dict:
+    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own.
+    ``sampler``/``steps`` None: the package default (a ``distilled`` run: its own sampler and steps)."""
+    info = ckpt.read_info(path)
+    kind = info.kind
+    net = load_net(str(path), ("prior", "personalized", "distilled"), "snapshot")
+    if sampler is None:
+        sampler = "distilled" if kind == "distilled" else DEFAULT_SAMPLER
+    if steps is None and sampler != "ddpm":
+        steps = int(info.extra["steps"]) if kind == "distilled" and sampler == "distilled" else DEFAULT_STEPS[sampler]
+    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=sampler, steps=steps, eta=DEFAULT_ETA[sampler])
     diff = net.info.config.diffusion
-    styled = kind == "personalized"
+    styled = kind in ("personalized", "distilled")
     gs = (diff.g_s if g_s is None else g_s) if styled else 0.0
     ga = diff.g_a if g_a is None else float(g_a)
     styles = enroll_styles(net, bench.test_set) if styled else None
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
-                 "g_a": ga, "g_s": gs}
+                 "g_a": ga, "g_s": gs, "sampler": sampler, "steps": cfg.steps}
     # the judge's prototypes of the validation people: once, not once per seed
     space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
     per_seed = []

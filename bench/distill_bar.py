@@ -1,0 +1,122 @@
+"""The two-sided quality bar of a distilled run against its teacher's DDPM-500 (issue #20), on the
+VALIDATION people only (split ``val``, mocap: :class:`cospeech.benchmark.curves.ValidationBench`).
+
+    python bench/distill_bar.py --teacher RUN --distill RUN2 --data WORLD --fgd FGD --judge JUDGE \\
+        --out RUN2/bar.json [--seeds 2] [--rows teacher,students]
+
+Rows: the teacher under ``ddpm`` (500 steps, the reference), its shipped default sampler and its own
+``distilled``-4 (= DDIM-4 undistilled, the control), then every stage of the distilled run at its
+own step count.  Each row: arm amplitude, mean speed, jitter share, speech-motion r, FGD, SRA (mean
+over the seeds) and the bar: amplitude, speed, FGD, r within ±10 % of the reference, SRA within
+±3 points, jitter <= 1.5x.  ``--timing``: ms per window (1 thread, median) of each sampler.
+Rows are appended to ``--out`` as they finish (a JSON list), so a partial run keeps its rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cospeech import checkpoint as ckpt
+from cospeech.benchmark.curves import ValidationBench, snapshot_row
+from cospeech.config import DEFAULT_SAMPLER, DEFAULT_STEPS
+
+BAR = {"arm_amplitude": 0.10, "speed": 0.10, "fgd": 0.10, "coupling_r": 0.10}
+
+
+def check_bar(row: dict, ref: dict) -> dict:
+    """``{metric: (value / reference, within the bar)}`` of the issue's two-sided bar."""
+    out = {k: (row[k] / ref[k], abs(row[k] / ref[k] - 1) <= tol) for k, tol in BAR.items() if k in row}
+    if "sra" in row:
+        out["sra"] = (100 * (row["sra"] - ref["sra"]), abs(row["sra"] - ref["sra"]) <= 0.03)
+    out["jitter"] = (row["jitter"] / ref["jitter"], row["jitter"] <= 1.5 * ref["jitter"])
+    return out
+
+
+def ms_per_window(run, sampler: str, steps, repeats: int, style: np.ndarray) -> float:
+    """Median ms of one window (audio encoding + sampling), 1 thread, fp32, after one warm-up."""
+    from cospeech.generation import load_generator
+    torch.set_num_threads(1)
+    g = load_generator(run, style, sampler=sampler, steps=steps).window_generator()
+    audio = (0.1 * np.random.default_rng(0).normal(size=36267)).astype(np.float32)
+    seed = g.initial_seed()
+    g.window(0, audio, seed)
+    times = []
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        g.window(k, audio, seed)
+        times.append(1000 * (time.perf_counter() - t0))
+    return float(np.median(times))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--teacher", required=True)
+    p.add_argument("--distill", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--fgd", required=True)
+    p.add_argument("--judge", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--seconds", type=float, default=12.0)
+    p.add_argument("--rows", default="teacher,students")
+    p.add_argument("--timing", action="store_true")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    out = Path(a.out)
+    rows = json.loads(out.read_text()) if out.is_file() else []
+    done = {(r["name"]) for r in rows}
+    bench = ValidationBench.build(a.data, seconds=a.seconds, fgd=a.fgd, judge=a.judge)
+    print(f"validation people: {[p.name for p in bench.test_set.people]}", file=sys.stderr)
+    todo = []
+    which = set(a.rows.split(","))
+    t = Path(a.teacher)
+    if "teacher" in which:
+        todo += [("teacher ddpm-500", t, "ddpm", None), (f"teacher {DEFAULT_SAMPLER}-{DEFAULT_STEPS[DEFAULT_SAMPLER]}", t,
+                                                          DEFAULT_SAMPLER, None),
+                 ("teacher distilled-4 (undistilled DDIM-4)", t, "distilled", 4)]
+    if "students" in which:
+        d = Path(a.distill)
+        for stage in sorted((s for s in d.iterdir() if (s / ckpt.RUN_MODEL).is_file()),
+                            key=lambda s: -int(ckpt.read_info(s).extra["steps"])):
+            n = int(ckpt.read_info(stage).extra["steps"])
+            todo.append((f"student {stage.name} distilled-{n}", stage, "distilled", n))
+    for name, run, sampler, steps in todo:
+        if name in done:
+            continue
+        t0 = time.perf_counter()
+        row = snapshot_row(run, bench, seeds=a.seeds, sampler=sampler, steps=steps)
+        row.update(name=name, path=str(run), seconds=time.perf_counter() - t0, real=bench.real)
+        rows.append(row)
+        out.write_text(json.dumps(rows, indent=1))
+        print(f"{name}: amp {row['arm_amplitude']:.4f} speed {row['speed']:.4f} jitter {row['jitter']:.4f} "
+              f"r {row['coupling_r']:.3f} fgd {row.get('fgd', float('nan')):.2f} sra {row.get('sra', float('nan')):.3f} "
+              f"({row['seconds']:.0f} s)", file=sys.stderr, flush=True)
+    ref = next((r for r in rows if r["name"] == "teacher ddpm-500"), None)
+    if ref is not None:
+        for r in rows:
+            r["bar"] = {k: [float(v), bool(ok)] for k, (v, ok) in check_bar(r, ref).items()}
+        out.write_text(json.dumps(rows, indent=1))
+    if a.timing:
+        from cospeech.enrollment import enroll
+        model, _ = ckpt.load(a.teacher)
+        style = enroll(model, bench.test_set.people[0].enroll)
+        final = Path(a.distill)
+        timing = {"threads": 1,
+                  "distilled-4 (student)": ms_per_window(final, "distilled", None, 20, style),
+                  f"teacher {DEFAULT_SAMPLER}-{DEFAULT_STEPS[DEFAULT_SAMPLER]}":
+                      ms_per_window(a.teacher, DEFAULT_SAMPLER, DEFAULT_STEPS[DEFAULT_SAMPLER], 10, style),
+                  "teacher ddpm-500": ms_per_window(a.teacher, "ddpm", None, 2, style)}
+        (out.parent / (out.stem + "_timing.json")).write_text(json.dumps(timing, indent=1))
+        print(json.dumps(timing), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
