@@ -261,3 +261,14 @@ def test_bad_input_is_one_line_and_writes_nothing(env, tmp_path, capsys, case):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and want in err[0], err
     assert not out.exists()
+
+
+def test_runs_started_before_the_distill_section_existed_still_resume(tmp_path):
+    from cospeech.training.loop import _check_resumable
+    cfg = build_config(preset_name="tiny")
+    saved = cfg.to_dict()
+    del saved["distill"]
+    _check_resumable(saved, cfg, tmp_path)  # a new section is not a change
+    changed = build_config(preset_name="tiny", overrides=["distill.round_steps=7"])
+    with pytest.raises(UserError, match="distill.round_steps"):
+        _check_resumable(cfg.to_dict(), changed, tmp_path)
