@@ -65,8 +65,8 @@ STATE_FILE = "state.pt"
 CONFIG_FILE = "config.json"
 SNAPSHOT_DIR = "snapshots"
 STATE_VERSION = 1
-#: Config fields that may differ between a run and its resumption.
-RESUMABLE_CHANGES = ("train.epochs", "train.num_workers")
+#: Config fields that may differ between a run and its resumption (how long it trains, not what).
+RESUMABLE_CHANGES = ("train.epochs", "train.num_workers", "distill.guidance_steps", "distill.round_steps")
 
 #: ``loss_fn(model, batch, generator) -> (scalar loss tensor, {name: scalar tensor or float})``.
 LossFn = Callable[[nn.Module, dict, torch.Generator], tuple[torch.Tensor, dict]]
