@@ -237,6 +237,10 @@ def test_checkpoint_loads_and_generates_with_its_own_sampler(env, distilled, tmp
     rec = json.loads(str(np.load(tmp_path / "m.npz")["generation"]))
     assert (rec["sampler"], rec["steps"], rec["model_kind"]) == ("distilled", 2, "distilled")
     assert np.load(tmp_path / "m.npz")["dirvec"].shape == (37, 126)
+    from cospeech import GesturePipeline  # the Python API too
+    pipe = GesturePipeline.load(str(distilled))
+    assert (pipe.sampler, pipe.steps) == ("distilled", 2)
+    assert np.array_equal(pipe.generate(audio, style=style).motion, motion)
 
 
 @pytest.mark.parametrize("case", ["steps3", "missing", "prior", "epochs"])
@@ -269,6 +273,8 @@ def test_runs_started_before_the_distill_section_existed_still_resume(tmp_path):
     saved = cfg.to_dict()
     del saved["distill"]
     _check_resumable(saved, cfg, tmp_path)  # a new section is not a change
-    changed = build_config(preset_name="tiny", overrides=["distill.round_steps=7"])
-    with pytest.raises(UserError, match="distill.round_steps"):
+    changed = build_config(preset_name="tiny", overrides=["distill.lr=3e-4"])
+    with pytest.raises(UserError, match="distill.lr"):
         _check_resumable(cfg.to_dict(), changed, tmp_path)
+    longer = build_config(preset_name="tiny", overrides=["distill.round_steps=7", "distill.guidance_steps=9"])
+    _check_resumable(cfg.to_dict(), longer, tmp_path)  # how long, not what: like train.epochs

@@ -43,11 +43,15 @@ class Generation:
 class GesturePipeline:
     """A personalized gesture model, loaded once: enroll people, generate for their speech, retarget."""
 
-    def __init__(self, model, info, *, sampler: str = DEFAULT_SAMPLER, steps: int | None = None,
+    def __init__(self, model, info, *, sampler: str | None = None, steps: int | None = None,
                  eta: float | None = None, device: str = "cpu") -> None:
         self.model, self.info, self.device = model, info, device
-        self.sampler = sampler
-        self.steps, self.eta = sampling_choice(sampler, steps, eta, "eta", "steps")
+        distilled = info is not None and info.kind == "distilled"
+        # sampler None: the run's own (a distilled run's: distilled at its steps; else DEFAULT_SAMPLER)
+        self.sampler = sampler if sampler is not None else ("distilled" if distilled else DEFAULT_SAMPLER)
+        self.steps, self.eta = sampling_choice(self.sampler, steps, eta, "eta", "steps")
+        if distilled and self.sampler == "distilled" and steps is None:
+            self.steps = int(info.extra["steps"])
 
     @classmethod
     def load(cls, model: str | None = None, **options) -> "GesturePipeline":
@@ -56,7 +60,7 @@ class GesturePipeline:
         from .checkpoint import load
         from .pretrained import resolve
 
-        net, info = load(resolve(model), device=options.get("device", "cpu"), kinds=("personalized",))
+        net, info = load(resolve(model), device=options.get("device", "cpu"), kinds=("personalized", "distilled"))
         return cls(net, info, **options)
 
     @property
