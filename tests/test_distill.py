@@ -160,11 +160,11 @@ def test_distilled_sampler_is_deterministic_counts_its_forwards_and_nests():
 
 
 def test_rounds_of_a_distillation():
-    assert DistillConfig().rounds() == [16, 8, 4]
-    assert DistillConfig(start_steps=16).rounds(4) == [8, 4]
+    assert DistillConfig().rounds() == [8, 4]
+    assert DistillConfig(start_steps=32).rounds(4) == [16, 8, 4]
     assert DistillConfig(start_steps=4, steps=4).rounds() == []
-    with pytest.raises(UserError, match="--steps 3 is not distill.start_steps 32 halved"):
-        DistillConfig().rounds(3, "--steps")
+    with pytest.raises(UserError, match=r"--steps 3 is not distill.start_steps 32 halved .*\(choose from 32, 16, 8, 4, 2, 1\)"):
+        DistillConfig(start_steps=32).rounds(3, "--steps")
 
 
 def _argv(env, out, *extra):

@@ -187,9 +187,11 @@ class DistillConfig:
     ``lr``: Adam learning rate of every stage (replaces ``train.lr``).
     """
     steps: int = 4
-    start_steps: int = 32
-    guidance_steps: int = 1500
-    round_steps: int = 800
+    #: 16 -> 8 -> 4: two rounds (what the tiny run of /work/runs/distill used; N0 = 32 was not tried)
+    start_steps: int = 16
+    #: the lengths of that run (batch 128, one shared CPU core: about an hour in all)
+    guidance_steps: int = 1600
+    round_steps: int = 350
     lr: float = 1e-4
     g_a_range: tuple[float, float] = (1.0, 5.0)
     g_s_range: tuple[float, float] = (0.0, 8.0)
