@@ -187,7 +187,7 @@ class DistillConfig:
     ``lr``: Adam learning rate of every stage (replaces ``train.lr``).
     """
     steps: int = 4
-    #: 16 -> 8 -> 4: two rounds (what the tiny run of /work/runs/distill used; N0 = 32 was not tried)
+    #: 16 -> 8 -> 4: two rounds (what the first tiny run used, issue #20; N0 = 32 was not tried)
     start_steps: int = 16
     #: the lengths of that run (batch 128, one shared CPU core: about an hour in all)
     guidance_steps: int = 1600
