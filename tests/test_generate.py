@@ -390,6 +390,55 @@ def test_guidance_defaults_come_from_the_diffusion_config():
     assert (g.g_a, g.g_s, g.g_s_max_t) == (d.g_a, d.g_s, d.g_s_max_t) == (1.15, 6.0, None)
 
 
+# --- temporal smoothing of the sampled windows ------------------------------------------------------
+
+def test_smooth_window_golden_kernel_and_edges():
+    from cospeech.generation import smooth_window
+    x = torch.zeros(1, 9, 1)
+    x[0, 4, 0] = 1.0  # an impulse: the output is the kernel itself
+    y = smooth_window(x, 0.7)[0, :, 0].numpy()
+    k = np.exp(-0.5 * (np.arange(-3, 4) / 0.7) ** 2)
+    assert np.allclose(y[1:8], k / k.sum(), atol=1e-7) and y[0] == 0 and y[8] == 0
+    ramp = torch.linspace(-1, 1, 34).reshape(1, 34, 1).repeat(2, 1, 3)
+    z = smooth_window(ramp, 1.0)
+    assert torch.allclose(z[:, 4:-4], ramp[:, 4:-4], atol=1e-6)  # a symmetric kernel keeps a line
+    assert torch.allclose(smooth_window(torch.full((1, 34, 5), 0.3), 1.3), torch.full((1, 34, 5), 0.3))
+    assert smooth_window(ramp, 0.0) is ramp
+
+
+def test_smoothing_lowers_the_jitter_of_the_generated_motion_and_zero_is_the_raw_sampler():
+    from cospeech.eval.metrics import jitter_share
+    from cospeech.generation import smooth_window
+    model, audio = make_personalized(), speech(TWO_AND_HALF)
+    raw = generate(model, audio, style=STYLE, seed=3, **FAST)
+    assert np.array_equal(generate(model, audio, style=STYLE, seed=3, smooth=0.0, **FAST), raw)
+    sm, info = generate(model, audio, style=STYLE, seed=3, smooth=1.0, return_info=True, **FAST)
+    assert info["smooth"] == 1.0 and sm.shape == raw.shape
+    assert np.allclose(unit(sm), 1.0, atol=1e-5)
+    assert jitter_share(sm) < 0.6 * jitter_share(raw)
+    # each window is smoothed before the cross-fade: window k's raw output is the smoothed sampler output
+    seen = []
+    generate(model, audio, style=STYLE, seed=3, smooth=1.0, callback=seen.append, **FAST)
+    plain = []
+    generate(model, audio, style=STYLE, seed=3, smooth=0.0, callback=plain.append, **FAST)
+    first = smooth_window(torch.from_numpy(plain[0].window)[None], 1.0)[0].numpy()
+    assert np.allclose(seen[0].window, first, atol=1e-6)
+
+
+def test_smoothed_stream_equals_smoothed_batch():
+    model, audio = make_personalized(), speech(TWO_AND_HALF)
+    ref = generate(model, audio, style=STYLE, seed=2, smooth=0.8, **FAST)
+    stream = WindowStream(model, style=STYLE, seed=2, smooth=0.8, **FAST)
+    parts = [stream.push(c) for c in np.array_split(audio, 7)] + [stream.flush()]
+    assert np.array_equal(np.concatenate(parts), ref)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), 5.5, "x", True, None])
+def test_bad_smoothing_is_a_user_error(bad):
+    with pytest.raises(UserError, match="smooth must be"):
+        WindowGenerator(make_prior(), smooth=bad, **FAST)
+
+
 # --- hygiene ----------------------------------------------------------------------------------------
 
 def test_generation_does_not_import_training_or_data():

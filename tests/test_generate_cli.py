@@ -7,7 +7,7 @@ import pytest
 
 from cospeech import checkpoint
 from cospeech.audio import load_audio, save_wav
-from cospeech.config import DEFAULT_ETA, DEFAULT_SAMPLER
+from cospeech.config import DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_SMOOTH
 from cospeech.enrollment import enroll_style
 from cospeech.errors import UserError
 from cospeech.generation import generate, load_generator
@@ -117,7 +117,7 @@ def test_gs_zero_equals_prior_only_exactly(env, tmp_path):
     net, _ = checkpoint.load(env / "run")
     audio = load_audio(env / "talk.wav")
     three = generate(net.denoiser, audio, style=load_style(env / "alice.style.npz").embedding, g_s=0.0,
-                     sampler="ddim", steps=2)
+                     sampler="ddim", steps=2, smooth=DEFAULT_SMOOTH)  # the CLI smooths by default
     np.testing.assert_allclose(three, p, atol=1e-5)
 
 
@@ -136,9 +136,15 @@ def test_prior_and_lora_checkpoints_generate_without_a_style(env, tmp_path, kind
     assert cli(["generate", "--audio", str(env / "talk.wav"), "--model", str(path),
                 "--out", str(out), *FAST]) == 0
     prior, _ = checkpoint.load(path)
-    expect = generate(prior, load_audio(env / "talk.wav"), sampler="ddim", steps=2)
+    expect = generate(prior, load_audio(env / "talk.wav"), sampler="ddim", steps=2, smooth=DEFAULT_SMOOTH)
     assert np.array_equal(load_motion(out).dirvec, expect)
-    assert json.loads(str(load_motion(out).extra["generation"]))["guidance"] == "audio"
+    record = json.loads(str(load_motion(out).extra["generation"]))
+    assert record["guidance"] == "audio" and record["smooth"] == DEFAULT_SMOOTH
+    raw = tmp_path / "raw.npz"
+    assert cli(["generate", "--audio", str(env / "talk.wav"), "--model", str(path), "--smooth", "0",
+                "--out", str(raw), *FAST]) == 0
+    assert np.array_equal(load_motion(raw).dirvec, generate(prior, load_audio(env / "talk.wav"), sampler="ddim",
+                                                            steps=2))
 
 
 def test_bad_inputs_exit_2_with_one_line_and_no_outputs(env, tmp_path, capsys):

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from cospeech import checkpoint
-from cospeech.config import DiffusionConfig, build_config
+from cospeech.config import DEFAULT_SMOOTH, DiffusionConfig, build_config
 from cospeech.diffusion import schedule_of
 from cospeech.enrollment import enroll_style
 from cospeech.errors import UserError
@@ -78,7 +78,7 @@ def test_the_checkpoint_interval_reaches_the_sampler(env):
     gen = load_generator(env / "interval", env / "interval.style.npz", seed=3, **FAST)
     net, info = checkpoint.load(env / "interval")
     s = load_style(env / "interval.style.npz").embedding
-    kw = dict(style=s, g_s=4.0, seed=3, schedule=schedule_of(info.config), **FAST)
+    kw = dict(style=s, g_s=4.0, seed=3, schedule=schedule_of(info.config), smooth=DEFAULT_SMOOTH, **FAST)
     out = gen.generate(audio)
     assert np.array_equal(out, generate(net.denoiser, audio, g_s_max_t=300, **kw))
     assert not np.allclose(out, generate(net.denoiser, audio, **kw), atol=1e-4)
@@ -89,6 +89,35 @@ def test_the_checkpoint_interval_reaches_the_sampler(env):
     # the stream of the same generator gives the same frames
     st = gen.stream()
     assert np.array_equal(np.concatenate([st.push(audio), st.flush()]), out)
+
+
+def test_the_loader_smooths_by_default_and_takes_an_override(env):
+    """Generation from a run smooths each window with DEFAULT_SMOOTH (chosen on the validation people);
+    smooth=0 is the raw sampler, and the CLI's --smooth reaches the generator; a bad value is one line."""
+    audio = speech(N)
+    net, info = checkpoint.load(env / "plain")
+    s = load_style(env / "plain.style.npz").embedding
+    kw = dict(style=s, seed=2, schedule=schedule_of(info.config), **FAST)
+    assert DEFAULT_SMOOTH > 0
+    gen = load_generator(env / "plain", env / "plain.style.npz", seed=2, **FAST)
+    assert gen.options["smooth"] == DEFAULT_SMOOTH
+    assert np.array_equal(gen.generate(audio), generate(net.denoiser, audio, smooth=DEFAULT_SMOOTH, **kw))
+    raw = load_generator(env / "plain", env / "plain.style.npz", seed=2, smooth=0, **FAST).generate(audio)
+    assert np.array_equal(raw, generate(net.denoiser, audio, **kw))
+    assert not np.allclose(raw, gen.generate(audio), atol=1e-4)
+    with pytest.raises(UserError, match="smooth must be a σ in frames between 0 and 5") as e:
+        load_generator(env / "plain", smooth=-1)
+    assert "\n" not in str(e.value)
+    from cospeech.cli import build_parser
+    from cospeech.cli.robot import _source_factory
+    args = argparse.Namespace(model=str(env / "plain"), style=str(env / "plain.style.npz"), sampler="ddim",
+                              steps=2, precision="fp32", compile=False, eta=0.0, g_a=None, g_s=None, seed=0,
+                              device="cpu", g_s_max_t=None, smooth=None)
+    assert _source_factory(args)().generator.smooth == DEFAULT_SMOOTH
+    args.smooth = 1.5
+    assert _source_factory(args)().generator.smooth == 1.5
+    ev = build_parser().parse_args(["evaluate", "--data", "d", "--out", "o", "--smooth", "0"])
+    assert ev.smooth == 0.0
 
 
 def test_g_s_zero_drops_the_style_and_kinds_are_checked(env):
@@ -141,7 +170,7 @@ def test_robot_and_evaluate_take_the_flag(env):
 
     args = argparse.Namespace(model=str(env / "interval"), style=str(env / "interval.style.npz"), sampler="ddim",
                               steps=2, precision="fp32", compile=False, eta=0.0, g_a=None, g_s=None, seed=0,
-                              device="cpu", g_s_max_t=None)
+                              device="cpu", g_s_max_t=None, smooth=None)
     assert _source_factory(args)().generator.g_s_max_t == 300  # the checkpoint's
     args.g_s_max_t = "7"
     assert _source_factory(args)().generator.g_s_max_t == 7

@@ -78,13 +78,14 @@ class GesturePipeline:
 
     def generate(self, audio=None, *, text: str | None = None, voice: str = "en-us", style=None,
                  g_s: float | None = None, g_a: float | None = None, g_s_max_t: int | None | str = "model",
-                 seed: int = 0) -> Generation:
+                 seed: int = 0, smooth: float | None = None) -> Generation:
         """Gestures for ``audio`` (a path, or 16 kHz float samples) or for ``text`` spoken by the offline
         TTS ``voice``; with ``style`` (a Style, a style file or None for the prior's motion).
 
         ``g_s``, ``g_a``: the guidance of ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) (None: the model's);
         ``g_s_max_t``: apply g_s only at denoising timesteps t <= g_s_max_t (weight 1 above; None: at
-        every step; ``"model"``: the model's ``diffusion.g_s_max_t``)."""
+        every step; ``"model"``: the model's ``diffusion.g_s_max_t``); ``smooth``: σ in frames of each
+        window's temporal smoothing (None: :data:`cospeech.config.DEFAULT_SMOOTH`; 0: none)."""
         from .audio import load_audio
         from .generation import load_generator
 
@@ -96,7 +97,7 @@ class GesturePipeline:
         elif not isinstance(audio, np.ndarray):
             audio = load_audio(audio)
         gen = load_generator(self.model, style, info=self.info, device=self.device, g_a=g_a, g_s=g_s,
-                             g_s_max_t=g_s_max_t, sampler=self.sampler, steps=self.steps, seed=seed,
+                             g_s_max_t=g_s_max_t, sampler=self.sampler, steps=self.steps, seed=seed, smooth=smooth,
                              sampler_options=ddim_eta_options(self.eta, self.sampler, "eta"))
         motion = gen.generate(audio)
         return Generation(motion=motion, audio=np.asarray(audio, dtype=np.float32))

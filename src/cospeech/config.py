@@ -78,6 +78,21 @@ class DiffusionConfig:
         check_g_s_max_t(self.g_s_max_t, self.steps, "diffusion.g_s_max_t")
 
 
+#: the largest temporal smoothing σ :class:`WindowGenerator` takes, frames (3σ must fit in a 34-frame window)
+MAX_SMOOTH = 5.0
+
+
+def check_smooth(value: Any, what: str = "smooth") -> float:
+    """``value`` as a smoothing σ in frames: a finite number in ``[0, MAX_SMOOTH]``, else a one-line UserError."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise UserError(f"{what} must be a number of frames (σ of the temporal smoothing), got {value!r}") from None
+    if isinstance(value, bool) or not (math.isfinite(v) and 0.0 <= v <= MAX_SMOOTH):
+        raise UserError(f"{what} must be a σ in frames between 0 and {MAX_SMOOTH:g}, got {value!r}")
+    return v
+
+
 def check_g_s_max_t(value: Any, steps: int, what: str = "g_s_max_t") -> int | None:
     """``value`` as the style-guidance interval's last timestep: None, or an int in ``[0, steps − 1]``;
     anything else is a one-line :class:`UserError` naming ``what``."""
@@ -288,6 +303,11 @@ SAMPLERS = ("ddpm", "ddim", "dpm_solver_pp", "dpm_solver_pp_sde")
 DEFAULT_SAMPLER = "dpm_solver_pp_sde"
 #: Steps when none are given: ``None`` = ddpm's whole training schedule (500).
 DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10, "dpm_solver_pp_sde": 15}
+#: σ (frames at 15 Hz) of the Gaussian temporal smoothing of every sampled window, where a run is
+#: loaded for generation (:func:`cospeech.generation.load_generator`: ``generate``, ``robot``, ``evaluate``,
+#: ``tune-guidance``, the demo, the benchmarks; ``--smooth`` overrides it, 0 turns it off).  Chosen on the
+#: validation people with the shipped models (docs/shipped/smoothing.json, ``scripts/choose_smoothing.py``).
+DEFAULT_SMOOTH = 0.55
 #: DDIM's η when none is given (the other samplers take none: 0).
 DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0, "dpm_solver_pp_sde": 0.0}
 

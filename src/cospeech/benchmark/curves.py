@@ -142,19 +142,20 @@ def val_loss(net, bench: ValidationBench) -> float | None:
 
 
 def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
-                 g_a: float | None = None) -> dict:
-    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own."""
+                 g_a: float | None = None, smooth: float | None = None) -> dict:
+    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own;
+    ``smooth``: σ in frames of the generated windows' temporal smoothing (None: the package default)."""
     kind = ckpt.read_info(path).kind
     net = load_net(str(path), ("prior", "personalized"), "snapshot")
     cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=DEFAULT_SAMPLER, steps=DEFAULT_STEPS[DEFAULT_SAMPLER],
-                     eta=DEFAULT_ETA[DEFAULT_SAMPLER])
+                     eta=DEFAULT_ETA[DEFAULT_SAMPLER], **({} if smooth is None else {"smooth": smooth}))
     diff = net.info.config.diffusion
     styled = kind == "personalized"
     gs = (diff.g_s if g_s is None else g_s) if styled else 0.0
     ga = diff.g_a if g_a is None else float(g_a)
     styles = enroll_styles(net, bench.test_set) if styled else None
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
-                 "g_a": ga, "g_s": gs}
+                 "g_a": ga, "g_s": gs, "smooth": cfg.smooth}
     # the judge's prototypes of the validation people: once, not once per seed
     space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
     per_seed = []
@@ -175,7 +176,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
         per_seed.append(st)
     for key in per_seed[0]:
         row[key] = float(np.mean([s[key] for s in per_seed]))
-    for key in ("arm_amplitude", "speed", "coupling_r"):
+    for key in ("arm_amplitude", "speed", "coupling_r", "jitter"):
         row[f"{key}_ratio"] = row[key] / bench.real[key] if bench.real[key] else float("nan")
     return row
 

@@ -40,6 +40,21 @@ def add_g_s_max_t_arg(p: argparse.ArgumentParser, *flags: str) -> None:
                         "weight 1 above T), or 'none' for every step (default: the model's)")
 
 
+def add_smooth_arg(p: argparse.ArgumentParser) -> None:
+    """``--smooth SIGMA``: σ in frames of each sampled window's temporal smoothing (read by :func:`smooth_from_args`)."""
+    from ..config import DEFAULT_SMOOTH
+    p.add_argument("--smooth", type=float, default=None, metavar="SIGMA",
+                   help=f"σ in frames (15 Hz) of the Gaussian temporal smoothing of every generated window, "
+                        f"0 = none (default {DEFAULT_SMOOTH:g}, chosen on the validation people)")
+
+
+def smooth_from_args(args) -> dict:
+    """``{}`` (the package default) when ``--smooth`` is absent, else ``{"smooth": σ}`` (checked, UserError if bad)."""
+    from ..config import check_smooth
+    v = getattr(args, "smooth", None)
+    return {} if v is None else {"smooth": check_smooth(v, "--smooth")}
+
+
 def g_s_max_t_from_args(args) -> dict:
     """``{}`` (the model's g_s_max_t) when ``--g-s-max-t`` is absent, else ``{"g_s_max_t": None | int}``
     for :func:`cospeech.generation.load_generator`; a non-integer is a one-line UserError (the range is

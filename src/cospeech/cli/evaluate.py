@@ -13,7 +13,8 @@ from pathlib import Path
 
 from ..config import parse_number_list
 from ..errors import UserError
-from .common import add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, output_dir, sampling_from_args
+from .common import (add_g_s_max_t_arg, add_sampling_args, add_smooth_arg, g_s_max_t_from_args, output_dir,
+                     sampling_from_args, smooth_from_args)
 
 
 def _mapping(values: list[str] | None, flag: str) -> dict[str, str]:
@@ -59,6 +60,7 @@ def register(sub) -> None:
                    help="sections: main,tts,sweep,robot,encoders,ablation (default: main,tts,sweep,robot, "
                         "plus encoders/ablation when their runs are given)")
     add_sampling_args(p)
+    add_smooth_arg(p)
     p.add_argument("--gs", type=float, default=None, help="style guidance of ours (default: the model's)")
     p.add_argument("--ga", type=float, default=None, help="audio guidance (default: the model's)")
     add_g_s_max_t_arg(p, "--gs-max-t")
@@ -103,7 +105,7 @@ def run(args) -> int:
     resolve_sections(args.only, models)  # reject unknown sections before any work
     domains = tuple(dict.fromkeys(("mocap", "quest", args.primary)))
     cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta, g_a=args.ga, g_s=args.gs,
-                     g_s_max_t=g_s_max_t_from_args(args).get("g_s_max_t", "model"),
+                     g_s_max_t=g_s_max_t_from_args(args).get("g_s_max_t", "model"), **smooth_from_args(args),
                      sweep=parse_number_list(args.sweep, "--sweep"), split=args.split, domains=domains, primary=args.primary,
                      max_eval_seconds=args.max_eval_seconds, tts_sentences=args.tts_sentences, device=args.device)
     metrics = run_evaluation(models, args.data, only=args.only, config=cfg, progress=not args.quiet)

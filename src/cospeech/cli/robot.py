@@ -38,7 +38,8 @@ import numpy as np
 
 from ..config import ddim_eta_options
 from ..errors import UserError
-from .common import add_g_s_max_t_arg, add_sampling_args, g_s_max_t_from_args, output_path, sampling_from_args
+from .common import (add_g_s_max_t_arg, add_sampling_args, add_smooth_arg, g_s_max_t_from_args, output_path,
+                     sampling_from_args, smooth_from_args)
 from .generate import PRECISIONS
 
 DESCRIPTION = ("NAO robot: play trajectories with speech over NAOqi (qi), serve a validating virtual NAO, "
@@ -127,6 +128,7 @@ def _add_generation_args(p) -> None:
     p.add_argument("--style", default=None, metavar="NAME.style.npz",
                    help="style file (cospeech enroll) of the --model's personalized checkpoint")
     add_sampling_args(p)
+    add_smooth_arg(p)
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="auto (bf16 where the CPU has AVX512-BF16/AMX units, else fp32), fp32 or bf16")
     p.add_argument("--compile", action="store_true",
@@ -215,7 +217,8 @@ def _source_factory(args):
     gen = load_generator(args.model, args.style or None, device=args.device, g_a=args.g_a, g_s=args.g_s,
                          sampler=args.sampler, steps=steps, seed=args.seed,
                          precision=resolve_precision(args.precision), compile=args.compile,
-                         sampler_options=ddim_eta_options(eta, args.sampler), **g_s_max_t_from_args(args))
+                         sampler_options=ddim_eta_options(eta, args.sampler), **g_s_max_t_from_args(args),
+                         **smooth_from_args(args))
     gen.stream()  # validate the options before anything moves
     return gen.stream
 

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DEFAULT_SAMPLER, sampling_choice
+from ..config import DEFAULT_SAMPLER, DEFAULT_SMOOTH, check_smooth, sampling_choice
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, STRIDE, WINDOW, audio_start, motion_windows
 from ..tts import DEFAULT_TTS_VOICES
@@ -79,7 +79,9 @@ class EvalConfig:
     .paragraph(tts_sentences)``, the same text for every voice).  ``precision``:
     the denoiser's arithmetic (``fp32``, or ``bf16``: see
     :class:`~cospeech.generation.WindowGenerator`).  ``eta``: DDIM's η (0 =
-    deterministic; 1 with every step = DDPM's ancestral noise).
+    deterministic; 1 with every step = DDPM's ancestral noise).  ``smooth``: σ in frames of the
+    temporal smoothing of every generated window (:class:`~cospeech.generation.WindowGenerator`;
+    the real motion is never smoothed).
     """
 
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -101,6 +103,7 @@ class EvalConfig:
     device: str = "cpu"
     precision: str = "fp32"
     eta: float | None = None
+    smooth: float = DEFAULT_SMOOTH
 
     def __post_init__(self):
         # None = the sampler's default (cospeech.config.DEFAULT_STEPS / DEFAULT_ETA), filled in here so
@@ -116,6 +119,7 @@ class EvalConfig:
         if not (self.g_s_max_t is None or self.g_s_max_t == "model"
                 or (isinstance(self.g_s_max_t, int) and not isinstance(self.g_s_max_t, bool) and self.g_s_max_t >= 0)):
             raise UserError(f"g_s_max_t must be a timestep index, None or 'model', got {self.g_s_max_t!r}")
+        check_smooth(self.smooth, "smooth")
         if self.primary not in self.domains:
             raise UserError(f"primary test set {self.primary!r} is not among the domains {list(self.domains)}")
         if self.stride < 1 or not self.sweep or not self.tts_voices or self.tts_sentences < 1:

@@ -33,6 +33,10 @@ so consecutive windows overlap by the ``SEED_FRAMES`` = 4 seed frames::
   the combination from :func:`~cospeech.diffusion.composite_guidance`.
   Audio features are computed once per window, the style modulation
   once per call.
+* **Smoothing.** Each sampled window is smoothed in time (a Gaussian of
+  σ = ``smooth`` frames, :func:`smooth_window`) before the cross-fade, so
+  streaming keeps its latency; :func:`load_generator` uses
+  :data:`cospeech.config.DEFAULT_SMOOTH`, the low-level API 0 (none).
 * **Noise.** Window k's x_T (and any sampler noise) is drawn from its own
   CPU ``torch.Generator`` seeded from ``(seed, k)``, so results are
   bit-identical for identical inputs and do not depend on how the audio was
@@ -55,8 +59,8 @@ checkpoint's guidance defaults and schedule).  Nothing here imports
 from .load import MODEL, Generator, load_generator
 from .stream import WindowStream, generate
 from .window import (PRECISIONS, HOP, WindowGenerator, WindowInfo, bf16_supported, n_frames_for, n_windows_for,
-                     resolve_precision)
+                     resolve_precision, smooth_window)
 
 __all__ = ["HOP", "MODEL", "PRECISIONS", "WindowInfo", "WindowGenerator", "WindowStream", "bf16_supported",
            "resolve_precision", "generate", "Generator", "load_generator",
-           "n_frames_for", "n_windows_for"]
+           "n_frames_for", "n_windows_for", "smooth_window"]

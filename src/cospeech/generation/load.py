@@ -16,7 +16,9 @@
    (a style is then refused);
 5. checks a :class:`~cospeech.style.Style` against the model's fingerprint,
    and drops the style when g_s = 0 (ε̂ = ε0 + g_a(ε1 − ε0) + 0·(ε2 − ε1): the
-   style branch is not evaluated and the result is exactly the ``style=None`` one).
+   style branch is not evaluated and the result is exactly the ``style=None`` one);
+6. fills in the temporal smoothing of the sampled windows
+   (:data:`cospeech.config.DEFAULT_SMOOTH`, chosen on the validation people).
 
 The :class:`Generator` it returns holds the network and the
 :class:`~cospeech.generation.WindowGenerator` options; :meth:`Generator.generate`
@@ -34,7 +36,7 @@ import numpy as np
 import torch
 
 from ..checkpoint import CheckpointInfo, load
-from ..config import DiffusionConfig, check_g_s_max_t
+from ..config import DEFAULT_SMOOTH, DiffusionConfig, check_g_s_max_t, check_smooth
 from ..diffusion import schedule_of
 from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser, PersonalizedModel
@@ -49,7 +51,7 @@ __all__ = ["Generator", "MODEL", "load_generator"]
 MODEL = "model"
 #: keyword arguments :func:`load_generator` passes on to :class:`~cospeech.generation.WindowGenerator`
 OPTIONS = ("sampler", "steps", "seed", "g_a", "g_s", "g_s_max_t", "schedule", "sampler_options", "precision",
-           "compile")
+           "compile", "smooth")
 
 
 @dataclass(frozen=True)
@@ -119,7 +121,8 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     t <= g_s_max_t, weight 1 above; None = g_s at every step; :data:`MODEL`
     = the checkpoint's); ``sampler`` (default ``"ddpm"``), ``steps``,
     ``seed``, ``sampler_options``, ``precision``, ``compile``, ``schedule``
-    (default: the checkpoint's training schedule).  A bad value is a
+    (default: the checkpoint's training schedule), ``smooth`` (σ in frames of
+    each window's temporal smoothing; None = :data:`~cospeech.config.DEFAULT_SMOOTH`, 0 = none).  A bad value is a
     one-line :class:`UserError`.
     """
     unknown = sorted(set(overrides) - set(OPTIONS))
@@ -146,6 +149,7 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     max_t = overrides.get("g_s_max_t", MODEL)
     opts["g_s_max_t"] = check_g_s_max_t(diff.g_s_max_t if isinstance(max_t, str) and max_t == MODEL else max_t,
                                         opts["schedule"].steps, "g_s_max_t")
+    opts["smooth"] = DEFAULT_SMOOTH if overrides.get("smooth") is None else check_smooth(overrides["smooth"])
     opts["device"] = device
 
     if isinstance(style, (str, os.PathLike)):

@@ -46,11 +46,12 @@ class WindowStream:
                  steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
                  g_s_max_t: int | None = None, seed: int = 0, prefix: Any = None, device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
-                 compile: bool = False, callback: Callable[[WindowInfo], None] | None = None) -> None:
+                 compile: bool = False, smooth: float = 0.0,
+                 callback: Callable[[WindowInfo], None] | None = None) -> None:
         self.generator = WindowGenerator(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
                                          g_s_max_t=g_s_max_t, seed=seed, device=device, schedule=schedule,
                                          sampler_options=sampler_options, precision=precision,
-                                         compile=compile)
+                                         compile=compile, smooth=smooth)
         self.callback = callback
         self._seed = self.generator.initial_seed(prefix)
         self._tail: np.ndarray | None = None  # last window's raw last 4 frames (model space)
@@ -105,7 +106,7 @@ class WindowStream:
             "sampler": g.sampler, "steps": g.forwards_per_window, "branches": g.branches, "precision": g.precision,
             "compiled": g.compiled,
             "guidance": "composite" if g.styled else "audio", "g_a": g.g_a, "g_s": g.g_s,
-            "g_s_max_t": g.g_s_max_t,
+            "g_s_max_t": g.g_s_max_t, "smooth": g.smooth,
             "device": str(g.device), "n_windows": len(self._log), "window_seconds": secs,
             "forwards": [w.forwards for w in self._log], "total_forwards": sum(w.forwards for w in self._log),
             "total_seconds": float(sum(secs)), "frames": self.frames_out, "audio_seconds": audio_s,
@@ -153,7 +154,8 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
              callback: Callable[[WindowInfo], None] | None = None, return_info: bool = False,
              schedule: NoiseSchedule | None = None,
              sampler_options: Mapping[str, Any] | None = None,
-             precision: str = "fp32", compile: bool = False) -> np.ndarray | tuple[np.ndarray, dict]:
+             precision: str = "fp32", compile: bool = False,
+             smooth: float = 0.0) -> np.ndarray | tuple[np.ndarray, dict]:
     """Co-speech gestures for ``audio: (N,) @ 16 kHz`` -> ``(T, 126)`` unit dirvecs @ 15 Hz.
 
     ``T = floor(N · 15 / 16000)`` (audio shorter than one frame, 1/15 s, is a
@@ -178,7 +180,9 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     ``sampler_options``: e.g. ``{"eta": 1.0}`` for DDIM.  ``precision``:
     ``"fp32"`` or ``"bf16"`` (the denoiser's forwards on a bfloat16 copy,
     see :class:`WindowGenerator`); ``compile``: ``torch.compile`` the
-    forwards (first window slow).  ``device``: the model
+    forwards (first window slow).  ``smooth``: σ in frames of the Gaussian temporal
+    smoothing of each sampled window before the cross-fade (0 = none; see
+    :class:`WindowGenerator`).  ``device``: the model
     is moved there and put in eval mode.  See :mod:`cospeech.generation` for
     windows, seeds and blending.
     """
@@ -198,7 +202,7 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
         stream = WindowStream(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
                               g_s_max_t=g_s_max_t, seed=seed,
                               prefix=prefix, device=device, schedule=schedule, sampler_options=sampler_options,
-                              precision=precision, compile=compile, callback=on_window)
+                              precision=precision, compile=compile, smooth=smooth, callback=on_window)
         motion = np.concatenate([stream.push(audio), stream.flush()])
     finally:
         bar.close()

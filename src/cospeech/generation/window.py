@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DiffusionConfig, check_g_s_max_t
+from ..config import DiffusionConfig, check_g_s_max_t, check_smooth
 from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, as_eps_model, composite_guidance, sample, schedule_of
 from ..diffusion.schedule import EpsModel
 from ..errors import UserError
@@ -31,7 +31,7 @@ from ..skeleton import DIM, normalize, normalize_vectors
 from ..timebase import SEED_FRAMES, WINDOW
 
 __all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported", "n_frames_for", "n_windows_for",
-           "resolve_precision"]
+           "resolve_precision", "smooth_window"]
 
 #: arithmetic of the denoiser's forwards: ``fp32`` (the trained weights as they are) or ``bf16``
 #: (a bfloat16 copy of the prior's weights; the sampler's own arithmetic stays float32).
@@ -39,6 +39,27 @@ PRECISIONS = ("fp32", "bf16")
 
 #: Frames a window advances over the previous one (34 − 4 = 30); the overlap is the seed.
 HOP = WINDOW - SEED_FRAMES
+
+
+def smooth_window(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Gaussian temporal smoothing of windows ``x: (B, T, D)`` along T with σ = ``sigma`` frames (15 Hz).
+
+    The kernel ``exp(−k²/2σ²)``, ``|k| <= ceil(3σ)``, normalised to sum 1,
+    with the edge frames repeated beyond the window (so a constant window is
+    unchanged, up to float rounding).  ``sigma = 0`` returns ``x`` itself.
+    Within one window only, so it adds no latency to streaming: the
+    window's frames are smoothed before the cross-fade with its neighbours.
+    """
+    if sigma == 0:
+        return x
+    r = int(math.ceil(3 * sigma))
+    k = torch.arange(-r, r + 1, dtype=torch.float64)
+    k = torch.exp(-0.5 * (k / sigma) ** 2)
+    k = (k / k.sum()).to(x.dtype)
+    b, n, d = x.shape
+    h = x.transpose(1, 2).reshape(b * d, 1, n)
+    h = torch.nn.functional.pad(h, (r, r), mode="replicate")
+    return torch.nn.functional.conv1d(h, k.view(1, 1, -1)).reshape(b, d, n).transpose(1, 2).contiguous()
 
 
 def n_frames_for(n_samples: int) -> int:
@@ -188,6 +209,12 @@ class WindowGenerator:
             faster matrix products on CPUs with AVX512-BF16/AMX
             (:func:`bf16_supported`); each forward differs from fp32 by
             about 0.6 % (relative norm).
+        smooth: σ (frames at 15 Hz) of the Gaussian temporal smoothing of
+            every sampled window (:func:`smooth_window`), before the
+            cross-fade; 0 = the sampler's output as it is.  The sampled
+            windows carry more power above 2 Hz than real motion (on the
+            validation people 2.2x the real jitter share with the shipped
+            models); :data:`cospeech.config.DEFAULT_SMOOTH` is the σ chosen there.
         compile: run the forwards through ``torch.compile`` (Inductor, needs
             a C++ compiler).  The first window pays the compilation (tens of
             seconds for the paper size), so it suits long sessions (robot
@@ -200,7 +227,8 @@ class WindowGenerator:
                  g_s_max_t: int | None = None, seed: int = 0,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
-                 compile: bool = False) -> None:
+                 compile: bool = False, smooth: float = 0.0) -> None:
+        self.smooth = check_smooth(smooth)
         if precision not in PRECISIONS:
             raise UserError(f"unknown precision {precision!r} (choose from {', '.join(PRECISIONS)})")
         if isinstance(model, PersonalizedDenoiser):
@@ -311,7 +339,7 @@ class WindowGenerator:
         """Sample window ``index`` from its audio ``(36267,) @ 16 kHz`` and ``seed (1, 4, 126)``.
 
         Returns the model-space window ``(1, 34, 126)`` (on :attr:`device`)
-        and its :class:`WindowInfo`.
+        and its :class:`WindowInfo`; both after the temporal smoothing (:attr:`smooth`).
         """
         t0 = time.perf_counter()
         forwards = 0
@@ -327,7 +355,7 @@ class WindowGenerator:
             gen = self.noise_generator(index)
             x_T = torch.randn((1, WINDOW, DIM), generator=gen, dtype=self.dtype).to(self.device)
             kw = dict(self.options, generator=gen) if self.takes_generator else dict(self.options)
-            x0 = sample(self.sampler, counted, self.schedule, x_T, steps=self.steps, **kw)
+            x0 = smooth_window(sample(self.sampler, counted, self.schedule, x_T, steps=self.steps, **kw), self.smooth)
             out = x0.cpu().numpy()[0].astype(np.float32)
             seed_np = seed.cpu().numpy()[0].astype(np.float32)
         info = WindowInfo(index=index, start_frame=index * HOP, seed=seed_np, window=out,
