@@ -4,7 +4,8 @@
 
 Reads: src/cospeech/assets/models/models.json (the shipped models), docs/shipped/world.json (the
 training world's summary), docs/shipped/curves.json (bench/learning_curves.py on the validation
-people), docs/shipped/quality.json (cospeech bench --model ... --json: the samplers on the validation
+people), docs/shipped/smoothing.json (scripts/choose_smoothing.py: σ of the temporal smoothing on the
+validation people), docs/shipped/quality.json (cospeech bench --model ... --json: the samplers on the validation
 people), docs/shipped/eval_seed<N>/metrics.json (cospeech demo --seed N: the shipped models on the
 unseen test people of world N).  Missing inputs are left out with a note.
 """
@@ -120,6 +121,27 @@ def operating_point_section(op):
             *table(["g_a", "g_s", "SRA %", "robot SRA %", "FGD", "arm amp. / real", "speed / real", ""], rows), ""]
 
 
+def smoothing_section(sm):
+    """The choice of the temporal smoothing σ on the validation people (scripts/choose_smoothing.py)."""
+    rows = []
+    for r in sm["rows"]:
+        o, p = r["ours"], r["prior"]
+        rows.append([f"{r['smooth']:g}", num(o["arm_amplitude_ratio"], ".3f"), num(o["speed_ratio"], ".3f"),
+                     num(o["jitter_ratio"], ".2f"), num(o["coupling_r_ratio"], ".3f"), num(o["fgd"]), pct(o["sra"]),
+                     num(p["jitter_ratio"], ".2f"), num(p["fgd"]), f"{r['margin']:+.3f}",
+                     "**chosen**" if r["smooth"] == sm["chosen"] else ""])
+    bars = ", ".join(f"{k.removesuffix('_ratio').replace('_', ' ')} {'≥' if how == 'min' else '≤'} {b:g} × real"
+                     for k, b, how in sm["bars"])
+    return ["## Temporal smoothing (validation people)", "",
+            f"Every sampled window is smoothed in time with a Gaussian of σ frames before the cross-fade "
+            f"(`cospeech.config.DEFAULT_SMOOTH`, `--smooth`). `scripts/choose_smoothing.py` on the "
+            f"`{sm['split']}` {sm['domain']} people ({sm['seeds']} seeds, the shipped model at its g_a and g_s, and "
+            f"the shipped prior): ratios to their real motion. Rule: the largest smallest relative margin to "
+            f"the bars on ours ({bars}).", "",
+            *table(["σ", "arm amp. ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %", "prior jitter ×",
+                    "prior FGD", "margin", ""], rows), ""]
+
+
 #: issue #18's bar on the test people, per world: (label, test(row) -> bool)
 def bar_rows(metrics_by_seed):
     rows = []
@@ -231,6 +253,8 @@ def main() -> int:
     from cospeech import checkpoint
     op = checkpoint.read_info(pretrained.path("model")).extra.get("operating_point") if man["models"] else None
     out += operating_point_section(op) if op else []
+    if (d / "smoothing.json").is_file():
+        out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
                    for f in d.glob("eval_seed*/metrics.json"))
     out += (eval_section(evals) + bar_section(evals)) if evals else ["*(no test evaluation yet)*", ""]
