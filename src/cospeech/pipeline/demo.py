@@ -45,6 +45,8 @@ from ..errors import UserError
 from .settings import DemoSettings
 
 KEY_FILE = "demo_key.json"
+#: in a run directory while its training is under way: the cache key it was started for
+PENDING_FILE = "demo_pending.json"
 
 
 def say(msg: str) -> None:
@@ -56,17 +58,32 @@ def _key(*parts) -> str:
 
 
 def cached_run(out: Path, name: str, key: str, make: Callable[[Path], object], *, what: str = "trained") -> Path:
-    """``make(out/name)`` (a training or tuning call) unless a run with ``key`` is there; returns the run."""
+    """``make(out/name)`` (a training or tuning call) unless a run with ``key`` is there; returns the run.
+
+    A training run (``what="trained"``) that was interrupted is *kept* when it was started for the
+    same ``key`` (``PENDING_FILE``): ``make`` trains with ``resume=True`` (the demo's
+    :class:`~cospeech.training.runs.RunOptions`), so a killed ``cospeech demo --retrain`` continues from
+    each run's last checkpoint instead of starting over.  Anything else in the way is removed.
+    """
     run = out / name
     stamp = run / KEY_FILE
     if stamp.is_file() and json.loads(stamp.read_text()).get("key") == key and (run / "model.safetensors").is_file():
         say(f"      {name}: cached ({key})")
         return run
-    if run.exists():
+    pending = run / PENDING_FILE
+    keep = (what == "trained" and not stamp.is_file() and pending.is_file()
+            and json.loads(pending.read_text()).get("key") == key)
+    if run.exists() and not keep:
         shutil.rmtree(run)
+    if keep:
+        say(f"      {name}: resuming the interrupted run ({key})")
     run.parent.mkdir(parents=True, exist_ok=True)
+    if what == "trained":
+        run.mkdir(exist_ok=True)
+        pending.write_text(json.dumps({"key": key}))
     t0 = time.time()
     make(run)
+    pending.unlink(missing_ok=True)
     stamp.write_text(json.dumps({"key": key, "seconds": round(time.time() - t0, 1)}))
     say(f"      {name}: {what} in {time.time() - t0:.0f} s")
     return run
@@ -123,7 +140,8 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
         return ["--epochs", str(ep[name]), *_flags(s.train_args.get(name, {}))]
 
     def opts(name: str) -> T.RunOptions:
-        return T.RunOptions(quiet=quiet, **s.train_args.get(name, {}))
+        # resume=True: a run directory left by an interrupted demo with the same key continues (cached_run)
+        return T.RunOptions(quiet=quiet, resume=True, **s.train_args.get(name, {}))
 
     data = str(world)
     cfg = build_config(overrides=list(s.model_overrides))
@@ -193,7 +211,7 @@ def train_ablation_runs(out: Path, world: Path, wkey: str, runs: dict[str, Path]
     data = str(world)
     cfg = build_config(overrides=list(s.model_overrides))
     ep = s.epochs
-    quiet_opts = T.RunOptions(quiet=quiet)
+    quiet_opts = T.RunOptions(quiet=quiet, resume=True)  # (an interrupted run of the same key continues)
     for kind in ("tcn", "gru"):
         cached_run(out, f"encoders/{kind}", _key(wkey, "encoder", kind, sets, ep["encoder"]),
                    lambda run, kind=kind: T.train_encoder(cfg, data, str(run), kind=kind, epochs=ep["encoder"],
