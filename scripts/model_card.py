@@ -171,7 +171,7 @@ def bar_section(metrics_by_seed):
     labels = [c[0] for c in rows[0][1]]
     return ["## The bar of issue #18 (test people)", "",
             "Each line of the issue's bar on each world's unseen mocap people (the numbers are in the table above; "
-            "the demo time of worlds 1 and 2 was measured side by side on one thread each).", "",
+            "the demo time is that run's, under the conditions stated there).", "",
             *table(["check", *[f"world {seed}" for seed, _ in rows]],
                    [[lab, *["✓" if dict(ch)[lab] else "✗" for _, ch in rows]] for lab in labels]), ""]
 
@@ -214,6 +214,17 @@ def eval_rows(metrics_by_seed):
     return rows
 
 
+def timing_note(t):
+    """The conditions of a demo's wall time, from its metrics (older runs did not record them)."""
+    if not t:
+        return "conditions not recorded"
+    load = max(x for x in (t.get("load_at_start"), t.get("load_at_end")) if x is not None) if any(
+        t.get(k) is not None for k in ("load_at_start", "load_at_end")) else None
+    shared = load is not None and load > t["torch_threads"] + 0.5
+    return (f"{t['torch_threads']} torch thread(s) on {t['cpus']} CPUs, 1-min load up to {load:g}"
+            + (": other jobs shared the CPUs, so this is not the fresh-machine figure" if shared else ""))
+
+
 def eval_section(metrics_by_seed):
     return ["## Test metrics (unseen people, shipped models, not retrained)", "",
             "`cospeech demo --seed N`: the 7 unseen mocap people of world N (12 s of speech each, 5 seeds, the "
@@ -223,8 +234,8 @@ def eval_section(metrics_by_seed):
                     "robot", "arm amp. ×", "speed ×", "jitter % ours / real", "speech r ours / real"],
                    eval_rows(metrics_by_seed)), "",
             "Wall time of each `cospeech demo --seed N` (world, enrollment, videos, 5-seed evaluation): "
-            + ", ".join(f"world {seed} {m['demo']['seconds']:.0f} s" for seed, m in metrics_by_seed)
-            + " (world 0 alone on 2 cores; worlds 1 and 2 side by side on one thread each).", ""]
+            + "; ".join(f"world {seed} {m['demo']['seconds']:.0f} s ({timing_note(m['demo'].get('timing'))})"
+                        for seed, m in metrics_by_seed) + ".", ""]
 
 
 LIMITS = ["## Limits", "",

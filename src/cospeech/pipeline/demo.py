@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import sys
 import time
@@ -87,6 +88,21 @@ def cached_run(out: Path, name: str, key: str, make: Callable[[Path], object], *
     stamp.write_text(json.dumps({"key": key, "seconds": round(time.time() - t0, 1)}))
     say(f"      {name}: {what} in {time.time() - t0:.0f} s")
     return run
+
+
+def _load() -> float | None:
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):  # (no load average on this platform)
+        return None
+
+
+def _timing_conditions(load_at_start: float | None) -> dict:
+    """What the demo's wall time depends on: torch's threads, the CPUs, and the 1-min load average at
+    the start and the end (a load above the threads means other jobs shared the CPUs)."""
+    import torch
+    return {"torch_threads": torch.get_num_threads(), "cpus": os.cpu_count(), "load_at_start": load_at_start,
+            "load_at_end": _load()}
 
 
 def _flags(options: dict) -> list[str]:
@@ -304,7 +320,7 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
+    t0, load_at_start = time.time(), _load()
     world, wkey = build_world(out, s, seed, quiet=quiet)
     if ablations and s.shipped:
         raise UserError("--ablations trains the ablation runs from the demo's own prior and encoder: "
@@ -334,6 +350,6 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
                        "operating_point": {k: op.get(k) for k in ("g_a", "previous_g_a", "g_s", "previous_g_s", "speakers",
                                                                   "curve")},
                        "seconds": round(time.time() - t0, 1), "ablations": ablations,
-                       "ablation_training_s": ablation_s}
+                       "ablation_training_s": ablation_s, "timing": _timing_conditions(load_at_start)}
     write_report(metrics, out)
     return metrics
