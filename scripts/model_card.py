@@ -4,7 +4,8 @@
 
 Reads: src/cospeech/assets/models/models.json (the shipped models), docs/shipped/world.json (the
 training world's summary), docs/shipped/curves.json (bench/learning_curves.py on the validation
-people), docs/shipped/quality.json (cospeech bench --model ... --json: the samplers on the validation
+people), docs/shipped/smoothing.json (scripts/choose_smoothing.py: σ of the temporal smoothing on the
+validation people), docs/shipped/quality.json (cospeech bench --model ... --json: the samplers on the validation
 people), docs/shipped/eval_seed<N>/metrics.json (cospeech demo --seed N: the shipped models on the
 unseen test people of world N).  Missing inputs are left out with a note.
 """
@@ -120,6 +121,27 @@ def operating_point_section(op):
             *table(["g_a", "g_s", "SRA %", "robot SRA %", "FGD", "arm amp. / real", "speed / real", ""], rows), ""]
 
 
+def smoothing_section(sm):
+    """The choice of the temporal smoothing σ on the validation people (scripts/choose_smoothing.py)."""
+    rows = []
+    for r in sm["rows"]:
+        o, p = r["ours"], r["prior"]
+        rows.append([f"{r['smooth']:g}", num(o["arm_amplitude_ratio"], ".3f"), num(o["speed_ratio"], ".3f"),
+                     num(o["jitter_ratio"], ".2f"), num(o["coupling_r_ratio"], ".3f"), num(o["fgd"]), pct(o["sra"]),
+                     num(p["jitter_ratio"], ".2f"), num(p["fgd"]), f"{r['margin']:+.3f}",
+                     "**chosen**" if r["smooth"] == sm["chosen"] else ""])
+    bars = ", ".join(f"{k.removesuffix('_ratio').replace('_', ' ')} {'≥' if how == 'min' else '≤'} {b:g} × real"
+                     for k, b, how in sm["bars"])
+    return ["## Temporal smoothing (validation people)", "",
+            f"Every sampled window is smoothed in time with a Gaussian of σ frames before the cross-fade "
+            f"(`cospeech.config.DEFAULT_SMOOTH`, `--smooth`). `scripts/choose_smoothing.py` on the "
+            f"`{sm['split']}` {sm['domain']} people ({sm['seeds']} seeds, the shipped model at its g_a and g_s, and "
+            f"the shipped prior): ratios to their real motion. Rule: the largest smallest relative margin to "
+            f"the bars on ours ({bars}).", "",
+            *table(["σ", "arm amp. ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %", "prior jitter ×",
+                    "prior FGD", "margin", ""], rows), ""]
+
+
 #: issue #18's bar on the test people, per world: (label, test(row) -> bool)
 def bar_rows(metrics_by_seed):
     rows = []
@@ -149,7 +171,7 @@ def bar_section(metrics_by_seed):
     labels = [c[0] for c in rows[0][1]]
     return ["## The bar of issue #18 (test people)", "",
             "Each line of the issue's bar on each world's unseen mocap people (the numbers are in the table above; "
-            "the demo time of worlds 1 and 2 was measured side by side on one thread each).", "",
+            "the demo time is that run's, under the conditions stated there).", "",
             *table(["check", *[f"world {seed}" for seed, _ in rows]],
                    [[lab, *["✓" if dict(ch)[lab] else "✗" for _, ch in rows]] for lab in labels]), ""]
 
@@ -192,6 +214,17 @@ def eval_rows(metrics_by_seed):
     return rows
 
 
+def timing_note(t):
+    """The conditions of a demo's wall time, from its metrics (older runs did not record them)."""
+    if not t:
+        return "conditions not recorded"
+    load = max(x for x in (t.get("load_at_start"), t.get("load_at_end")) if x is not None) if any(
+        t.get(k) is not None for k in ("load_at_start", "load_at_end")) else None
+    shared = load is not None and load > t["torch_threads"] + 0.5
+    return (f"{t['torch_threads']} torch thread(s) on {t['cpus']} CPUs, 1-min load up to {load:g}"
+            + (": other jobs shared the CPUs, so this is not the fresh-machine figure" if shared else ""))
+
+
 def eval_section(metrics_by_seed):
     return ["## Test metrics (unseen people, shipped models, not retrained)", "",
             "`cospeech demo --seed N`: the 7 unseen mocap people of world N (12 s of speech each, 5 seeds, the "
@@ -201,8 +234,8 @@ def eval_section(metrics_by_seed):
                     "robot", "arm amp. ×", "speed ×", "jitter % ours / real", "speech r ours / real"],
                    eval_rows(metrics_by_seed)), "",
             "Wall time of each `cospeech demo --seed N` (world, enrollment, videos, 5-seed evaluation): "
-            + ", ".join(f"world {seed} {m['demo']['seconds']:.0f} s" for seed, m in metrics_by_seed)
-            + " (world 0 alone on 2 cores; worlds 1 and 2 side by side on one thread each).", ""]
+            + "; ".join(f"world {seed} {m['demo']['seconds']:.0f} s ({timing_note(m['demo'].get('timing'))})"
+                        for seed, m in metrics_by_seed) + ".", ""]
 
 
 LIMITS = ["## Limits", "",
@@ -231,6 +264,8 @@ def main() -> int:
     from cospeech import checkpoint
     op = checkpoint.read_info(pretrained.path("model")).extra.get("operating_point") if man["models"] else None
     out += operating_point_section(op) if op else []
+    if (d / "smoothing.json").is_file():
+        out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
                    for f in d.glob("eval_seed*/metrics.json"))
     out += (eval_section(evals) + bar_section(evals)) if evals else ["*(no test evaluation yet)*", ""]

@@ -142,9 +142,11 @@ def val_loss(net, bench: ValidationBench) -> float | None:
 
 
 def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
-                 g_a: float | None = None, sampler: str | None = None, steps: int | None = None) -> dict:
-    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own.
-    ``sampler``/``steps`` None: the package default (a ``distilled`` run: its own sampler and steps)."""
+                 g_a: float | None = None, sampler: str | None = None, steps: int | None = None,
+                 smooth: float | None = None) -> dict:
+    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own;
+    ``sampler``/``steps`` None: the package default (a ``distilled`` run: its own sampler and steps);
+    ``smooth``: σ in frames of the generated windows' temporal smoothing (None: the package default)."""
     info = ckpt.read_info(path)
     kind = info.kind
     net = load_net(str(path), ("prior", "personalized", "distilled"), "snapshot")
@@ -152,14 +154,15 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
         sampler = "distilled" if kind == "distilled" else DEFAULT_SAMPLER
     if steps is None and sampler != "ddpm":
         steps = int(info.extra["steps"]) if kind == "distilled" and sampler == "distilled" else DEFAULT_STEPS[sampler]
-    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=sampler, steps=steps, eta=DEFAULT_ETA[sampler])
+    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=sampler, steps=steps, eta=DEFAULT_ETA[sampler],
+                     **({} if smooth is None else {"smooth": smooth}))
     diff = net.info.config.diffusion
     styled = kind in ("personalized", "distilled")
     gs = (diff.g_s if g_s is None else g_s) if styled else 0.0
     ga = diff.g_a if g_a is None else float(g_a)
     styles = enroll_styles(net, bench.test_set) if styled else None
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
-                 "g_a": ga, "g_s": gs, "sampler": sampler, "steps": cfg.steps}
+                 "g_a": ga, "g_s": gs, "sampler": sampler, "steps": cfg.steps, "smooth": cfg.smooth}
     # the judge's prototypes of the validation people: once, not once per seed
     space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
     per_seed = []
@@ -180,7 +183,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
         per_seed.append(st)
     for key in per_seed[0]:
         row[key] = float(np.mean([s[key] for s in per_seed]))
-    for key in ("arm_amplitude", "speed", "coupling_r"):
+    for key in ("arm_amplitude", "speed", "coupling_r", "jitter"):
         row[f"{key}_ratio"] = row[key] / bench.real[key] if bench.real[key] else float("nan")
     return row
 
