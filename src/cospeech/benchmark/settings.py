@@ -22,8 +22,11 @@ from ..errors import UserError
 
 #: Model sizes (config presets) in default measurement order.
 SIZES = ("paper", "tiny")
-#: (SAMPLERS, from cospeech.config, is also the default measurement order: ddpm, the paper's 500-step
-#: reference, first.)
+#: The samplers timed by default: those of cospeech.config.SAMPLERS that run on any model, in its
+#: order (ddpm, the paper's 500-step reference, first).  ``distilled`` is left out: it is the sampler
+#: of a step-distilled student (``cospeech train distill``); on a teacher's 3-branch guidance it is
+#: just deterministic DDIM on the nested grid.
+TEACHER_SAMPLERS = tuple(s for s in SAMPLERS if s != "distilled")
 #: Sampler steps measured for ddim / dpm_solver_pp by default.
 STEPS = (5, 10, 20, 50)
 #: Denoiser arithmetic measured (``bf16`` only where the CPU has bfloat16 units, unless asked for).
@@ -63,7 +66,7 @@ class BenchSettings:
     """
 
     sizes: tuple[str, ...] = SIZES
-    samplers: tuple[str, ...] = SAMPLERS
+    samplers: tuple[str, ...] = TEACHER_SAMPLERS
     steps: tuple[int, ...] = STEPS
     precisions: tuple[str, ...] | None = None
     backends: tuple[str, ...] = ("eager",)
