@@ -225,7 +225,8 @@ def test_tune_guidance_chooses_g_a_with_g_s(runs, capsys):
     (["--grid", "2,2"], "distinct and > 0"),
     (["--grid", "x"], "--grid"),
     (["--seeds", "0"], ">= 1"),
-    (["--eta", "-1"], ">= 0"),
+    (["--sampler", "ddim", "--eta", "-1"], ">= 0"),
+    (["--eta", "1"], "--eta goes with --sampler ddim"),
     (["--sampler", "ddpm", "--eta", "1"], "goes with the ddim sampler"),
 ])
 def test_tune_guidance_bad_options_exit_2(runs, tmp_path, capsys, extra, msg):
