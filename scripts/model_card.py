@@ -160,7 +160,7 @@ def bar_rows(metrics_by_seed):
             ("TTS ≥ chance + 30", tts and mean(tts["ours"]["sra"]) >= chance + 0.30),
             ("robot ours − prior ≥ 20", rb and mean(rb["ours"]["sra"]) - mean(rb["prior"]["sra"]) >= 0.20),
             ("ceiling > ours", mean(mc["ceiling"]["sra"]) > mean(mc["ours"]["sra"])),
-            ("demo ≤ 6 min", m["demo"]["seconds"] <= 360),
+            ("demo ≤ 6 min", m["demo"]["seconds"] <= 360 if clean_timing(m["demo"].get("timing")) else None),
         ]
         rows.append((seed, checks))
     return rows
@@ -173,7 +173,12 @@ def bar_section(metrics_by_seed):
             "Each line of the issue's bar on each world's unseen mocap people (the numbers are in the table above; "
             "the demo time is that run's, under the conditions stated there).", "",
             *table(["check", *[f"world {seed}" for seed, _ in rows]],
-                   [[lab, *["✓" if dict(ch)[lab] else "✗" for _, ch in rows]] for lab in labels]), ""]
+                   [[lab, *[MARK[dict(ch)[lab]] for _, ch in rows]] for lab in labels]),
+            "", "— : not a fresh-machine timing (other jobs shared the CPUs, or the conditions were not recorded).", ""]
+
+
+#: a check's mark: passed, failed, not measurable from that run
+MARK = {True: "✓", False: "✗", None: "—"}
 
 
 def quality_section(q):
@@ -214,15 +219,20 @@ def eval_rows(metrics_by_seed):
     return rows
 
 
+def clean_timing(t) -> bool:
+    """Whether a demo's wall time was taken with the CPUs to itself (its timing conditions say so)."""
+    loads = [x for x in ((t or {}).get("load_at_start"), (t or {}).get("load_at_end")) if x is not None]
+    return bool(t) and bool(loads) and max(loads) <= t["torch_threads"] + 0.5
+
+
 def timing_note(t):
     """The conditions of a demo's wall time, from its metrics (older runs did not record them)."""
     if not t:
         return "conditions not recorded"
-    load = max(x for x in (t.get("load_at_start"), t.get("load_at_end")) if x is not None) if any(
-        t.get(k) is not None for k in ("load_at_start", "load_at_end")) else None
-    shared = load is not None and load > t["torch_threads"] + 0.5
-    return (f"{t['torch_threads']} torch thread(s) on {t['cpus']} CPUs, 1-min load up to {load:g}"
-            + (": other jobs shared the CPUs, so this is not the fresh-machine figure" if shared else ""))
+    loads = [x for x in (t.get("load_at_start"), t.get("load_at_end")) if x is not None]
+    load = f", 1-min load up to {max(loads):g}" if loads else ""
+    return (f"{t['torch_threads']} torch thread(s) on {t['cpus']} CPUs{load}"
+            + ("" if clean_timing(t) else ": other jobs shared the CPUs, so this is not the fresh-machine figure"))
 
 
 def eval_section(metrics_by_seed):
