@@ -70,6 +70,13 @@ def world_section(w):
             *table(["split", "people", "clips", "minutes"], rows), ""]
 
 
+def smoothing_note(rows) -> str:
+    """The temporal smoothing the rows were generated with (rows from before it existed had none)."""
+    sig = sorted({r.get("smooth", 0.0) for r in rows})
+    return ("no temporal smoothing (measured before it existed)" if sig == [0.0] else
+            "temporal smoothing σ " + ", ".join(f"{x:g}" for x in sig) + " frames")
+
+
 def curves_section(c):
     out = ["## Learning curves (validation people)", "", "![learning curves](shipped/curves.png)", "",
            "Each snapshot scored on the 7 `val` mocap people (12 s of speech each, the default sampler, 1 seed); "
@@ -78,7 +85,8 @@ def curves_section(c):
            f"alone (audio guidance), refinement snapshots as ours (enrolled style), every row at g_a "
            f"{_row_g(c, 'g_a')} and refinement rows at g_s {_row_g(c, 'g_s', styled=True)}: the shipped operating point. The prior's "
            "snapshots are its EMA weights (decay 0.999, which lag early on); the shipped prior is the raw "
-           "weights of the last step (`weights` = raw): at the same loss they move twice as much.", ""]
+           "weights of the last step (`weights` = raw): at the same loss they move twice as much. Generated with "
+           + smoothing_note([r for rows in c["curves"].values() for r in rows]) + ".", ""]
     for name, rows in c["curves"].items():
         out += [f"**{name}**", "", *table(
             ["step", "weights", "hours", "val loss", "arm amp. / real", "speed / real", "jitter %", "speech r / real",
@@ -193,7 +201,7 @@ def quality_section(q):
     return ["## Samplers (validation people)", "",
             "`cospeech bench --model RUNS --data WORLD` on the `val` mocap people: every setting generates the same "
             "speech with the same seeds. The bar is two-sided against DDPM-500: FGD, speed and arm amplitude "
-            "within 10 %, SRA within 3 points.", "",
+            "within 10 %, SRA within 3 points. Generated with " + smoothing_note(q["quality"]) + ".", "",
             *table(["setting", "FGD", "SRA %", "speed", "arm amp.", "jitter %", "ms / window", "bar"], rows), "",
             f"Real motion of the same people: speed {num(real.get('speed'), '.3f')}, arm amplitude "
             f"{num(real.get('arm_amplitude'), '.4f')}, jitter {pct(real.get('jitter'))} %, SRA ceiling "

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import DiffusionConfig
+from ..config import DEFAULT_SMOOTH, DiffusionConfig
 from ..errors import UserError
 from ..timebase import STRIDE
 
@@ -231,7 +231,7 @@ def sampler_quality(ctx: QualityContext, settings: list[tuple[str, int | None, s
                "eta": eta,
                **{k: (float(np.mean(v)) if v else None) for k, v in acc.items()},
                "s_per_window": secs / max(wins, 1), "seeds": seeds, "windows": int(len(w)),
-               "reference": sampler == "ddpm", "trace": trace}
+               "reference": sampler == "ddpm", "trace": trace, "smooth": DEFAULT_SMOOTH}
         row["bar"] = None if row["reference"] else bar_check(row, rows[0])
         say(f"quality {setting_name(row):22s}: FGD {row['fgd']:.3g}, SRA {100 * row['sra']:.1f} %, "
             f"speed {row['speed']:.4f}, amplitude {row['amplitude']:.4f}, jitter {row['jitter']:.3f}, beat {row['beat']:.3f}"
