@@ -1,0 +1,79 @@
+"""Latency of the distilled sampler at the paper size (issue #20): one forward per step against the
+teacher's three guidance branches, in one run on this CPU.
+
+    .venv/bin/python bench/distill_latency.py [--size paper] [--threads 2] [--repeats 10] [--json OUT.json]
+
+Latency depends only on the shapes, so random weights serve: the size's prior and style adapter
+(the teacher) and a :class:`~cospeech.models.student.GuidedStudent` built from them.  Each setting
+generates windows of 34 frames (2.27 s of audio) with a style: the teacher with fp32
+DDIM-15 (3 branches per forward, 15 forwards) and the shipped default SDE-DPM-Solver++-15, the
+student with ``distilled`` at 4 steps (1 branch, 4 forwards).  Reported: the median seconds per
+window over ``--repeats`` windows (after one warm-up window), and the ratio to DDIM-15.  The
+quality of a CPU-trained paper-size student is a different question (not measured here).
+"""
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+from cospeech.benchmark.settings import machine_info
+from cospeech.config import build_config
+from cospeech.generation import WindowGenerator
+from cospeech.models import PersonalizedDenoiser, build_adapter, build_denoiser
+from cospeech.models.student import GuidedStudent
+from cospeech.timebase import AUDIO_WINDOW, SEED_FRAMES
+from cospeech.skeleton import DIM
+
+
+def per_window(model, style, sampler, steps, repeats) -> float:
+    gen = WindowGenerator(model, style=style, sampler=sampler, steps=steps, g_a=3.5, g_s=5.0)
+    audio = (0.1 * np.random.default_rng(0).normal(size=AUDIO_WINDOW)).astype(np.float32)
+    seed = torch.zeros(1, SEED_FRAMES, DIM)
+    gen.window(0, audio, seed)  # warm-up
+    times = []
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        gen.window(k + 1, audio, seed)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", default="paper")
+    p.add_argument("--threads", type=int, default=torch.get_num_threads())
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--json", default=None)
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(0)
+    cfg = build_config(preset_name=a.size)
+    teacher = PersonalizedDenoiser(build_denoiser(cfg), build_adapter(cfg)).eval()
+    student = GuidedStudent.from_teacher(teacher).eval()
+    style = np.random.default_rng(1).normal(size=teacher.adapter.style_dim)
+    style = style.astype(np.float32)
+    rows = {}
+    for name, model, sampler, steps in (("teacher ddim-15 (3 branches)", teacher, "ddim", 15),
+                                        ("teacher dpm_solver_pp_sde-15 (3 branches)", teacher, "dpm_solver_pp_sde", 15),
+                                        ("student distilled-4 (1 branch)", student, "distilled", 4)):
+        rows[name] = per_window(model, style, sampler, steps, a.repeats)
+        print(f"{name:44s} {1000 * rows[name]:8.1f} ms / window", flush=True)
+    ref = rows["teacher ddim-15 (3 branches)"]
+    speedup = ref / rows["student distilled-4 (1 branch)"]
+    print(f"distilled-4 is {speedup:.1f}x faster than fp32 DDIM-15 ({a.size}, {a.threads} thread(s))")
+    out = {"size": a.size, "threads": a.threads, "repeats": a.repeats, "machine": machine_info(),
+           "s_per_window": rows, "speedup_vs_ddim15": speedup,
+           "params": {"teacher": sum(q.numel() for q in teacher.parameters()),
+                      "student": sum(q.numel() for q in student.parameters())}}
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
