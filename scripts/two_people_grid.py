@@ -6,6 +6,8 @@ WORLD: a corpus from `cospeech world make` (e.g. a demo's OUT/world). The first 
 are enrolled with the shipped model (their first clip, like the demo); each one's last clip is
 generated for with the model's own guidance (ours) and with the shipped prior alone. Silent (each row
 has its own speech). ``--png``: also a contact sheet of frames at 2, 4, 6 and 8 s.
+``--distilled RUN`` (issue #20): the rows are real / the shipped model (the teacher) under DDPM-500 /
+the distilled run RUN with its own sampler, each person enrolled with each model.
 """
 import argparse
 import sys
@@ -26,6 +28,7 @@ def main() -> int:
     p.add_argument("out", type=Path)
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--png", type=Path, default=None)
+    p.add_argument("--distilled", default=None, metavar="RUN")
     a = p.parse_args()
     corpus = Corpus(a.world)
     people = corpus.speakers(split="test", domain="mocap")[:2]
@@ -36,10 +39,17 @@ def main() -> int:
         clip = clips[-1]
         n = min(int(a.seconds * FPS), clip.n_frames)
         audio = np.asarray(clip.audio[:int(round(n / FPS * SAMPLE_RATE))])
+        if a.distilled:
+            student_style = enroll_style(a.distilled, clips[0].dirvec)
+            motions += [np.asarray(clip.dirvec[:n]), load_generator("model", style, sampler="ddpm").generate(audio),
+                        load_generator(a.distilled, student_style).generate(audio)]
+            labels += [f"{who}: real", f"{who}: teacher DDPM-500", f"{who}: distilled"]
+            continue
         motions += [np.asarray(clip.dirvec[:n]), load_generator("model", style).generate(audio),
                     load_generator("prior").generate(audio)]
         labels += [f"{who}: real", f"{who}: ours", f"{who}: prior"]
-    render_video(motions, a.out, labels=labels, title="two unseen people, each on their own speech (silent)")
+    render_video(motions, a.out, labels=labels, title="two unseen people, each on their own speech (silent)"
+                 + (" -- teacher DDPM-500 / distilled" if a.distilled else ""))
     if a.png:
         import subprocess
         import imageio_ffmpeg
