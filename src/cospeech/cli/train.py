@@ -217,7 +217,7 @@ def _register_distill(sub) -> None:
                        description="Distil a personalized run into a student that gives the composite guidance "
                                    "eps0 + g_a(eps1 - eps0) + g_s(eps2 - eps1) in ONE forward (g_a, g_s and the "
                                    "style stay inputs), then halve its deterministic DDIM steps by progressive "
-                                   "distillation from distill.start_steps (32) to --steps (kind 'distilled'; its "
+                                   "distillation from distill.start_steps (default 16) to --steps (kind 'distilled'; its "
                                    "default sampler is 'distilled' at that step count).  Stages train into "
                                    "RUN/guidance, RUN/round_16, ...; the command lines go to RUN/manifest.log.")
     p.add_argument("--model", required=True, metavar="RUN", help="the personalized teacher (run or checkpoint)")

@@ -54,14 +54,19 @@ def freeze_prior(model: "PersonalizedDenoiser") -> "PersonalizedDenoiser":
     return model
 
 
+def check_adapter_fits(prior: Denoiser, adapter: StyleAdapter) -> None:
+    """ValueError unless ``adapter`` modulates ``prior``'s width and number of blocks."""
+    if (adapter.width, adapter.depth) != (prior.width, prior.depth):
+        raise ValueError(f"adapter is for width {adapter.width} × {adapter.depth} blocks, "
+                         f"prior is {prior.width} × {prior.depth}")
+
+
 class PersonalizedDenoiser(nn.Module):
     """Prior ``Denoiser`` modulated by a ``StyleAdapter``; frozen prior unless ``freeze=False``."""
 
     def __init__(self, prior: Denoiser, adapter: StyleAdapter, *, freeze: bool = True) -> None:
         super().__init__()
-        if (adapter.width, adapter.depth) != (prior.width, prior.depth):
-            raise ValueError(f"adapter is for width {adapter.width} × {adapter.depth} blocks, "
-                             f"prior is {prior.width} × {prior.depth}")
+        check_adapter_fits(prior, adapter)
         self.prior = prior
         self.adapter = adapter
         self.prior_frozen = False

@@ -36,7 +36,7 @@ from torch import nn
 from ..config import Config
 from .adapter import StyleAdapter, build_adapter
 from .denoiser import Denoiser, StyleModulation, build_denoiser
-from .personalized import PersonalizedDenoiser, PersonalizedModel
+from .personalized import PersonalizedDenoiser, PersonalizedModel, check_adapter_fits
 from .style_encoder import StyleEncoder, build_style_encoder
 
 __all__ = ["GuidanceEmbedding", "GuidedStudent", "DistilledModel", "build_distilled"]
@@ -85,9 +85,7 @@ class GuidedStudent(nn.Module):
 
     def __init__(self, prior: Denoiser, adapter: StyleAdapter, guidance: GuidanceEmbedding | None = None) -> None:
         super().__init__()
-        if (adapter.width, adapter.depth) != (prior.width, prior.depth):
-            raise ValueError(f"adapter is for width {adapter.width} × {adapter.depth} blocks, "
-                             f"prior is {prior.width} × {prior.depth}")
+        check_adapter_fits(prior, adapter)
         self.prior = prior
         self.adapter = adapter
         self.guidance = guidance if guidance is not None else GuidanceEmbedding(prior.width)

@@ -42,6 +42,7 @@ the seed-frame conditioning and window-after-window streaming are unchanged.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -258,6 +259,16 @@ def _weight(cfg: Config) -> torch.Tensor | None:
     return None if cfg.refine.arm_weight == 1.0 else arm_feature_weight(cfg.refine.arm_weight)
 
 
+def teacher_dataset(cfg: Config, corpus, tinfo) -> ReferenceWindowDataset:
+    """The teacher's refinement windows (its splits, without its validation people) of ``corpus``, or of
+    the corpus the teacher records (``corpus`` None)."""
+    corpus = corpus if corpus is not None else tinfo.extra.get("corpus")
+    if corpus is None:
+        raise UserError(f"{tinfo.path} records no corpus: pass one")
+    return distill_dataset(corpus, split=tuple(tinfo.extra.get("split", SPLITS)),
+                           exclude=tinfo.extra.get("val_speakers") or (), ref_windows=cfg.refine.ref_windows)
+
+
 def guidance_recipe(cfg: Config, corpus, *, teacher, dataset: ReferenceWindowDataset | None = None) -> Recipe:
     """Stage 1 (kind ``"distilled"``, ``extra["steps"] = distill.start_steps``): the student from the
     teacher's weights, trainable prior + adapter + guidance embedding; E_φ and the teacher frozen.
@@ -265,11 +276,7 @@ def guidance_recipe(cfg: Config, corpus, *, teacher, dataset: ReferenceWindowDat
     (``extra["corpus"]``)."""
     tmodel, tinfo = _teacher(teacher)
     if dataset is None:
-        corpus = corpus if corpus is not None else tinfo.extra.get("corpus")
-        if corpus is None:
-            raise UserError(f"{tinfo.path} records no corpus: pass one")
-        dataset = distill_dataset(corpus, split=tuple(tinfo.extra.get("split", SPLITS)),
-                                  exclude=tinfo.extra.get("val_speakers") or (), ref_windows=cfg.refine.ref_windows)
+        dataset = teacher_dataset(cfg, corpus, tinfo)
     seed_everything(cfg.train.seed)  # the guidance embedding's first layer: initialised from the seed only
     student = GuidedStudent.from_teacher(tmodel.denoiser)
     model = DistilledModel(denoiser=student, encoder=frozen(tmodel.encoder))
@@ -294,12 +301,8 @@ def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
     if pinfo.extra["teacher_fingerprint"] != tinfo.fingerprint:
         raise UserError(f"{pinfo.path} was distilled from another teacher than {tinfo.path}")
     if dataset is None:
-        corpus = corpus if corpus is not None else tinfo.extra.get("corpus")
-        if corpus is None:
-            raise UserError(f"{tinfo.path} records no corpus: pass one")
-        dataset = distill_dataset(corpus, split=tuple(tinfo.extra.get("split", SPLITS)),
-                                  exclude=tinfo.extra.get("val_speakers") or (), ref_windows=cfg.refine.ref_windows)
-    model, _ = ckpt.load(parent, kinds=("distilled",))
+        dataset = teacher_dataset(cfg, corpus, tinfo)
+    model = copy.deepcopy(prev)  # the student starts as its teacher; the loaded one stays frozen
     model.encoder.requires_grad_(False)
     model.denoiser.requires_grad_(True)
     d = tinfo.config.diffusion
