@@ -22,7 +22,7 @@ from cospeech.audio import save_wav
 from cospeech.errors import UserError
 from cospeech.io import NAO_ARM_JOINTS, Trajectory, load_trajectory, save_trajectory
 from cospeech.robot.nao import player as nao_mod
-from cospeech.robot.deploy import Deployment, OpenAIChat, gesture_windows, latency_summary
+from cospeech.robot.deploy import Deployment, OpenAIChat, gesture_windows, latency_summary, ready_pose
 from cospeech.robot.nao import REST_POSE, WINDOW_S, NaoPlayer, RobotError, TrajectoryWindow, split_trajectory
 from cospeech.robot.virtual import JOINTS, VirtualNao
 
@@ -257,7 +257,8 @@ def test_deployment_loop_llm_tts_gestures_robot(robot, fast_moves):
     try:
         llm = OpenAIChat(f"http://127.0.0.1:{server.server_port}/v1", "stub", api_key="k")
         with NaoPlayer(robot.url, log=lambda s: None) as player, \
-                Deployment(lambda: PacedSource(0.25), player=player, llm=llm, asr=lambda audio: "Hi robot") as dep:
+                Deployment(lambda: PacedSource(0.25), player=player, llm=llm, asr=lambda audio: "Hi robot",
+                           ready=ready_pose()) as dep:
             report = dep.respond(audio=np.zeros(16000, np.float32))
     finally:
         server.shutdown()
@@ -275,6 +276,11 @@ def test_deployment_loop_llm_tts_gestures_robot(robot, fast_moves):
     play = report.play
     assert play.gaps == 0 and len(play.windows) == n and all(w.slack_s > 0 for w in play.windows[1:])
     assert sum(w.frames for w in play.windows) == int(report.speech_s * FPS)
+    # the arms headed for the ready pose when the turn began; window 0 was blended in from it, with no
+    # second get-ready move: get ready, the windows, rest
+    assert play.blend_s is not None and len(robot.motions()) == n + 2
+    first = robot.motions()[0]
+    assert np.allclose(np.array(first["angles"])[:, -1], ready_pose(), atol=1e-9)
     assert next(d for d in robot.items() if d["kind"] == "audio")["state"] == "done"
     assert all(e["ok"] for e in robot.events())
     check_rest_at_end(robot)
@@ -425,3 +431,61 @@ def test_cli_play_refuses_a_bad_trajectory_before_connecting(tmp_path, monkeypat
     save_trajectory(tmp_path / "bad.json", Trajectory(a, traj.times))
     assert cli_mod.main(["robot", "play", "--url", "tcp://127.0.0.1:1", "--text", "Hi.",
                          "--traj", str(tmp_path / "bad.json")]) == 2
+    # a missing model or style, or an unknown voice: refused before connecting (port 1 would fail)
+    for extra in (["--model", str(tmp_path / "nope")], ["--model", "model", "--style", str(tmp_path / "x.npz")],
+                  ["--model", "model", "--voice", "xx-nope"]):
+        assert cli_mod.main(["robot", "play", "--url", "tcp://127.0.0.1:1", "--text", "Hi.", *extra]) == 2
+
+
+def test_blend_in_keeps_the_motion_fades_the_offset_and_respects_the_limits():
+    traj = gesture_trajectory(2.0)
+    t, a = traj.times, traj.angles
+    same, d = nao_mod.blend_in(t, a, a[0])
+    assert d == pytest.approx(6 / FPS) and np.array_equal(same, a)  # already there: the motion, untouched
+    pose = a[0] + np.array([0.3, -0.1, 0.4, 0.0, -0.2, 0.1, -0.3, 0.0])
+    out, d = nao_mod.blend_in(t, a, pose)
+    k = int(round(d * FPS))
+    assert np.allclose(out[0], pose, atol=1e-12) and np.allclose(out[k:], a[k:], atol=1e-12)
+    u = t[:k] / d
+    assert np.allclose(out[:k], a[:k] + (1 - u * u * (3 - 2 * u))[:, None] * (pose - a[0]), atol=1e-12)
+    nao_mod.check_window(TrajectoryWindow(t[1:], out[1:]), out[0], t[0])  # in the limits and the URDF speeds
+    # a joint at its limit: the shifted motion would leave it, the convex blend stays inside
+    edge = a.copy()
+    edge[:, 3] = UPPER[3] - 0.3 + 0.295 * np.minimum(1.0, t / 0.2)  # LElbowRoll rises to 5 mrad under its limit
+    pose = np.r_[edge[0, :3], UPPER[3] - 0.1, edge[0, 4:]]  # 0.2 rad above window 0's start
+    assert np.any(edge[:6, 3] + 0.2 * (1 - t[:6] / 0.4) > UPPER[3])  # the shifted motion would leave the limit
+    out, d = nao_mod.blend_in(t, edge, pose)
+    assert np.all(out <= UPPER + 1e-9) and np.all(out >= LOWER - 1e-9) and out[0, 3] == pytest.approx(pose[3])
+    k = int(round(d * FPS))
+    u = t[:k] / d
+    assert np.allclose(out[:k], pose + (u * u * (3 - 2 * u))[:, None] * (edge[:k] - pose), atol=1e-12)  # convex
+    # too far to blend in inside the window: the caller makes the blocking move
+    short = TrajectoryWindow(t[:3], a[:3])
+    assert nao_mod.blend_in(short.times, short.angles, a[0] + 1.0) == (None, None)
+
+
+def test_get_ready_ahead_then_play_starts_window_0_at_once(robot, fast_moves, tmp_path):
+    traj = gesture_trajectory(2.0)
+    ready = REST_POSE + np.array([0.2, 0.1, 0.2, 0.1, -0.2, -0.1, -0.2, -0.1])
+    wav = save_wav(tmp_path / "s.wav", np.zeros(int(2.0 * 16000), np.float32))
+    with NaoPlayer(robot.url, log=lambda s: None) as player:
+        duration = player.get_ready(ready)
+        assert 0.2 <= duration < 1.0
+        time.sleep(duration + 0.1)  # as if the speech took that long to synthesise
+        rep = player.play(split_trajectory(traj, 10), audio=str(wav))
+    assert rep.blend_s is not None and rep.prepare_s < 0.1 and rep.first_send_s < 0.1
+    moves = robot.motions()
+    assert np.allclose(np.array(moves[0]["angles"])[:, -1], ready, atol=1e-9)  # the get-ready move
+    w0 = np.array(moves[1]["angles"]).T  # window 0 follows it directly, starting from the ready pose
+    k = int(round(rep.blend_s * FPS))
+    assert np.allclose(w0[k - 1:], traj.angles[k:10], atol=2e-6)  # the gesture itself after the blend
+    assert all(e["ok"] for e in robot.events())
+    check_rest_at_end(robot)
+
+
+def test_get_ready_without_play_still_ends_at_rest(robot, fast_moves):
+    with NaoPlayer(robot.url, log=lambda s: None) as player:
+        player.get_ready(REST_POSE + 0.1 * np.array([1, 1, 1, 1, -1, -1, -1, -1.0]))
+        with pytest.raises(UserError, match="outside"):
+            player.get_ready(np.full(8, 9.0))
+    check_rest_at_end(robot)

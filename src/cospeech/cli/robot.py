@@ -263,6 +263,18 @@ def run_virtual(args) -> int:
     return 0
 
 
+def _precheck_model(args) -> None:
+    """Refuse a missing --model / --style before the robot moves (no torch import: that comes later,
+    while the arms get ready)."""
+    from ..pretrained import resolve
+
+    model = resolve(args.model)
+    if not Path(model).exists():
+        raise UserError(f"--model: no such checkpoint or run directory: {model}")
+    if args.style and not Path(args.style).is_file():
+        raise UserError(f"--style: no such file: {args.style}")
+
+
 def run_play(args) -> int:
     from ..io import load_trajectory
     from ..robot.nao import NaoPlayer, RobotError, check_windows, split_trajectory
@@ -271,22 +283,33 @@ def run_play(args) -> int:
         raise UserError("--style needs a model to generate with, not --traj")
     if args.report:
         output_path(args.report, ".json")
+    if args.text is not None:
+        from ..tts import resolve_voice
+
+        resolve_voice(args.voice)  # a bad voice is refused before the robot moves
     user, token = _credentials(args)
     with _sigterm_as_interrupt(), tempfile.TemporaryDirectory(prefix="cospeech-play-") as tmp:
         if args.traj is not None:
             # refuse a bad file before the robot moves at all
             windows = check_windows(split_trajectory(load_trajectory(args.traj), args.frames))
-            _, robot_audio, say = _speech(args, tmp)
+            ready = windows[0].angles[0]
         else:
-            from ..robot.deploy import gesture_windows, warm_up
+            from ..robot.deploy import gesture_windows, ready_pose, warm_up
 
-            factory = _source_factory(args)
-            samples, robot_audio, say = _speech(args, tmp)
-            _log(f"warm-up window: {warm_up(factory):.2f} s")
-            windows = gesture_windows(samples, factory())
+            _precheck_model(args)
+            ready = ready_pose()
         try:
             with NaoPlayer(args.url, user=user, token=token, timeout=args.timeout, log=_log) as player:
-                report = player.play(windows, audio=robot_audio, text=say)
+                # The arms head for the ready pose while the model loads and warms up and the speech is
+                # synthesised, so window 0 leaves as soon as it exists (an error on the way: arms to rest).
+                player.get_ready(ready)
+                if args.traj is None:
+                    factory = _source_factory(args)
+                    _log(f"warm-up window: {warm_up(factory):.2f} s")
+                samples, robot_audio, say = _speech(args, tmp)
+                if args.traj is None:
+                    windows = gesture_windows(samples, factory())
+                report = player.play(windows, audio=robot_audio, text=say)  # the speech is ready from here
         except RobotError as e:
             _err(args, str(e))
             return 1
@@ -322,7 +345,7 @@ def run_render(args) -> int:
 
 
 def run_deploy(args) -> int:
-    from ..robot.deploy import Deployment, OpenAIChat, warm_up
+    from ..robot.deploy import Deployment, OpenAIChat, ready_pose, warm_up
     from ..robot.nao import NaoPlayer, RobotError
 
     if args.dry_run == (args.url is not None):
@@ -343,7 +366,7 @@ def run_deploy(args) -> int:
         with _sigterm_as_interrupt():
             if not args.dry_run:
                 player = NaoPlayer(args.url, user=user, token=token, timeout=args.timeout, log=_log)
-            with Deployment(factory, player=player, llm=llm, voice=args.voice,
+            with Deployment(factory, player=player, llm=llm, voice=args.voice, ready=ready_pose(),
                             speech="robot-tts" if args.robot_tts else "audio",
                             robot_audio_dir=args.robot_audio_dir, log=_log) as dep:
                 for text in turns:

@@ -60,6 +60,8 @@ from .nao.windows import WINDOW_S, TrajectoryWindow
 #: Audio samples that complete generation window 0 (34 frames: 36,267) and each later one (30 frames: 32,000).
 FIRST_CHUNK = round(34 / FPS * SAMPLE_RATE)
 HOP_CHUNK = round(30 / FPS * SAMPLE_RATE)
+#: Frames of the held mean pose retargeted for :func:`ready_pose` (its last frame: past any smoothing).
+WINDOW_FRAMES_READY = 34
 
 
 class CallableSource:
@@ -153,6 +155,20 @@ def gesture_windows(audio: np.ndarray, source, *, retarget_fn: Callable | None =
         yield TrajectoryWindow(traj.times, traj.angles,
                                {"generate_s": gen, "retarget_s": ret, "first_frame": frame})
         frame += len(out)
+
+
+def ready_pose(retarget_fn: Callable | None = None) -> np.ndarray:
+    """The arms' pose to get ready in while the speech is synthesised: ``(8,)`` rad.
+
+    The retargeted mean pose :data:`cospeech.skeleton.MEAN_DIR_VEC`, which is
+    the generator's window-0 seed (model space zero), so window 0 starts near
+    it and :meth:`~cospeech.robot.nao.NaoPlayer.play` blends it in from there.
+    """
+    from ..skeleton import MEAN_DIR_VEC
+
+    fn = retarget_window if retarget_fn is None else retarget_fn
+    mean = np.tile(np.asarray(MEAN_DIR_VEC, dtype=np.float32), (WINDOW_FRAMES_READY, 1))
+    return np.asarray(fn(mean).angles[-1], dtype=np.float64)
 
 
 def warm_up(source_factory: Callable[[], object]) -> float:
@@ -299,13 +315,17 @@ class Deployment:
     ``audio_dir`` (default: a temporary folder removed by :meth:`close`);
     ``robot_audio_dir`` is where the robot sees that folder (default: the
     same path — right for a virtual NAO on this machine; for a real robot
-    mount or sync the folder).
+    mount or sync the folder).  ``ready``: ``(8,)`` rad (e.g. :func:`ready_pose`):
+    at each turn's start the arms head there while the reply is made and
+    synthesised (:meth:`~cospeech.robot.nao.NaoPlayer.get_ready`), so window 0
+    leaves as soon as it exists; None: the blocking get-ready move after it.
     """
 
     def __init__(self, source_factory: Callable[[], object], *, player=None, asr: Callable | None = None,
                  llm: Callable | None = None, voice: str = "en-us", speech: str = "audio",
                  audio_dir: str | os.PathLike | None = None, robot_audio_dir: str | None = None,
-                 retarget_fn: Callable | None = None, log: Callable[[str], None] | None = None):
+                 retarget_fn: Callable | None = None, log: Callable[[str], None] | None = None,
+                 ready: np.ndarray | None = None):
         if speech not in ("audio", "robot-tts"):
             raise UserError(f"speech must be 'audio' or 'robot-tts', got {speech!r}")
         self.source_factory, self.player, self.asr, self.llm = source_factory, player, asr, llm
@@ -317,6 +337,7 @@ class Deployment:
             audio_dir = self._tmp.name
         self.audio_dir = Path(audio_dir)
         self.robot_audio_dir = robot_audio_dir
+        self.ready = None if ready is None else np.asarray(ready, dtype=np.float64)
         self.turns = 0
 
     def respond(self, *, text: str | None = None, audio: np.ndarray | None = None) -> TurnReport:
@@ -327,9 +348,11 @@ class Deployment:
         if (text is None) == (audio is None):
             raise UserError("a turn starts from text or from audio (one of them)")
         asr_s = llm_s = None
+        if audio is not None and self.asr is None:
+            raise UserError("a spoken turn needs an asr callable")
+        if self.player is not None and self.ready is not None:
+            self.player.get_ready(self.ready)  # the arms move while the reply is thought of and synthesised
         if audio is not None:
-            if self.asr is None:
-                raise UserError("a spoken turn needs an asr callable")
             t = time.monotonic()
             text = self.asr(np.asarray(audio, dtype=np.float32))
             asr_s = time.monotonic() - t

@@ -11,12 +11,13 @@
 The public names of :mod:`.player` are re-exported here.
 """
 
-from .player import (LIMIT_TOL, MIN_MOVE_S, PREPARE_SPEED, RESYNC_SPEED_FRACTION, REST_POSE, REST_SPEED,
+from .player import (BLEND_S, LIMIT_TOL, MIN_MOVE_S, PREPARE_SPEED, RESYNC_SPEED_FRACTION, REST_POSE, REST_SPEED,
                      SEND_LEAD_S, TCP_PORT, TLS_PORT, WINDOW_FRAMES, WINDOW_S, NaoPlayer, PlayReport, RobotError,
-                     TrajectoryWindow, WindowTiming, check_window, check_windows, connect, move_duration,
+                     TrajectoryWindow, WindowTiming, blend_in, check_window, check_windows, connect, move_duration,
                      normalize_url, play_trajectory, resync_window, split_trajectory)
 
-__all__ = ["LIMIT_TOL", "MIN_MOVE_S", "PREPARE_SPEED", "RESYNC_SPEED_FRACTION", "REST_POSE", "REST_SPEED",
+__all__ = ["BLEND_S", "LIMIT_TOL", "MIN_MOVE_S", "PREPARE_SPEED", "RESYNC_SPEED_FRACTION", "REST_POSE", "REST_SPEED",
            "SEND_LEAD_S", "TCP_PORT", "TLS_PORT", "WINDOW_FRAMES", "WINDOW_S", "NaoPlayer", "PlayReport",
            "RobotError", "TrajectoryWindow", "WindowTiming", "check_window", "check_windows", "connect",
-           "move_duration", "normalize_url", "play_trajectory", "resync_window", "split_trajectory"]
+           "blend_in", "move_duration", "normalize_url", "play_trajectory", "resync_window",
+           "split_trajectory"]

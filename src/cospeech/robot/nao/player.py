@@ -16,7 +16,11 @@ Protocol (what :class:`NaoPlayer` sends)
    a virtual NAO on this machine reads the local path), or nothing for text.
 3. Get-ready move: ``angleInterpolation`` from the current pose to the first
    keyframe at :data:`PREPARE_SPEED` (blocking).  The utterance clock starts
-   when it ends (t0).
+   when it ends (t0).  Or, when the caller started it ahead with
+   :meth:`NaoPlayer.get_ready` (e.g. to the generator's mean-pose seed while
+   the speech is synthesised): the player only waits for that move to end,
+   and window 0 is blended in from the pose reached (:func:`blend_in`, at
+   least :data:`BLEND_S`), so t0 follows window 0 at once.
 4. At t0: ``ALAudioPlayer.play(id)`` or ``ALTextToSpeech.say(text)`` and window
    0's ``angleInterpolation(names, angleLists, timeLists, True)``, both with
    ``_async=True``.  Window k's keyframe times are sent relative to the end
@@ -69,8 +73,8 @@ from .report import PlayReport, WindowTiming
 from .session import (_POLL_MS, TCP_PORT, TLS_PORT, RobotError, _first_line, _sigint_deferred, connect,
                           normalize_url)
 from .session import _Authenticator, _AuthenticatorFactory, _qi  # noqa: F401 - re-exported for tests/virtual
-from .windows import (LIMIT_TOL, RESYNC_SPEED_FRACTION, SEND_LEAD_S, WINDOW_FRAMES, WINDOW_S, TrajectoryWindow,
-                          check_window, resync_window, split_trajectory)
+from .windows import (BLEND_S, LIMIT_TOL, RESYNC_SPEED_FRACTION, SEND_LEAD_S, WINDOW_FRAMES, WINDOW_S,
+                      TrajectoryWindow, blend_in, check_window, resync_window, split_trajectory)
 
 _logger = logging.getLogger("cospeech.robot")
 #: Safe rest pose of the arms (rad, NAO_ARM_JOINTS order): qibullet's NAO ``Stand``
@@ -126,6 +130,7 @@ class NaoPlayer:
         self._services: dict[str, object] = {}
         self._futures: list = []          # our angleInterpolation futures still on the robot
         self._speech_future = None
+        self._ready = None                # (future, duration) of a get-ready move started ahead
         self._saved_stiffness: list[float] | None = None
         self._closed = False
 
@@ -199,6 +204,26 @@ class NaoPlayer:
         self._wait(fut, f"ALMotion.angleInterpolation ({what})", timeout=duration + 10.0)
         return duration
 
+    def get_ready(self, pose, speed: float = PREPARE_SPEED) -> float:
+        """Start (do not wait for) the arms' move to ``pose`` (rad); returns its duration (s).
+
+        Call it ahead of :meth:`play`, while the speech is synthesised: play
+        then waits only for what is left of this move and blends window 0 in
+        from the pose reached, instead of a blocking move after window 0 is
+        ready.  The arms are woken first; if :meth:`play` never comes, the
+        player's :meth:`close` sends them to rest.
+        """
+        target = np.asarray(pose, dtype=np.float64).reshape(1, -1)
+        check_window(TrajectoryWindow([1.0], target))  # in the limits, finite
+        self.wake_arms()
+        start = self.current_angles()
+        duration = move_duration(start, target[0], speed)
+        check_window(TrajectoryWindow([duration], target), start, 0.0)
+        fut = self._async("ALMotion", "angleInterpolation", *self._interpolation_args(np.array([duration]), target))
+        self._futures.append((fut, "ALMotion.angleInterpolation (get ready)"))
+        self._ready = (fut, duration)
+        return duration
+
     def rest(self) -> None:
         """Arms to :data:`REST_POSE` slowly (:data:`REST_SPEED`), then their stiffness as found."""
         self.move_to(REST_POSE, REST_SPEED, "rest")
@@ -226,6 +251,7 @@ class NaoPlayer:
                     break
                 pending[0].wait(_POLL_MS)
             self._futures.clear()
+            self._ready = None
             try:
                 self.rest()
                 self.log("arms at rest pose")
@@ -297,7 +323,7 @@ class NaoPlayer:
         elif text is not None:
             self.service("ALTextToSpeech")  # fetch the proxy now, not at t0
         t = time.monotonic()
-        self.move_to(w.angles[0], PREPARE_SPEED, "get ready")
+        start, blended = self._settle(w, report)
         report.prepare_s = time.monotonic() - t
 
         origin = float(w.times[0])  # utterance time that t0 stands for
@@ -308,8 +334,8 @@ class NaoPlayer:
         elif text is not None:
             self._speech_future = (self._async("ALTextToSpeech", "say", str(text)), "ALTextToSpeech.say")
         # robot_end / robot_pose: utterance time at which the robot runs out of motion, and the pose there
-        robot_end, robot_pose = origin, w.angles[0]
-        body_t, body_a = w.times[1:], w.angles[1:]  # keyframe 0 was reached by the get-ready move
+        robot_end, robot_pose = origin, start
+        body_t, body_a = w.times[1:], blended[1:]  # keyframe 0 is where the arms are (get-ready / blend)
         pending: list = []  # (future or None, WindowTiming, [completion time]) of windows sent, not finished
         k = 0
         while w is not None:
@@ -355,6 +381,26 @@ class NaoPlayer:
             self._speech_future = None
         self._futures.clear()
 
+    def _settle(self, w: TrajectoryWindow, report: PlayReport) -> tuple[np.ndarray, np.ndarray]:
+        """Bring the arms to window 0's start: ``(pose at t0, window 0's angles to play from it)``.
+
+        After :meth:`get_ready`: wait for that move to end, then blend window 0
+        in from the pose reached (:func:`blend_in`); otherwise (or if no blend
+        fits the speed limits) a blocking move to window 0's first keyframe.
+        """
+        if self._ready is not None:
+            fut, duration = self._ready
+            self._wait(fut, "ALMotion.angleInterpolation (get ready)", timeout=duration + 10.0)
+            self._futures = [(f, what) for f, what in self._futures if f is not fut]
+            self._ready = None
+            pose = self.current_angles()
+            angles, d = blend_in(w.times, w.angles, pose)
+            if angles is not None:
+                report.blend_s = d
+                return pose, angles
+        self.move_to(w.angles[0], PREPARE_SPEED, "get ready")
+        return w.angles[0], w.angles
+
     def _finish(self, fut, timing: WindowTiming, done: list, t0: float, origin: float) -> None:
         if fut is not None:
             self._wait(fut, f"ALMotion.angleInterpolation (window {timing.index})")
@@ -368,6 +414,8 @@ class NaoPlayer:
         """Drop every proxy and future, then close the session (idempotent)."""
         if self._closed:
             return
+        if self._saved_stiffness is not None:  # woken (get_ready) but never played: arms to rest first
+            self.stop()
         self._closed = True
         self._futures.clear()
         self._speech_future = None
@@ -392,7 +440,8 @@ def play_trajectory(url: str, traj: Trajectory, *, audio: str | None = None, tex
         return player.play(windows, audio=audio, text=text)
 
 
-__all__ = ["LIMIT_TOL", "MIN_MOVE_S", "PREPARE_SPEED", "RESYNC_SPEED_FRACTION", "REST_POSE", "REST_SPEED",
+__all__ = ["BLEND_S", "LIMIT_TOL", "MIN_MOVE_S", "PREPARE_SPEED", "RESYNC_SPEED_FRACTION", "REST_POSE",
+           "REST_SPEED",
            "SEND_LEAD_S", "TCP_PORT", "TLS_PORT", "WINDOW_FRAMES", "WINDOW_S", "NaoPlayer", "PlayReport",
            "RobotError", "TrajectoryWindow", "WindowTiming", "check_window", "check_windows", "connect",
-           "move_duration", "normalize_url", "play_trajectory", "resync_window", "split_trajectory"]
+           "blend_in", "move_duration", "normalize_url", "play_trajectory", "resync_window", "split_trajectory"]

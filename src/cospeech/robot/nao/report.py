@@ -61,7 +61,8 @@ class PlayReport:
     url: str
     windows: list[WindowTiming] = field(default_factory=list)
     first_window_s: float = float("nan")   # producing window 0
-    prepare_s: float = float("nan")        # get-ready move (connect excluded)
+    prepare_s: float = float("nan")        # blocking part of the get-ready move (connect excluded)
+    blend_s: float | None = None           # window 0 blended in from a pose reached ahead (get_ready)
     time_to_first_motion_s: float = float("nan")  # play() call -> t0
     motion_s: float = float("nan")         # t0 -> last window done
     speech: str = "none"
@@ -77,13 +78,22 @@ class PlayReport:
     def min_margin_s(self) -> float:
         return min((w.margin_s for w in self.windows), default=float("nan"))
 
+    @property
+    def first_send_s(self) -> float:
+        """play() call -> window 0's command sent (s): with the speech ready at the call, the delay
+        between the speech audio being ready and the first window leaving for the robot."""
+        if not self.windows:
+            return float("nan")
+        return self.time_to_first_motion_s + self.windows[0].sent_s
+
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.update(gaps=self.gaps, min_margin_s=self.min_margin_s)
+        d.update(gaps=self.gaps, min_margin_s=self.min_margin_s, first_send_s=self.first_send_s)
         return d
 
     def summary(self) -> str:
         state = "aborted" if self.aborted else "done"
-        return (f"{state}: {len(self.windows)} windows, time to first motion {self.time_to_first_motion_s:.3f} s "
-                f"(window 0 {self.first_window_s:.3f} s, get-ready {self.prepare_s:.3f} s), "
+        blend = "" if self.blend_s is None else f", blend-in {self.blend_s:.2f} s"
+        return (f"{state}: {len(self.windows)} windows, first window sent {self.first_send_s:.3f} s after the call "
+                f"(window 0 {self.first_window_s:.3f} s, get-ready {self.prepare_s:.3f} s{blend}), "
                 f"motion {self.motion_s:.2f} s, gaps {self.gaps}, min margin {self.min_margin_s:+.3f} s")

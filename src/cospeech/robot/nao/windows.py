@@ -2,8 +2,9 @@
 
 Holds :class:`TrajectoryWindow`, :func:`split_trajectory`, :func:`check_window`
 (limits, strictly increasing times, URDF speeds) and :func:`resync_window`
-(re-timing a late window to the speech clock), with the window constants
-(:data:`WINDOW_S`, :data:`WINDOW_FRAMES`, :data:`RESYNC_SPEED_FRACTION`,
+(re-timing a late window to the speech clock) and :func:`blend_in` (starting
+window 0 from wherever the arms are), with the window constants
+(:data:`WINDOW_S`, :data:`WINDOW_FRAMES`, :data:`RESYNC_SPEED_FRACTION`, :data:`BLEND_S`,
 :data:`SEND_LEAD_S`, :data:`LIMIT_TOL`).  Angles in radians in :data:`cospeech.io.NAO_ARM_JOINTS`
 order, times in seconds on the 15 Hz grid.  Re-exported by
 :mod:`cospeech.robot.nao`.
@@ -26,6 +27,8 @@ WINDOW_S: float = 34 / FPS
 WINDOW_FRAMES: int = 30
 #: Fraction of the URDF speeds a late window's catch-up move may use (:func:`resync_window`).
 RESYNC_SPEED_FRACTION: float = 0.7
+#: Shortest blend (s) from the arms' pose into window 0 after a get-ready move made ahead (:func:`blend_in`).
+BLEND_S: float = 0.4
 #: Seconds added to "now" when re-timing a late window (the command's trip to the robot).
 SEND_LEAD_S: float = 0.02
 #: Limit tolerance (rad) for float noise (trajectory JSON keeps 6 decimals).
@@ -129,3 +132,42 @@ def resync_window(times: np.ndarray, angles: np.ndarray, pose, speech_now: float
         if rel > 0 and rel >= float(np.max(np.abs(angles[i] - pose) / vmax)):
             return times[i:] - speech_now, angles[i:], i
     return None, None, len(times)
+
+
+def blend_in(times: np.ndarray, angles: np.ndarray, pose, *, min_s: float = BLEND_S):
+    """Window 0 started from the arms' current ``pose`` (rad): ``(blended angles (n, 8), blend seconds)``.
+
+    Used when the arms were sent to a ready pose ahead of time (while the
+    speech was synthesised), so that window 0 and the speech can start at
+    once instead of after a blocking move to window 0's first keyframe.  The
+    offset to the pose fades out over D seconds, the motion itself is kept::
+
+        a'(t) = a(t) + (1 − w(τ)) (pose − a(times[0])),   w = smoothstep(τ / D),  τ = t − times[0]
+
+    so a'(times[0]) = pose, a' = a from τ = D on, and a' = a exactly when
+    the pose is window 0's first keyframe.  Where that shifted motion would
+    leave a joint's limits, the convex blend pose + w (a(t) − pose) is used
+    instead (it stays inside them).  D is the shortest multiple of 1/15 s ≥
+    ``min_s`` that keeps every joint within :data:`RESYNC_SPEED_FRACTION` of
+    its URDF speed, or under the window's own speed where that is higher.
+    ``(None, None)`` if no D inside the window does (the caller then makes
+    the blocking get-ready move).
+    """
+    times = np.asarray(times, dtype=np.float64)
+    angles = np.asarray(angles, dtype=np.float64)
+    pose = np.asarray(pose, dtype=np.float64).reshape(1, -1)
+    if len(times) < 2:
+        return None, None
+    tau = times - times[0]
+    dt = np.diff(times)[:, None]
+    vmax = np.maximum(RESYNC_SPEED_FRACTION * _VELOCITY, np.abs(np.diff(angles, axis=0)) / dt)
+    for convex in (False, True):
+        for k in range(max(1, int(np.ceil(min_s * FPS - 1e-9))), len(times)):
+            u = np.clip(tau / (k / FPS), 0.0, 1.0)
+            w = (u * u * (3.0 - 2.0 * u))[:, None]
+            out = pose + w * (angles - pose) if convex else angles + (1.0 - w) * (pose - angles[:1])
+            if not convex and np.any((out < _LOWER - LIMIT_TOL) | (out > _UPPER + LIMIT_TOL)):
+                break  # a longer fade leaves the limits too: take the convex blend
+            if np.all(np.abs(np.diff(out, axis=0)) / dt <= vmax * (1 + 1e-9)):
+                return out, k / FPS
+    return None, None
