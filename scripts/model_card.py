@@ -256,6 +256,36 @@ def eval_section(metrics_by_seed):
                         for seed, m in metrics_by_seed) + ".", ""]
 
 
+RETRAIN_LABELS = {"arm_amplitude_x": "arm amplitude × real", "speed_x": "speed × real", "jitter_x": "jitter × real",
+                  "coupling_r_x": "speech r × real", "fgd": "FGD", "sra": "SRA %", "robot_sra": "robot SRA %"}
+
+
+def retrain_section(rt):
+    """`demo --retrain` against the shipped models on the validation people (scripts/compare_retrain.py)."""
+    def cell(k, m):
+        f = (lambda v: f"{100 * v:.1f}") if k in ("sra", "robot_sra") else (lambda v: f"{v:.3f}")
+        return f"{f(m[0])} ± {f(m[1])}"
+
+    rows = [[RETRAIN_LABELS[k], cell(k, v["shipped"]), cell(k, v["retrained"]), "✓" if v["reproduced"] else "✗"]
+            for k, v in rt["metrics"].items()]
+    c = rt["ceilings"]
+    rows += [["judge ceiling (human / robot) %", f"{100 * c['shipped']['human']:.1f} / {100 * c['shipped']['robot']:.1f}",
+              f"{100 * c['retrained']['human']:.1f} / {100 * c['retrained']['robot']:.1f}", ""]]
+    t = rt.get("training_time") or {}
+    wall = sum(v["wall_s"] for v in t.values() if v) / 3600
+    est = sum(v["median_rate_s"] for v in t.values() if v) / 3600
+    runs = ", ".join(f"{n} {v['steps']} steps {v['median_rate_s'] / 60:.0f} min" for n, v in t.items() if v)
+    return ["## Reproduction: `cospeech demo --retrain` (validation people)", "",
+            f"The shipped recipe trained again from scratch on the default world, then both model sets generate for "
+            f"the {rt['domain']} people of split `{rt['split']}` ({rt['seeds']} seeds, each set at its own g_a and "
+            f"g_s), measured with the shipped FGD autoencoder and judges. Mean ± s.d. over seeds; "
+            f"{rt['rule']}.", "",
+            *table(["metric", "shipped", "retrained", "reproduced"], rows), "",
+            f"Training time of the retrained runs (one CPU thread): {est:.2f} h at their median step rate ({runs}); "
+            f"{wall:.2f} h of wall time, which includes pauses and other jobs on the same cores. The guidance "
+            "choice (tune-guidance) comes on top.", ""]
+
+
 LIMITS = ["## Limits", "",
           "* Trained on the synthetic world only: its people, voices (espeak-ng) and capture domains. They are a "
           "test bed for the method, not a model of human gesture; for real people train the `paper` recipe on "
@@ -284,6 +314,8 @@ def main() -> int:
     out += operating_point_section(op) if op else []
     if (d / "smoothing.json").is_file():
         out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
+    if (d / "retrain.json").is_file():
+        out += retrain_section(json.loads((d / "retrain.json").read_text()))
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
                    for f in d.glob("eval_seed*/metrics.json"))
     out += (eval_section(evals) + bar_section(evals)) if evals else ["*(no test evaluation yet)*", ""]
