@@ -223,8 +223,15 @@ def eval_rows(metrics_by_seed):
                      num(st["ours"]["arm_amplitude"] / real["arm_amplitude"], ".2f"),
                      num(st["ours"]["speed"] / real["speed"], ".2f"),
                      f"{pct(st['ours']['jitter'])} / {pct(real['jitter'])}",
-                     f"{num(st['ours'].get('speech_r'), '.2f')} / {num(real.get('speech_r'), '.2f')}"])
+                     f"{num(st['ours'].get('speech_r'), '.2f')} / {num(real.get('speech_r'), '.2f')}"
+                     + r_interval(real)])
     return rows
+
+
+def r_interval(stats) -> str:
+    """`` [lo, hi]``: the 95 % interval of a condition's speech r, where the evaluation recorded it."""
+    ci = stats.get("speech_r_ci95")
+    return f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci and all(c == c for c in ci) else ""
 
 
 def clean_timing(t) -> bool:

@@ -49,6 +49,17 @@ def test_coupling_golden_cases():
     # columns select coordinates: the speech-driven one alone
     both = np.concatenate([x[:, :1], y[:, :1]], axis=1)
     assert speech_motion_coupling([both], [audio], columns=[0])["r"] == pytest.approx(1.0, abs=1e-6)
+    # the interval resamples whole sequences: none for one sequence, a point for identical ones, and it
+    # covers r and widens when the sequences disagree
+    assert np.isnan(c["r_ci95"]).all()
+    lo, hi = speech_motion_coupling([x, x, x], [audio] * 3)["r_ci95"]
+    assert lo == pytest.approx(1.0, abs=1e-6) and hi == pytest.approx(1.0, abs=1e-6)
+    rng = np.random.default_rng(3)
+    noisy = [x + np.cumsum(rng.normal(0, s, x.shape), axis=0) for s in (0.2, 0.6, 1.0, 1.4)]
+    c = speech_motion_coupling(noisy, [audio] * 4)
+    lo, hi = c["r_ci95"]
+    assert lo <= c["r"] <= hi and hi - lo > 0.05
+    assert c["r_ci95"] == speech_motion_coupling(noisy, [audio] * 4)["r_ci95"]  # a fixed generator
 
 
 @pytest.mark.parametrize("seqs, audios, msg", [

@@ -205,15 +205,20 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
     ``speech_speed`` and ``pause_speed`` (mean speed of windows whose RMS
     is above / below :data:`PAUSE_LEVEL` × the pair's 95th-percentile RMS),
     ``pause_ratio`` (pause / speech speed; 0 = still in every pause, 1 =
-    the speech makes no difference) and ``windows`` / ``pause_windows``.
+    the speech makes no difference), ``windows`` / ``pause_windows``, and
+    ``r_ci95``: a 95 % percentile-bootstrap interval of r that resamples
+    whole sequences (windows of one sequence are not independent), from
+    :data:`R_BOOTSTRAP` draws of a fixed generator (``[nan, nan]`` for a
+    single sequence).  A 12-s sequence has 12 windows, so r of a few people
+    is uncertain by about ±0.1-0.2: read ratios of two r's with it.
     """
     if len(sequences) != len(audios) or not len(sequences):
         raise UserError(f"speech-motion coupling needs as many speech segments as motions (>= 1), got "
                         f"{len(audios)} and {len(sequences)}")
     if window < 2:
         raise UserError(f"speech-motion coupling needs window >= 2 frames, got {window}")
-    speeds, rms, pause = [], [], []
-    for x, a in zip(sequences, audios):
+    speeds, rms, pause, owner = [], [], [], []
+    for k, (x, a) in enumerate(zip(sequences, audios)):
         x = np.asarray(x, dtype=np.float64)
         a = np.asarray(a, dtype=np.float64).reshape(-1)
         if x.ndim != 2:
@@ -229,6 +234,7 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
             level = PAUSE_LEVEL * np.percentile(e, 95)
             rms += e
             pause += [v <= level for v in e]
+            owner += [k] * len(e)
     if len(speeds) < 3:
         raise UserError(f"speech-motion coupling needs >= 3 windows of {window} frames, got {len(speeds)}")
     v, e, p = np.array(speeds), np.array(rms), np.array(pause)
@@ -237,4 +243,24 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
     quiet = float(v[p].mean()) if p.any() else float("nan")
     return {"r": r, "speech_speed": speech, "pause_speed": quiet,
             "pause_ratio": quiet / speech if speech > 0 and p.any() else float("nan"),
-            "windows": int(len(v)), "pause_windows": int(p.sum())}
+            "windows": int(len(v)), "pause_windows": int(p.sum()), "r_ci95": _r_interval(v, e, np.array(owner))}
+
+
+#: bootstrap draws of :func:`speech_motion_coupling`'s interval of r
+R_BOOTSTRAP = 1000
+
+
+def _r_interval(v: np.ndarray, e: np.ndarray, owner: np.ndarray) -> list[float]:
+    """95 % percentile interval of corr(v, e) over resamples of whole sequences (``owner``: sequence per window)."""
+    ids = np.unique(owner)
+    if len(ids) < 2:
+        return [float("nan"), float("nan")]
+    rows = [np.flatnonzero(owner == i) for i in ids]
+    rng = np.random.default_rng(0)
+    rs = []
+    for _ in range(R_BOOTSTRAP):
+        idx = np.concatenate([rows[i] for i in rng.integers(0, len(ids), len(ids))])
+        vi, ei = v[idx], e[idx]
+        rs.append(float(np.corrcoef(vi, ei)[0, 1]) if vi.std() > 0 and ei.std() > 0 else 0.0)
+    lo, hi = np.percentile(rs, [2.5, 97.5])
+    return [float(lo), float(hi)]

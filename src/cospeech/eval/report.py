@@ -255,8 +255,7 @@ def _blocks(m: dict, figs: list[tuple[str, str]]) -> list[tuple]:
                 ("latency_s_per_window", "s / window")]
         B += [("h2", f"Motion statistics (test set {st.get('test_set')})"),
               ("table", ["Motion"] + [k[1] for k in keys],
-               [[n] + [("—" if st[n].get(k) is None else f"{st[n][k]:.4g}") for k, _ in keys]
-                for n in ("real", "prior", "ours") if n in st])]
+               [[n] + [_stat(st[n], k) for k, _ in keys] for n in ("real", "prior", "ours") if n in st])]
     B += _config_blocks(m)
     return B
 
@@ -308,6 +307,15 @@ def _operating_point_blocks(op: dict | None, g_s) -> list[tuple]:
                   f"highest SRA, here the mean of human and robot space, with FGD at or below the frozen prior's; "
                   f"chance {100 * cur.get('chance', 0):.1f} %).{note}"),
             ("table", hdr, rows)]
+
+
+def _stat(stats: dict, key: str) -> str:
+    """One motion statistic; speech r with its 95 % interval over sequences (its first seed) when recorded."""
+    v = stats.get(key)
+    if v is None:
+        return "—"
+    ci = stats.get("speech_r_ci95") if key == "speech_r" else None
+    return f"{v:.4g}" + (f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci and all(c == c for c in ci) else "")
 
 
 def _config_blocks(m: dict) -> list[tuple]:

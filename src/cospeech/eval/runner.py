@@ -77,6 +77,7 @@ class _Stats:
     def __init__(self):
         self.v = {"speed": [], "amplitude": [], "arm_amplitude": [], "jitter": [], "jerk": [], "beat": [],
                   "diversity": [], "speech_r": [], "pause_ratio": []}
+        self.r_ci: list[list[float]] = []  # per added set (seed): the 95 % interval of speech_r
         self.secs = self.wins = 0.0
 
     def add(self, seqs_per_person, audios_per_person, stride: int) -> None:
@@ -87,6 +88,7 @@ class _Stats:
         if sum(len(x) // 15 for x, _ in pairs) >= 3:  # the speech drives the motion: arm speed vs speech energy
             c = speech_motion_coupling([x for x, _ in pairs], [a for _, a in pairs], ARM_COLUMNS)
             self.v["speech_r"].append(c["r"])
+            self.r_ci.append(c["r_ci95"])
             self.v["pause_ratio"].append(c["pause_ratio"])
         for seqs, auds in zip(seqs_per_person, audios_per_person):
             for x, a in zip(seqs, auds):
@@ -102,6 +104,8 @@ class _Stats:
 
     def result(self) -> dict:
         out = {k: _mean(v) for k, v in self.v.items()}
+        if self.r_ci:  # the first seed's interval: the spread of r over people, which more seeds do not shrink
+            out["speech_r_ci95"] = self.r_ci[0]
         if self.wins:
             out["latency_s_per_window"] = self.secs / self.wins
         return out
