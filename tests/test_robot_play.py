@@ -321,6 +321,9 @@ def test_play_with_a_model_generates_while_it_plays(robot, fast_moves, tmp_path,
                          "--report", str(tmp_path / "rep.json")]) == 0
     rep = json.loads((tmp_path / "rep.json").read_text())
     assert len(rep["windows"]) >= 2 and rep["gaps"] == 0
+    # the arms headed for the ready pose before the speech existed; window 0 was blended in from there
+    assert rep["blend_s"] is not None and rep["first_send_s"] < rep["first_window_s"] + rep["prepare_s"] + 0.1
+    assert np.allclose(np.array(robot.motions()[0]["angles"])[:, -1], ready_pose(), atol=1e-9)
     assert all(w["generate_s"] is not None and w["margin_s"] > 0 for w in rep["windows"])
     assert all(e["ok"] for e in robot.events())
     assert next(d for d in robot.items() if d["kind"] == "audio")["state"] == "done"
