@@ -65,9 +65,20 @@ def _inputs(model, b=3, seed=0):
     return x, t, audio, sd, s
 
 
-def test_student_starts_as_the_teachers_style_branch(env):
+def test_the_heads_identity():
+    """ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) = ε2 + (g_a − 1)(ε1 − ε0) + (g_s − 1)(ε2 − ε1), the heads' form."""
+    g = torch.Generator().manual_seed(0)
+    e0, e1, e2 = (torch.randn(5, 7, generator=g, dtype=torch.float64) for _ in range(3))
+    for ga, gs in ((3.5, 5.0), (1.0, 0.0), (-2.0, 11.0)):
+        torch.testing.assert_close(e0 + ga * (e1 - e0) + gs * (e2 - e1),
+                                   e2 + (ga - 1) * (e1 - e0) + (gs - 1) * (e2 - e1), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("design", ["heads", "embedding"])
+def test_student_starts_as_the_teachers_style_branch(env, design):
     teacher, _ = checkpoint.load(env / "teacher")
-    student = GuidedStudent.from_teacher(teacher.denoiser)
+    student = GuidedStudent.from_teacher(teacher.denoiser, design=design)
+    assert student.design == design
     x, t, audio, sd, s = _inputs(teacher.denoiser)
     with torch.no_grad():
         eps2 = teacher.denoiser(x, t, style=s, audio=audio, seed=sd)
@@ -78,6 +89,104 @@ def test_student_starts_as_the_teachers_style_branch(env):
     assert not torch.equal(eps2, eps1)  # the teacher's style term is not zero: the check can fail
     # copies, not shared weights: training the student leaves the teacher alone
     assert all(p.data_ptr() != q.data_ptr() for p, q in zip(student.prior.parameters(), teacher.prior.parameters()))
+
+
+def _perturbed_heads_student(env):
+    teacher, _ = checkpoint.load(env / "teacher")
+    student = GuidedStudent.from_teacher(teacher.denoiser)
+    with torch.no_grad():  # non-zero heads (a trained student's), so the g-dependence is not trivial
+        g = torch.Generator().manual_seed(3)
+        for p in student.heads.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=g))
+    return teacher, student
+
+
+def test_heads_student_is_exactly_affine_in_the_scales_with_one_trunk_forward(env):
+    teacher, student = _perturbed_heads_student(env)
+    x, t, audio, sd, s = _inputs(teacher.denoiser)
+    calls = []
+    hook = student.prior.blocks[0].register_forward_hook(lambda *a: calls.append(1))
+    with torch.no_grad():
+        cond = student.condition(s, 3.5, 5.0, 3)
+        main, d_a, d_s = student.components(x, t, cond=cond, audio=audio, seed=sd)
+        assert len(calls) == 1  # main, Δa and Δs share ONE trunk forward
+        out = student(x, t, style=s, audio=audio, seed=sd, g_a=3.5, g_s=5.0)
+        assert len(calls) == 2
+        assert torch.equal(out, main + 2.5 * d_a + 4.0 * d_s)  # the very expression, bit for bit
+        assert torch.equal(main, student.prior(x, t, audio=audio, seed=sd, style_mod=cond.style_mod))  # W_out LN(h)
+        assert d_a.abs().max() > 0 and d_s.abs().max() > 0
+        at = lambda ga, gs, style=s: student(x, t, style=style, audio=audio, seed=sd, g_a=ga, g_s=gs)  # noqa: E731
+        base = at(1.0, 1.0)
+        assert torch.equal(base, main)
+        # affine in (g_a, g_s): the output at (g_a, g_s) is base + (g_a − 1)Δa + (g_s − 1)Δs for any scales
+        ga, gs = torch.tensor([0.0, 2.0, 7.5]), torch.tensor([-1.0, 3.0, 12.0])
+        want = base + (ga - 1).reshape(-1, 1, 1) * d_a + (gs - 1).reshape(-1, 1, 1) * d_s
+        torch.testing.assert_close(at(ga, gs), want, rtol=0, atol=1e-5)
+        mid = at(0.5 * (ga + 2.0), 0.5 * (gs + 4.0))  # a midpoint in g is the midpoint of the outputs
+        torch.testing.assert_close(mid, 0.5 * (at(ga, gs) + at(2.0, 4.0)), rtol=0, atol=1e-5)
+        # the null style: main of the s∅ trunk + (g_a − 1)Δa, g_s ignored
+        n1, n2 = at(3.0, 0.0, None), at(3.0, 9.0, None)
+        assert torch.equal(n1, n2)
+        ncond = student.condition(None, 3.0, 0.0, 3)
+        nm, nda, _ = student.components(x, t, cond=ncond, audio=audio, seed=sd)
+        assert torch.equal(n1, nm + 2.0 * nda + 0.0 * _)
+        # per-example null style inside a batch = the null style alone
+        mixed = student.condition(s, 3.0, 9.0, 3, null=torch.tensor([True, False, True]))
+        mx = student(x, t, audio=audio, seed=sd, cond=mixed)
+        torch.testing.assert_close(mx[[0, 2]], n1[[0, 2]], rtol=0, atol=0)
+        torch.testing.assert_close(mx[1], at(3.0, 9.0)[1], rtol=0, atol=0)
+    hook.remove()
+
+
+def test_a_heads_student_generates_one_forward_per_step_affine_in_the_scales(env):
+    from cospeech.generation.window import WindowGenerator
+    teacher, student = _perturbed_heads_student(env)
+    style = torch.randn(student.adapter.style_dim, generator=torch.Generator().manual_seed(5))
+    audio = (0.1 * np.random.default_rng(0).normal(size=36267)).astype(np.float32)
+    outs = {}
+    for ga, gs in ((2.0, 3.0), (3.0, 3.0), (4.0, 3.0)):
+        wg = WindowGenerator(student, style=style, sampler="distilled", steps=1, g_a=ga, g_s=gs)
+        assert wg.branches == 1
+        seed = wg.initial_seed()
+        assert wg.net is student  # fp32: the student itself (trunk + heads) is the network of each step
+        with torch.no_grad():
+            raw = GuidedStudent.net_fn(wg.net, audio_feat=wg.prior.encode_audio(torch.from_numpy(audio)[None]),
+                                       seed=seed, cond=wg.style_mod)
+            assert raw.branches == 1
+            x = torch.randn(1, 34, 126, generator=torch.Generator().manual_seed(1))
+            outs[ga] = raw(x, torch.tensor([300]))
+    torch.testing.assert_close(outs[3.0], 0.5 * (outs[2.0] + outs[4.0]), rtol=0, atol=1e-5)
+    assert not torch.allclose(outs[2.0], outs[4.0])
+
+
+def test_stage1_heads_loss_supervises_the_three_terms(env, tmp_path):
+    cfg = build_config(preset_name="tiny", overrides=QUICK)
+    recipe = guidance_recipe(cfg, None, teacher=env / "teacher")
+    assert recipe.model.denoiser.design == "heads" and recipe.extra["student"] == "heads"
+    batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(0, len(recipe.dataset), 5)])
+    with torch.no_grad():
+        loss, scal = recipe.loss_fn(recipe.model, batch, torch.Generator().manual_seed(0))
+    # at init main == ε2 exactly, Δ == 0: the loss is λ_a E(ε1 − ε0)² + λ_s E(ε2 − ε1)² (rel = 1)
+    assert float(scal["loss_main"]) == 0.0
+    assert float(scal["rel_da"]) == pytest.approx(1.0) and float(scal["rel_ds"]) == pytest.approx(1.0)
+    d = checkpoint.read_info(env / "teacher").config.diffusion  # λ = (g − 1)² at the teacher's own scales
+    lam_a, lam_s = (d.g_a - 1) ** 2, (d.g_s - 1) ** 2
+    assert float(loss) == pytest.approx(lam_a * float(scal["loss_da"]) + lam_s * float(scal["loss_ds"]), rel=1e-5)
+    # the old design's recipe is still there (its checkpoints load; it trains on the composite)
+    old = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.student=embedding"]), None,
+                          teacher=env / "teacher")
+    assert old.model.denoiser.design == "embedding" and old.extra["student"] == "embedding"
+    with torch.no_grad():
+        old_loss, old_scal = old.loss_fn(old.model, batch, torch.Generator().manual_seed(0))
+    assert "loss_da" not in old_scal and float(old_loss) > 0
+    # a checkpoint of the first run (no extra["student"]) rebuilds as an "embedding" student, with no flags
+    extra = {k: v for k, v in old.extra.items() if k != "student"}
+    checkpoint.save(tmp_path / "old.safetensors", old.model, kind="distilled", cfg=cfg, extra=extra)
+    loaded, _ = checkpoint.load(tmp_path / "old.safetensors")
+    assert loaded.denoiser.design == "embedding"
+    checkpoint.save(tmp_path / "bad.safetensors", old.model, kind="distilled", cfg=cfg, extra={**extra, "student": "x"})
+    with pytest.raises(checkpoint.CheckpointError, match="unknown distilled student design 'x'"):
+        checkpoint.load(tmp_path / "bad.safetensors")
 
 
 def test_guidance_distillation_learns_the_composite_and_keeps_the_teacher_bit_identical(env, tmp_path):
@@ -209,7 +318,8 @@ def test_checkpoint_loads_and_generates_with_its_own_sampler(env, distilled, tmp
     model, info = checkpoint.load(distilled)
     tinfo = checkpoint.read_info(env / "teacher")
     assert isinstance(model, DistilledModel) and isinstance(model.denoiser, GuidedStudent)
-    assert info.kind == "distilled" and info.extra["steps"] == 2
+    assert info.kind == "distilled" and info.extra["steps"] == 2 and info.extra["student"] == "heads"
+    assert model.denoiser.design == "heads"
     assert info.extra["teacher_fingerprint"] == tinfo.fingerprint
     assert (info.extra["g_a"], info.extra["g_s"]) == (tinfo.config.diffusion.g_a, tinfo.config.diffusion.g_s)
     assert [s["stage"] for s in info.extra["stages"]] == ["guidance", "round_2"]

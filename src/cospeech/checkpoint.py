@@ -106,10 +106,15 @@ def _build_lora(cfg: Config, extra: dict) -> nn.Module:
 
 def _build_distilled(cfg: Config, extra: dict) -> nn.Module:
     """The guidance-(and step-)distilled student of a personalized teacher + its style encoder E_φ;
-    ``extra`` records the teacher (``teacher_fingerprint``), ``g_a``/``g_s`` and the sampler ``steps``."""
-    from .models.student import build_distilled
+    ``extra`` records the teacher (``teacher_fingerprint``), ``g_a``/``g_s``, the sampler ``steps`` and
+    the student design ``student`` ("heads"; absent in the first run's checkpoints: "embedding")."""
+    from .models.student import DESIGNS, build_distilled
     _need(extra, "distilled", "teacher_fingerprint", "steps")
-    return build_distilled(cfg)
+    design = extra.get("student", "embedding")
+    if design not in DESIGNS:
+        raise CheckpointError(f"unknown distilled student design {design!r} (this cospeech knows "
+                              f"{', '.join(DESIGNS)})")
+    return build_distilled(cfg, design)
 
 
 register_kind("prior", _build_prior)

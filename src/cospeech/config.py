@@ -200,6 +200,12 @@ class DistillConfig:
     DDIM steps on the nested trailing grid, rounds of ``round_steps`` optimizer steps
     halve the steps until ``steps``; ``start_steps / steps`` must be a power of two.
     ``lr``: Adam learning rate of every stage (replaces ``train.lr``).
+
+    ``student``: the student design (:mod:`cospeech.models.student`): ``"heads"`` (main + (g_a − 1)Δa
+    + (g_s − 1)Δs on one trunk) or the first run's ``"embedding"``.  Stage 1 of a "heads" student
+    supervises its three outputs separately: main vs the teacher's ε2 (weight 1), Δa vs ε1 − ε0 and
+    Δs vs ε2 − ε1 weighted ``delta_weight`` · (g − 1)² at the run's own (g_a, g_s) (how their errors
+    enter the composite there), plus ``composite_weight`` × the composite's error at the drawn scales.
     """
     steps: int = 4
     #: 16 -> 8 -> 4: two rounds (what the first tiny run used, issue #20; N0 = 32 was not tried)
@@ -212,6 +218,9 @@ class DistillConfig:
     g_s_range: tuple[float, float] = (0.0, 8.0)
     default_share: float = 0.2
     null_style_prob: float = 0.1
+    student: str = "heads"
+    delta_weight: float = 1.0
+    composite_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "start_steps"):
@@ -229,6 +238,11 @@ class DistillConfig:
         for name in ("default_share", "null_style_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UserError(f"distill.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.student not in ("heads", "embedding"):
+            raise UserError(f"distill.student must be heads or embedding, got {self.student!r}")
+        for name in ("delta_weight", "composite_weight"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise UserError(f"distill.{name} must be a finite number >= 0, got {getattr(self, name)}")
 
     def rounds(self, steps: int | None = None, what: str = "distill.steps") -> list[int]:
         """The step counts of the progressive rounds, e.g. ``[16, 8, 4]`` for 32 -> 4 (empty for N0 = steps).

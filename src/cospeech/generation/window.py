@@ -286,15 +286,16 @@ class WindowGenerator:
             # the style enters through the one door (PersonalizedDenoiser.style_modulation), once per call
             if self.student and self.g_s_max_t is not None:
                 raise UserError("a distilled student takes g_a and g_s, not a guidance interval g_s_max_t")
-            if self.student:  # b(s) + e(g_a, g_s), γ_ℓ(s), β_ℓ(s): once per call (None: the null style s∅)
-                self.style_mod = model.modulation(self.style, self.g_a, self.g_s, 1)
+            if self.student:  # the trunk's b(s), γ_ℓ(s), β_ℓ(s) and g_a − 1, g_s − 1: once per call (None: s∅)
+                self.style_mod = model.condition(self.style, self.g_a, self.g_s, 1)
             else:
                 self.style_mod = model.guidance_modulation(self.style, 1) if personalised else None
         #: the network the sampler's forwards run on, in ``net_dtype``: the prior, or its bfloat16 and/or
         #: compiled version (cached per prior, so a robot session compiles once, not once per utterance).
         self.precision, self.compiled = precision, bool(compile)
         self.net_dtype = torch.bfloat16 if precision == "bf16" else self.dtype
-        self.net = _inference_net(self.prior, precision, self.compiled)
+        # a student's forward is its trunk AND its guidance heads: the whole student is the network
+        self.net = _inference_net(model if self.student else self.prior, precision, self.compiled)
         if self.style_mod is not None and self.net_dtype != self.dtype:
             self.style_mod = self.style_mod.to(self.net_dtype)  # cast once per call, not per window
 
@@ -342,10 +343,11 @@ class WindowGenerator:
         return as_eps_model(guided, self.schedule, self.prior.parameterization)
 
     def _student_model_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> EpsModel:
-        """A distilled student's ``model_fn(x_t (1, 34, 126), t (1,)) -> ε̂``: ONE forward of its prior
-        copy with the modulation b(s) + e(g_a, g_s), γ_ℓ(s), β_ℓ(s) fixed for the call (K = 1 branch).
-        (The guidance interval ``g_s_max_t`` is not an input of the student: refused in ``__init__``.)"""
-        fn = GuidedStudent.net_fn(self.net, audio_feat=audio_feat, seed=seed, style_mod=self.style_mod)
+        """A distilled student's ``model_fn(x_t (1, 34, 126), t (1,)) -> ε̂``: ONE forward of the student
+        (trunk + guidance heads) with its :class:`~cospeech.models.student.StudentCondition` fixed for
+        the call (K = 1 branch).  (The guidance interval ``g_s_max_t`` is not an input of the student:
+        refused in ``__init__``.)"""
+        fn = GuidedStudent.net_fn(self.net, audio_feat=audio_feat, seed=seed, cond=self.style_mod)
         return as_eps_model(fn, self.schedule, self.prior.parameterization)
 
     def noise_generator(self, index: int) -> torch.Generator:

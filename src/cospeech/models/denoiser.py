@@ -203,7 +203,15 @@ class Denoiser(nn.Module):
     def forward(self, x_t: torch.Tensor, t: torch.Tensor | int | float, *, audio: torch.Tensor | None = None,
                 audio_feat: torch.Tensor | None = None, seed: torch.Tensor | None = None,
                 drop_context: torch.Tensor | None = None, style_mod: StyleModulation | None = None) -> torch.Tensor:
-        """Predict ε for ``x_t: (B, 34, 126)`` at timestep ``t`` (scalar or (B,)).
+        """Predict ε for ``x_t: (B, 34, 126)`` at timestep ``t`` (scalar or (B,)): ``W_out LN(h)`` of
+        :meth:`hidden` (same arguments)."""
+        return self.out_proj(self.norm_out(self.hidden(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed,
+                                                       drop_context=drop_context, style_mod=style_mod)))
+
+    def hidden(self, x_t: torch.Tensor, t: torch.Tensor | int | float, *, audio: torch.Tensor | None = None,
+               audio_feat: torch.Tensor | None = None, seed: torch.Tensor | None = None,
+               drop_context: torch.Tensor | None = None, style_mod: StyleModulation | None = None) -> torch.Tensor:
+        """The last block's tokens h ``(B, 34, W)`` (before ``norm_out``) for ``x_t: (B, 34, 126)`` at ``t``.
 
         Give the audio as raw ``audio: (B, 36267) @ 16 kHz`` or, inside a sampler,
         as precomputed ``audio_feat: (B, 34, audio_dim)`` (:meth:`encode_audio`).
@@ -238,7 +246,7 @@ class Denoiser(nn.Module):
             raise ValueError(f"style modulation needs {self.depth} γ/β per block, got {len(gammas)}/{len(betas)}")
         for i, blk in enumerate(self.blocks):
             h = blk(h, gammas[i] if gammas else None, betas[i] if betas else None)
-        return self.out_proj(self.norm_out(h))
+        return h
 
 
 def build_denoiser(cfg: Config) -> Denoiser:

@@ -6,18 +6,45 @@ them as ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) (paper Eq. 4).  The stu
 
     f_ψ(x_t, t, a, s, g_a, g_s) ≈ ε̂_teacher(x_t, t, a, s; g_a, g_s)
 
-is a copy of the teacher's prior ε_θ and style adapter (both trained now)
-plus a **guidance embedding** e(g_a, g_s): sinusoidal features of each scale
-→ Linear → SiLU → Linear (last layer zero), a ``(B, W)`` vector added to the
-adapter's input bias b(s) (:class:`~cospeech.models.denoiser.StyleModulation`),
-so the :class:`~cospeech.models.denoiser.Denoiser` itself is unchanged::
+is a copy of the teacher's prior ε_θ and style adapter (both trained now) plus
+one of two guidance designs (``GuidedStudent.design``, recorded in the
+checkpoint as ``extra["student"]``):
+
+**"heads"** (the default).  The composite rewritten around the style branch,
+
+    ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) = ε2 + (g_a − 1)(ε1 − ε0) + (g_s − 1)(ε2 − ε1),
+
+(expand the right side: ε2 + g_aε1 − g_aε0 − ε1 + ε0 + g_sε2 − g_sε1 − ε2 + ε1), is
+what the student computes, with the teacher's exact dependence on the scales.  ONE trunk
+forward (the copied prior with the style modulation b(s), γ_ℓ(s), β_ℓ(s), i.e. the teacher's
+style branch) gives the last block's tokens h ``(B, 34, W)``; z = LN_out(h) feeds three heads::
+
+    main = W_out z                                  (the teacher's own out_proj: ≈ ε2)
+    Δa   = Linear(W, W) → GELU → Linear(W, 126) (z)  (≈ ε1 − ε0, the audio-guidance direction)
+    Δs   = Linear(W, W) → GELU → Linear(W, 126) (z)  (≈ ε2 − ε1, the style-guidance direction)
+    f_ψ  = main + (g_a − 1) Δa + (g_s − 1) Δs       (B, 34, 126)
+
+The last Linear of each Δ head starts at zero, so at initialisation the student is bit for
+bit the teacher's style branch ε2.  f_ψ is affine in (g_a, g_s) by construction, so g_a and
+g_s stay user inputs that extrapolate the way the teacher's do.  With the null style s∅
+(``style=None``) the teacher's guidance is ε0 + g_a(ε1 − ε0) = ε1 + (g_a − 1)(ε1 − ε0): the
+trunk runs with s∅ (main ≈ ε1) and the Δs term is dropped (its coefficient is 0: g_s is
+ignored, as by the teacher, and the student need not learn that Δs(s∅) = 0).
+
+**"embedding"** (the first run's, kept so its checkpoints load).  A guidance embedding
+e(g_a, g_s) (:class:`GuidanceEmbedding`: sinusoidal features → Linear → SiLU → Linear, last
+layer zero) added to the adapter's input bias, the output the prior's own::
 
     h = W_in [x_t | a] + b(s) + e(g_a, g_s) + P + τ(t),  blocks modulated by γ_ℓ(s), β_ℓ(s)
 
-At initialisation e ≡ 0 and the student is bit for bit the teacher's style
-branch ε2 (the ``style=None`` student: ε1).  Outputs are in the prior's own
-parameterization (x̂0 for the shipped ``tiny`` models).  The style embedding
-s stays an input: a new person enrolls with one E_φ forward, as before.
+It under-fits the small style term g_s(ε2 − ε1) (docs/shipped/distill/README.md).
+
+Outputs are in the prior's own parameterization (x̂0 for the shipped ``tiny`` models; the
+identity holds in any parameterization that is affine in the network output, because the
+guidance weights sum to one).  The style embedding s stays an input: a new person enrolls
+with one E_φ forward, as before.  What a generation call fixes (the trunk's modulation and
+the two coefficients) is a :class:`StudentCondition`, computed once per call
+(:meth:`GuidedStudent.condition`).
 
 :class:`DistilledModel` (checkpoint kind ``"distilled"``) bundles the student
 with the teacher's style encoder E_φ (unchanged, so styles enrolled with the
@@ -29,6 +56,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -39,7 +67,11 @@ from .denoiser import Denoiser, StyleModulation, build_denoiser
 from .personalized import PersonalizedDenoiser, PersonalizedModel, check_adapter_fits
 from .style_encoder import StyleEncoder, build_style_encoder
 
-__all__ = ["GuidanceEmbedding", "GuidedStudent", "DistilledModel", "build_distilled"]
+__all__ = ["DESIGNS", "GuidanceEmbedding", "GuidanceHeads", "StudentCondition", "GuidedStudent", "DistilledModel",
+           "build_distilled"]
+
+#: the student designs (module doc); a checkpoint without ``extra["student"]`` is an "embedding" one
+DESIGNS = ("heads", "embedding")
 
 #: sinusoidal frequencies per guidance scale (geometric, 1/16 .. 4 rad per unit of scale)
 N_FREQS = 8
@@ -65,6 +97,26 @@ class GuidanceEmbedding(nn.Module):
         return self.mlp(feats.to(self.mlp[0].weight.dtype))
 
 
+class GuidanceHeads(nn.Module):
+    """The Δa and Δs heads of the "heads" design: ``z = LN_out(h): (B, N, W)`` -> two ``(B, N, 126)``,
+    each Linear(W, W), GELU, Linear(W, 126) with the last weight and bias zero (Δ ≡ 0 at init)."""
+
+    def __init__(self, width: int, pose_dim: int) -> None:
+        super().__init__()
+        self.delta_a = self._head(width, pose_dim)
+        self.delta_s = self._head(width, pose_dim)
+
+    @staticmethod
+    def _head(width: int, pose_dim: int) -> nn.Sequential:
+        head = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, pose_dim))
+        nn.init.zeros_(head[2].weight)
+        nn.init.zeros_(head[2].bias)
+        return head
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.delta_a(z), self.delta_s(z)
+
+
 def _scales(g: float | torch.Tensor, b: int, device: torch.device) -> torch.Tensor:
     g = torch.as_tensor(g, dtype=torch.float32, device=device)
     if g.ndim == 0:
@@ -74,28 +126,59 @@ def _scales(g: float | torch.Tensor, b: int, device: torch.device) -> torch.Tens
     return g
 
 
+@dataclass
+class StudentCondition:
+    """What a generation call (or a training batch) fixes for :class:`GuidedStudent`'s forwards.
+
+    ``style_mod``: the trunk's modulation b(s) [+ e(g_a, g_s), "embedding"], γ_ℓ(s), β_ℓ(s), each
+    ``(B, 1, W)``.  ``coef_a``, ``coef_s``: ``(B, 1, 1)`` = g_a − 1 and g_s − 1 (0 where the style
+    is the null s∅), the "heads" design's coefficients; None for "embedding" (the scales are
+    inside ``style_mod``).  A leading 1 instead of B broadcasts."""
+
+    style_mod: StyleModulation
+    coef_a: torch.Tensor | None = None
+    coef_s: torch.Tensor | None = None
+
+    def to(self, dtype: torch.dtype) -> "StudentCondition":
+        """The same condition in ``dtype`` (a bfloat16 copy of the student)."""
+        return StudentCondition(self.style_mod.to(dtype), *(None if c is None else c.to(dtype)
+                                                           for c in (self.coef_a, self.coef_s)))
+
+    @property
+    def dtype(self) -> torch.dtype | None:
+        return None if self.style_mod.bias is None else self.style_mod.bias.dtype
+
+
 class GuidedStudent(nn.Module):
     """One forward = the teacher's guided prediction: ``(x_t, t, audio, seed, s or None, g_a, g_s) -> out``.
 
-    ``prior``/``adapter``: the student's own (trainable) copies; ``guidance``:
-    its :class:`GuidanceEmbedding`.  Dropout is always off (``train()`` keeps
-    every submodule in eval mode): the student regresses the teacher's
-    deterministic function, at training as at sampling.
+    ``prior``/``adapter``: the student's own (trainable) copies; ``design`` "heads" (default: the
+    :class:`GuidanceHeads` ``heads``) or "embedding" (the :class:`GuidanceEmbedding` ``guidance``),
+    see the module doc.  Dropout is always off (``train()`` keeps every submodule in eval mode):
+    the student regresses the teacher's deterministic function, at training as at sampling.
     """
 
-    def __init__(self, prior: Denoiser, adapter: StyleAdapter, guidance: GuidanceEmbedding | None = None) -> None:
+    def __init__(self, prior: Denoiser, adapter: StyleAdapter, guidance: nn.Module | None = None, *,
+                 design: str = "heads") -> None:
         super().__init__()
+        if design not in DESIGNS:
+            raise ValueError(f"unknown student design {design!r} (choose from {', '.join(DESIGNS)})")
         check_adapter_fits(prior, adapter)
+        self.design = design
         self.prior = prior
         self.adapter = adapter
-        self.guidance = guidance if guidance is not None else GuidanceEmbedding(prior.width)
+        if design == "heads":
+            self.heads = guidance if guidance is not None else GuidanceHeads(prior.width, prior.pose_dim)
+        else:
+            self.guidance = guidance if guidance is not None else GuidanceEmbedding(prior.width)
         self.eval()
 
     @classmethod
-    def from_teacher(cls, teacher: PersonalizedDenoiser) -> "GuidedStudent":
-        """Deep copies of the teacher's prior and adapter (trainable), a zero guidance embedding."""
+    def from_teacher(cls, teacher: PersonalizedDenoiser, design: str = "heads") -> "GuidedStudent":
+        """Deep copies of the teacher's prior and adapter (trainable) and zero-output guidance parts:
+        the student starts as the teacher's style branch ε2, bit for bit."""
         prior, adapter = copy.deepcopy(teacher.prior), copy.deepcopy(teacher.adapter)
-        student = cls(prior, adapter, GuidanceEmbedding(prior.width).to(prior.pos_emb.device))
+        student = cls(prior, adapter, design=design).to(prior.pos_emb.device)
         student.requires_grad_(True)
         return student
 
@@ -111,45 +194,72 @@ class GuidedStudent(nn.Module):
         """``audio: (B, 36267) @ 16 kHz`` -> ``(B, 34, audio_dim)``."""
         return self.prior.encode_audio(audio)
 
-    def modulation(self, style: torch.Tensor | None, g_a: float | torch.Tensor, g_s: float | torch.Tensor,
-                   batch: int) -> StyleModulation:
-        """b(s) + e(g_a, g_s), γ_ℓ(s), β_ℓ(s) for a batch: ``style: (B, 256)``, ``(256,)`` or None (s∅);
-        ``g_a``, ``g_s``: numbers or ``(B,)``.  Computed once per generation call at sampling."""
+    def condition(self, style: torch.Tensor | None, g_a: float | torch.Tensor, g_s: float | torch.Tensor,
+                  batch: int, *, null: torch.Tensor | None = None) -> StudentCondition:
+        """The :class:`StudentCondition` of a batch: ``style: (B, 256)``, ``(256,)`` or None (s∅ for
+        every row); ``null: (B,)`` bool: those rows take s∅ too; ``g_a``, ``g_s``: numbers or ``(B,)``.
+        Computed once per generation call at sampling."""
         dev = self.adapter.null_style.device
         if style is None:
             s = self.adapter.null_style[None].expand(batch, -1)
+            null = torch.ones(batch, dtype=torch.bool, device=dev)
         else:
             s = style[None].expand(batch, -1) if style.ndim == 1 else style
             if s.shape != (batch, self.adapter.style_dim):
                 raise ValueError(f"style must be ({batch}, {self.adapter.style_dim}) or ({self.adapter.style_dim},), "
                                  f"got {tuple(style.shape)}")
-        mod = self.adapter(s.to(dev))
-        e = self.guidance(_scales(g_a, batch, dev), _scales(g_s, batch, dev))[:, None]
-        return StyleModulation(bias=e if mod.bias is None else mod.bias + e, gammas=mod.gammas, betas=mod.betas)
+            null = torch.zeros(batch, dtype=torch.bool, device=dev) if null is None else null.to(dev, torch.bool)
+        mod = self.adapter(s.to(dev), null)
+        ga, gs = _scales(g_a, batch, dev), _scales(g_s, batch, dev)
+        if self.design == "embedding":
+            e = self.guidance(ga, gs)[:, None]
+            return StudentCondition(StyleModulation(bias=e if mod.bias is None else mod.bias + e, gammas=mod.gammas,
+                                                    betas=mod.betas))
+        coef_s = torch.where(null, torch.zeros_like(gs), gs - 1)
+        return StudentCondition(mod, (ga - 1)[:, None, None], coef_s[:, None, None])
 
-    def forward(self, x_t: torch.Tensor, t: torch.Tensor | int, *, g_a: float | torch.Tensor,
-                g_s: float | torch.Tensor, style: torch.Tensor | None = None, audio: torch.Tensor | None = None,
-                audio_feat: torch.Tensor | None = None, seed: torch.Tensor | None = None,
-                style_mod: StyleModulation | None = None) -> torch.Tensor:
-        """The guided prediction for ``x_t: (B, 34, 126)`` at ``t`` (scalar or (B,)), in the prior's
-        parameterization.  ``style``: s ``(B, 256)``/``(256,)`` or None (the null style s∅: the
-        teacher's audio-only guidance ε0 + g_a(ε1 − ε0)); a precomputed ``style_mod``
-        (:meth:`modulation`) overrides style, g_a and g_s.  Audio and seed as :meth:`Denoiser.forward`."""
-        if style_mod is None:
-            style_mod = self.modulation(style, g_a, g_s, x_t.shape[0])
-        return self.prior(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=style_mod)
+    def components(self, x_t: torch.Tensor, t: torch.Tensor | int, *, cond: StudentCondition,
+                   audio: torch.Tensor | None = None, audio_feat: torch.Tensor | None = None,
+                   seed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """"heads" design: ``(main, Δa, Δs)``, each ``(B, 34, 126)``, of one trunk forward
+        (stage 1 supervises them separately)."""
+        if self.design != "heads":
+            raise ValueError(f"a {self.design!r} student has no guidance heads")
+        h = self.prior.hidden(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=cond.style_mod)
+        z = self.prior.norm_out(h)
+        d_a, d_s = self.heads(z)
+        return self.prior.out_proj(z), d_a, d_s
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor | int, *, g_a: float | torch.Tensor | None = None,
+                g_s: float | torch.Tensor | None = None, style: torch.Tensor | None = None,
+                audio: torch.Tensor | None = None, audio_feat: torch.Tensor | None = None,
+                seed: torch.Tensor | None = None, cond: StudentCondition | None = None) -> torch.Tensor:
+        """The guided prediction ``(B, 34, 126)`` for ``x_t: (B, 34, 126)`` at ``t`` (scalar or (B,)), in the
+        prior's parameterization.  ``style``: s ``(B, 256)``/``(256,)`` or None (the null style s∅: the
+        teacher's audio-only guidance ε0 + g_a(ε1 − ε0)); a precomputed ``cond`` (:meth:`condition`)
+        overrides style, g_a and g_s.  Audio and seed as :meth:`Denoiser.forward`.  "heads":
+        main + (g_a − 1)Δa + (g_s − 1)Δs, with the Δs term 0 for s∅."""
+        if cond is None:
+            if g_a is None or g_s is None:
+                raise ValueError("give g_a and g_s, or a precomputed cond")
+            cond = self.condition(style, g_a, g_s, x_t.shape[0])
+        if self.design == "embedding":
+            return self.prior(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=cond.style_mod)
+        main, d_a, d_s = self.components(x_t, t, cond=cond, audio=audio, audio_feat=audio_feat, seed=seed)
+        return main + cond.coef_a * d_a + cond.coef_s * d_s
 
     @staticmethod
     def net_fn(net: nn.Module, *, audio_feat: torch.Tensor, seed: torch.Tensor | None,
-               style_mod: StyleModulation) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        """``fn(x (B, 34, 126), t (B,)) -> out``: ONE forward of ``net`` (the student's prior, or its
-        bfloat16 / compiled copy) with the precomputed modulation; in and out in x's dtype (K = 1 branch)."""
+               cond: StudentCondition) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """``fn(x (B, 34, 126), t (B,)) -> out``: ONE forward of ``net`` (the student, or its bfloat16 /
+        compiled copy) with the precomputed condition; in and out in x's dtype (K = 1 branch: the
+        heads share the trunk's forward)."""
         dt = next(net.parameters()).dtype
         af, sd = audio_feat.to(dt), None if seed is None else seed.to(dt)
-        mod = style_mod.to(dt) if style_mod.bias is not None and style_mod.bias.dtype != dt else style_mod
+        c = cond.to(dt) if cond.dtype is not None and cond.dtype != dt else cond
 
         def fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return net(x.to(dt), t, audio_feat=af, seed=sd, style_mod=mod).to(x.dtype)
+            return net(x.to(dt), t, audio_feat=af, seed=sd, cond=c).to(x.dtype)
 
         fn.branches = 1  # type: ignore[attr-defined]
         return fn
@@ -169,7 +279,9 @@ class DistilledModel(PersonalizedModel):
         return self
 
 
-def build_distilled(cfg: Config) -> DistilledModel:
-    """A freshly initialised :class:`DistilledModel` of ``cfg``'s sizes (weights come from a checkpoint)."""
+def build_distilled(cfg: Config, design: str = "heads") -> DistilledModel:
+    """A freshly initialised :class:`DistilledModel` of ``cfg``'s sizes and the student ``design``
+    (weights come from a checkpoint)."""
     prior = build_denoiser(cfg)
-    return DistilledModel(denoiser=GuidedStudent(prior, build_adapter(cfg)), encoder=build_style_encoder(cfg.style))
+    return DistilledModel(denoiser=GuidedStudent(prior, build_adapter(cfg), design=design),
+                          encoder=build_style_encoder(cfg.style))

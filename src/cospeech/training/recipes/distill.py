@@ -10,17 +10,33 @@ reference segment whose frozen-E_φ embedding is s).  Per example::
     t ~ U{0..T−1},  ε ~ N(0, I),  x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε
     (g_a, g_s) ~ U[g_a_range] × U[g_s_range]   (default_share of them: the run's own g_a, g_s)
     s -> s∅ with probability null_style_prob   (then the target is ε0 + g_a(ε1 − ε0))
-    target = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1)  of the frozen teacher (3 branches, no gradient)
-    L = ‖w ⊙ (f_ψ(x_t, t, a, s, g_a, g_s) − target)‖²
+    ε0, ε1, ε2 of the frozen teacher (3 branches, no gradient; ε2 = ε1 for a null-style example)
+    target = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) = ε2 + (g_a − 1)(ε1 − ε0) + (g_s − 1)(ε2 − ε1)
 
-in the network's own parameterization (x̂0 for the shipped models; the
+A ``"heads"`` student (the default, :mod:`cospeech.models.student`) has the three
+terms as outputs of one trunk forward, (main, Δa, Δs), each ``(B, 34, 126)``, and
+each is supervised against its own teacher term::
+
+    L = ‖w ⊙ (main − ε2)‖² + λ_a ‖w ⊙ (Δa − (ε1 − ε0))‖² + λ_s ‖m ⊙ w ⊙ (Δs − (ε2 − ε1))‖²
+        + λ_c ‖w ⊙ (f_ψ(g_a, g_s) − target)‖²,    f_ψ = main + (g_a − 1)Δa + (g_s − 1)Δs
+
+with λ_a = ``delta_weight`` (g_a* − 1)², λ_s = ``delta_weight`` (g_s* − 1)² at the run's
+own scales (g_a*, g_s*) = (3.5, 5) for the shipped model: 6.25 and 16, i.e. each
+difference's error as it enters the composite at the operating point, so the small style
+term is not drowned by the large ε2; m = 0 on null-style examples (whose Δs is never used);
+λ_c = ``composite_weight`` (0 by default) adds the composite at the drawn scales.  Means
+are over every element of the batch.  An ``"embedding"`` student (the first run's) has
+only the composite: L = ‖w ⊙ (f_ψ(x_t, t, a, s, g_a, g_s) − target)‖².
+
+All in the network's own parameterization (x̂0 for the shipped models; the
 guidance weights sum to one so the combination is the same in x̂0 or ε), with
 ``w`` the refinement's arm weighting (``refine.arm_weight``).  Uniform scales:
 the bar is set at one operating point, but users turn g_a and g_s, so the
 student must be right over the whole box; the ``default_share`` draws at the
 run's own (g_a, g_s) give that point extra weight.  Uniform rather than
 log-uniform because g_s = 0 (no style) is a valid scale and the box is
-narrow (about one decade).
+narrow (about one decade).  (The "heads" student's component terms do not depend on the
+drawn scales: only its optional composite term and the progressive rounds do.)
 
 **Stage 2, progressive** (Salimans & Ho, ICLR 2022), from N0 =
 ``distill.start_steps`` steps down to ``distill.steps``.  In a round with
@@ -34,9 +50,10 @@ the teacher's x_t'' is::
 
     x̃ = (x_t'' − (σ_t''/σ_t) x_t) / (α_t'' − (σ_t''/σ_t) α_t)     (x̃ = x_t'' when t'' is clean)
 
-and L = ‖w ⊙ (x̂0_ψ(x_t) − x̃)‖², the student's output converted to x̂0.  The
-scales and styles are drawn as in stage 1 and given to teacher and student
-alike.  Seeds, audio and the window geometry are the training windows', so
+and L = ‖w ⊙ (x̂0_ψ(x_t) − x̃)‖², the student's output converted to x̂0 (for a
+"heads" student its composite main + (g_a − 1)Δa + (g_s − 1)Δs: the linear
+structure in the scales stays).  The scales and styles are drawn as in stage 1
+and given to teacher and student alike.  Seeds, audio and the window geometry are the training windows', so
 the seed-frame conditioning and window-after-window streaming are unchanged.
 """
 
@@ -52,7 +69,7 @@ from torch import nn
 from ... import checkpoint as ckpt
 from ...config import Config, DistillConfig
 from ...data.windows import WindowDataset
-from ...diffusion import NoiseSchedule, composite_guidance, nested_grid, schedule_of
+from ...diffusion import NoiseSchedule, nested_grid, schedule_of
 from ...errors import UserError
 from ...models import PersonalizedDenoiser, PersonalizedModel
 from ...models.denoiser import parameterization_of
@@ -66,9 +83,9 @@ from .refine import SPLITS, ReferenceWindowDataset, arm_feature_weight
 GUIDANCE = "distill_guidance"
 PROGRESSIVE = "distill_progressive"
 
-__all__ = ["GUIDANCE", "PROGRESSIVE", "distill_dataset", "draw_conditions", "reference_styles", "guidance_loss",
-           "progressive_target", "progressive_loss", "guidance_recipe", "progressive_recipe", "distilled_extra",
-           "frozen"]
+__all__ = ["GUIDANCE", "PROGRESSIVE", "distill_dataset", "draw_conditions", "reference_styles", "teacher_branches",
+           "teacher_composite", "guidance_loss", "progressive_target", "progressive_loss", "guidance_recipe",
+           "progressive_recipe", "distilled_extra", "frozen"]
 
 
 def frozen(module: nn.Module) -> nn.Module:
@@ -132,14 +149,12 @@ def _weighted_mse(out: torch.Tensor, target: torch.Tensor, weight: torch.Tensor 
     return (err * weight.to(err) if weight is not None else err).mean()
 
 
-def teacher_composite(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch.Tensor, *, audio: torch.Tensor,
-                      seed: torch.Tensor, style: torch.Tensor, null: torch.Tensor, g_a: torch.Tensor,
-                      g_s: torch.Tensor) -> torch.Tensor:
-    """The frozen teacher's ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) for a batch (its raw output, no gradient).
+def teacher_branches(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch.Tensor, *, audio: torch.Tensor,
+                     seed: torch.Tensor, style: torch.Tensor, null: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The frozen teacher's ``(ε0, ε1, ε2)``, each ``(B, 34, 126)``, its raw outputs (no gradient).
 
-    ``style: (B, 256)``; ``null: (B,)`` bool: those examples' ε2 takes the null style s∅ too (so ε2 = ε1);
-    ``g_a``, ``g_s``: ``(B,)``.  One batched call of the 3 branches
-    (:meth:`PersonalizedDenoiser.branch_fn`, the one builder of them)."""
+    ``style: (B, 256)``; ``null: (B,)`` bool: those examples' ε2 takes the null style s∅ too (so ε2 = ε1).
+    One batched call of the 3 branches (:meth:`PersonalizedDenoiser.branch_fn`, the one builder of them)."""
     b = x_t.shape[0]
     with torch.no_grad():
         dev = teacher.adapter.null_style.device
@@ -147,13 +162,27 @@ def teacher_composite(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch
         mod = teacher.style_modulation(torch.cat([style] * 3), 3 * b, drop_style=drop)
         fn = PersonalizedDenoiser.branch_fn(teacher.prior, audio_feat=teacher.encode_audio(audio), seed=seed,
                                             style_mod=mod)
-        return composite_guidance(fn, g_a, g_s)(x_t, t)
+        t3 = torch.as_tensor(t, device=x_t.device)
+        return tuple(fn(torch.cat([x_t] * 3), t3.repeat(3) if t3.ndim == 1 else t3).chunk(3))
+
+
+def teacher_composite(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch.Tensor, *, audio: torch.Tensor,
+                      seed: torch.Tensor, style: torch.Tensor, null: torch.Tensor, g_a: torch.Tensor,
+                      g_s: torch.Tensor) -> torch.Tensor:
+    """The frozen teacher's ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) for a batch (its raw output, no gradient);
+    arguments as :func:`teacher_branches`, ``g_a``, ``g_s``: ``(B,)``."""
+    e0, e1, e2 = teacher_branches(teacher, x_t, t, audio=audio, seed=seed, style=style, null=null)
+    c = lambda g: g.reshape(-1, 1, 1).to(e0)  # noqa: E731
+    return e0 + c(g_a) * (e1 - e0) + c(g_s) * (e2 - e1)
 
 
 def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: DistillConfig, *, g_a: float,
                   g_s: float, weight: torch.Tensor | None = None) -> LossFn:
     """``loss_fn(distilled_model, batch, generator)`` of stage 1 (module doc).  Draws from the generator,
-    in order: t, ε, then :func:`draw_conditions`.  Scalars: ``null_style_frac``, ``g_s_mean``."""
+    in order: t, ε, then :func:`draw_conditions`.  Scalars: ``null_style_frac``, ``g_s_mean``; a "heads"
+    student also ``loss_main``, ``loss_da``, ``loss_ds``, ``loss_composite`` (unweighted MSEs) and
+    ``rel_da``, ``rel_ds`` (the Δ MSEs over the targets' mean squares)."""
+    w_a, w_s = dc.delta_weight * (g_a - 1) ** 2, dc.delta_weight * (g_s - 1) ** 2
 
     def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
         x0, seed, audio = batch["motion"], batch["seed"], batch["audio"]
@@ -162,12 +191,30 @@ def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: Di
         t = schedule.sample_timesteps(b, generator, device=x0.device)
         x_t = _draw_xt(schedule, x0, t, generator)
         ga, gs, null = draw_conditions(b, generator, dc, g_a, g_s, x0.device)
-        target = teacher_composite(teacher, x_t, t, audio=audio, seed=seed, style=s, null=null, g_a=ga, g_s=gs)
+        e0, e1, e2 = teacher_branches(teacher, x_t, t, audio=audio, seed=seed, style=s, null=null)
+        c = lambda g: g.reshape(-1, 1, 1).to(e0)  # noqa: E731
+        target = e0 + c(ga) * (e1 - e0) + c(gs) * (e2 - e1)
         student: GuidedStudent = model.denoiser
-        mod = student.modulation(torch.where(null[:, None], student.adapter.null_style[None], s), ga, gs, b)
-        out = student(x_t, t, g_a=ga, g_s=gs, audio=audio, seed=seed, style_mod=mod)
-        loss = _weighted_mse(out, target, weight)
-        return loss, {"null_style_frac": null.float().mean(), "g_s_mean": gs.mean()}
+        cond = student.condition(s, ga, gs, b, null=null)
+        scal = {"null_style_frac": null.float().mean(), "g_s_mean": gs.mean()}
+        if student.design == "embedding":
+            out = student(x_t, t, audio=audio, seed=seed, cond=cond)
+            return _weighted_mse(out, target, weight), scal
+        main, d_a, d_s = student.components(x_t, t, cond=cond, audio=audio, seed=seed)
+        styled = (~null).to(e0).reshape(-1, 1, 1)  # Δs is not used (nor supervised) with the null style
+        da_t, ds_t = e1 - e0, e2 - e1
+        l_main = _weighted_mse(main, e2, weight)
+        l_da = _weighted_mse(d_a, da_t, weight)
+        l_ds = _weighted_mse(styled * d_s, styled * ds_t, weight)
+        out = main + cond.coef_a * d_a + cond.coef_s * d_s
+        l_comp = _weighted_mse(out, target, weight)
+        loss = l_main + w_a * l_da + w_s * l_ds + (dc.composite_weight * l_comp if dc.composite_weight else 0.0)
+        with torch.no_grad():
+            rel_da = l_da / _weighted_mse(da_t, torch.zeros_like(da_t), weight).clamp_min(1e-12)
+            rel_ds = l_ds / _weighted_mse(styled * ds_t, torch.zeros_like(ds_t), weight).clamp_min(1e-12)
+        scal.update(loss_main=l_main.detach(), loss_da=l_da.detach(), loss_ds=l_ds.detach(),
+                    loss_composite=l_comp.detach(), rel_da=rel_da, rel_ds=rel_ds)
+        return loss, scal
 
     loss_fn.teacher = teacher  # type: ignore[attr-defined]  # (tests: frozen, bit-identical)
     return loss_fn
@@ -209,8 +256,8 @@ def progressive_loss(teacher: GuidedStudent, schedule: NoiseSchedule, n: int, dc
     :func:`draw_conditions`.  Scalars: ``null_style_frac``."""
     ts, ab = _levels(schedule, 2 * n)
 
-    def x0_of(net: GuidedStudent, x: torch.Tensor, t: torch.Tensor, mod, audio, seed) -> torch.Tensor:
-        out = net(param.net_input(schedule, x, t), t, g_a=0.0, g_s=0.0, audio=audio, seed=seed, style_mod=mod)
+    def x0_of(net: GuidedStudent, x: torch.Tensor, t: torch.Tensor, cond, audio, seed) -> torch.Tensor:
+        out = net(param.net_input(schedule, x, t), t, audio=audio, seed=seed, cond=cond)
         return param.to_x0(schedule, out, x, t)
 
     def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
@@ -223,13 +270,13 @@ def progressive_loss(teacher: GuidedStudent, schedule: NoiseSchedule, n: int, dc
         x_t = _draw_xt(schedule, x0, t, generator)
         ga, gs, null = draw_conditions(b, generator, dc, g_a, g_s, dev)
         with torch.no_grad():
-            tmod = teacher.modulation(torch.where(null[:, None], teacher.adapter.null_style[None], s), ga, gs, b)
+            tmod = teacher.condition(s, ga, gs, b, null=null)
             x1 = _ddim_to(x_t, x0_of(teacher, x_t, t, tmod, audio, seed), ab[j], ab[j - 1])
             t1c = t1.clamp_min(0)  # level 1 -> 0 never happens here (j - 1 >= 1)
             x2 = _ddim_to(x1, x0_of(teacher, x1, t1c, tmod, audio, seed), ab[j - 1], ab[j - 2])
             target = progressive_target(x_t, x2, ab[j], ab[j - 2])
         student: GuidedStudent = model.denoiser
-        mod = student.modulation(torch.where(null[:, None], student.adapter.null_style[None], s), ga, gs, b)
+        mod = student.condition(s, ga, gs, b, null=null)
         loss = _weighted_mse(x0_of(student, x_t, t, mod, audio, seed), target, weight)
         return loss, {"null_style_frac": null.float().mean()}
 
@@ -237,12 +284,14 @@ def progressive_loss(teacher: GuidedStudent, schedule: NoiseSchedule, n: int, dc
     return loss_fn
 
 
-def distilled_extra(tinfo, *, steps: int, stage: str, parent: str | None, dataset: ReferenceWindowDataset) -> dict:
+def distilled_extra(tinfo, *, steps: int, stage: str, parent: str | None, dataset: ReferenceWindowDataset,
+                    design: str) -> dict:
     """The ``extra`` of a ``"distilled"`` checkpoint: the teacher's path and fingerprint, its g_a/g_s,
-    the sampler steps this student is for, the stage and its parent's fingerprint."""
+    the sampler steps this student is for, the stage and its parent's fingerprint, and the student
+    ``design`` (``"student"``: what :func:`cospeech.checkpoint.load` rebuilds)."""
     d = tinfo.config.diffusion
     return {"teacher": str(tinfo.path), "teacher_fingerprint": tinfo.fingerprint, "g_a": d.g_a, "g_s": d.g_s,
-            "steps": int(steps), "stage": stage, "parent_fingerprint": parent,
+            "steps": int(steps), "stage": stage, "parent_fingerprint": parent, "student": design,
             "corpus": str(dataset.base.corpus.path), "windows": len(dataset)}
 
 
@@ -270,21 +319,22 @@ def teacher_dataset(cfg: Config, corpus, tinfo) -> ReferenceWindowDataset:
 
 
 def guidance_recipe(cfg: Config, corpus, *, teacher, dataset: ReferenceWindowDataset | None = None) -> Recipe:
-    """Stage 1 (kind ``"distilled"``, ``extra["steps"] = distill.start_steps``): the student from the
-    teacher's weights, trainable prior + adapter + guidance embedding; E_φ and the teacher frozen.
+    """Stage 1 (kind ``"distilled"``, ``extra["steps"] = distill.start_steps``): the student
+    (``distill.student``) from the teacher's weights, trainable prior + adapter + guidance heads (or
+    embedding); E_φ and the teacher frozen.
     ``cfg``: the teacher's config with the run's ``distill`` section; ``corpus`` None: the teacher's
     (``extra["corpus"]``)."""
     tmodel, tinfo = _teacher(teacher)
     if dataset is None:
         dataset = teacher_dataset(cfg, corpus, tinfo)
-    seed_everything(cfg.train.seed)  # the guidance embedding's first layer: initialised from the seed only
-    student = GuidedStudent.from_teacher(tmodel.denoiser)
+    seed_everything(cfg.train.seed)  # the guidance parts' first layers: initialised from the seed only
+    student = GuidedStudent.from_teacher(tmodel.denoiser, design=cfg.distill.student)
     model = DistilledModel(denoiser=student, encoder=frozen(tmodel.encoder))
     d = tinfo.config.diffusion
     loss_fn = guidance_loss(tmodel.denoiser, schedule_of(cfg), cfg.distill, g_a=d.g_a, g_s=d.g_s, weight=_weight(cfg))
     trainable = [k for k, _ in model.named_parameters() if k.startswith("denoiser.")]
     extra = distilled_extra(tinfo, steps=cfg.distill.start_steps, stage="guidance", parent=tinfo.fingerprint,
-                            dataset=dataset)
+                            dataset=dataset, design=student.design)
     return Recipe(name=GUIDANCE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
                   trainable=trainable, extra=extra)
 
@@ -309,6 +359,7 @@ def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
     loss_fn = progressive_loss(frozen(prev.denoiser), schedule_of(cfg), n, cfg.distill, g_a=d.g_a, g_s=d.g_s,
                                param=parameterization_of(cfg), weight=_weight(cfg))
     trainable = [k for k, _ in model.named_parameters() if k.startswith("denoiser.")]
-    extra = distilled_extra(tinfo, steps=n, stage=f"round_{n}", parent=pinfo.fingerprint, dataset=dataset)
+    extra = distilled_extra(tinfo, steps=n, stage=f"round_{n}", parent=pinfo.fingerprint, dataset=dataset,
+                            design=model.denoiser.design)
     return Recipe(name=PROGRESSIVE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
                   trainable=trainable, extra=extra)
