@@ -2,14 +2,17 @@
 VALIDATION people only (split ``val``, mocap: :class:`cospeech.benchmark.curves.ValidationBench`).
 
     python bench/distill_bar.py --teacher RUN --distill RUN2 --data WORLD --fgd FGD --judge JUDGE \\
-        --out RUN2/bar.json [--seeds 2] [--rows teacher,students]
+        --out RUN2/bar.json [--seeds 2] [--rows teacher,students] [--steps 4]
 
 Rows: the teacher under ``ddpm`` (500 steps, the reference), its shipped default sampler and its own
 ``distilled``-4 (= DDIM-4 undistilled, the control), then every stage of the distilled run at its
-own step count.  Each row: arm amplitude, mean speed, jitter share, speech-motion r, FGD, SRA (mean
-over the seeds) and the bar: amplitude, speed, FGD, r within ±10 % of the reference, SRA within
-±3 points, jitter <= 1.5x.  ``--timing``: ms per window (1 thread, median) of each sampler.
-Rows are appended to ``--out`` as they finish (a JSON list), so a partial run keeps its rows.
+own step count (and at ``--steps``).  Each row: arm amplitude, mean speed, jitter share,
+speech-motion r, FGD, SRA (mean over the seeds; no temporal smoothing unless ``--smooth``) and the
+bar: amplitude, speed, FGD, r within ±10 % of the reference, SRA within ±3 points, jitter <= 1.5x.
+``--timing``: ms per window (1 thread, median) of each sampler.  Rows are appended to ``--out`` as
+they finish (a JSON list), so a partial run keeps its rows; rows already there are not recomputed:
+copy the teacher rows of an earlier bar into a new ``--out`` to score new students against the
+same reference (the DDPM-500 row takes about 9 min on one thread).
 """
 
 from __future__ import annotations
@@ -67,11 +70,19 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=12.0)
     p.add_argument("--rows", default="teacher,students")
     p.add_argument("--timing", action="store_true")
+    p.add_argument("--smooth", type=float, default=0.0,
+                   help="σ (frames) of the windows' temporal smoothing (default 0: none, as the first run's bar; "
+                        "rows already in --out must have the same)")
+    p.add_argument("--steps", default="", help="also score every stage at these distilled step counts "
+                   "(comma-separated, e.g. 4), besides its own")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     out = Path(a.out)
     rows = json.loads(out.read_text()) if out.is_file() else []
     done = {(r["name"]) for r in rows}
+    other = sorted({r.get("smooth", 0.0) for r in rows} - {a.smooth})  # rows of the first bar: no "smooth", none
+    if other:
+        p.error(f"{out} holds rows with smooth {other}, not --smooth {a.smooth}: not comparable")
     bench = ValidationBench.build(a.data, seconds=a.seconds, fgd=a.fgd, judge=a.judge)
     print(f"validation people: {[p.name for p in bench.test_set.people]}", file=sys.stderr)
     todo = []
@@ -87,11 +98,13 @@ def main(argv=None) -> int:
                             key=lambda s: -int(ckpt.read_info(s).extra["steps"])):
             n = int(ckpt.read_info(stage).extra["steps"])
             todo.append((f"student {stage.name} distilled-{n}", stage, "distilled", n))
+            todo += [(f"student {stage.name} distilled-{m}", stage, "distilled", m)
+                     for m in map(int, filter(None, a.steps.split(","))) if m != n]
     for name, run, sampler, steps in todo:
         if name in done:
             continue
         t0 = time.perf_counter()
-        row = snapshot_row(run, bench, seeds=a.seeds, sampler=sampler, steps=steps)
+        row = snapshot_row(run, bench, seeds=a.seeds, sampler=sampler, steps=steps, smooth=a.smooth)
         row.update(name=name, path=str(run), seconds=time.perf_counter() - t0, real=bench.real)
         rows.append(row)
         out.write_text(json.dumps(rows, indent=1))
