@@ -160,7 +160,7 @@ def test_a_heads_student_generates_one_forward_per_step_affine_in_the_scales(env
 
 
 def test_stage1_heads_loss_supervises_the_three_terms(env, tmp_path):
-    cfg = build_config(preset_name="tiny", overrides=QUICK)
+    cfg = build_config(preset_name="tiny", overrides=[*QUICK, "distill.delta_norm=none"])
     recipe = guidance_recipe(cfg, None, teacher=env / "teacher")
     assert recipe.model.denoiser.design == "heads" and recipe.extra["student"] == "heads"
     batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(0, len(recipe.dataset), 5)])
@@ -172,6 +172,17 @@ def test_stage1_heads_loss_supervises_the_three_terms(env, tmp_path):
     d = checkpoint.read_info(env / "teacher").config.diffusion  # λ = (g − 1)² at the teacher's own scales
     lam_a, lam_s = (d.g_a - 1) ** 2, (d.g_s - 1) ** 2
     assert float(loss) == pytest.approx(lam_a * float(scal["loss_da"]) + lam_s * float(scal["loss_ds"]), rel=1e-5)
+    # balanced over examples (the default): another weighting of the same errors
+    bal = guidance_recipe(build_config(preset_name="tiny", overrides=QUICK), None, teacher=env / "teacher")
+    with torch.no_grad():
+        bal_loss, bal_scal = bal.loss_fn(bal.model, batch, torch.Generator().manual_seed(0))
+    assert float(bal_scal["loss_da"]) == pytest.approx(float(scal["loss_da"]))  # the same draws, the same MSEs
+    assert 0 < float(bal_loss) and float(bal_loss) != pytest.approx(float(loss))
+    from cospeech.training.recipes.distill import _balanced_mse
+    tg = torch.randn(4, 3, 5) * torch.tensor([100.0, 1.0, 0.01, 1.0])[:, None, None]
+    half = _balanced_mse(0.5 * tg, tg, None)  # every example half-fitted: relative error 0.25 each
+    m = tg.pow(2).mean(dim=(1, 2))
+    torch.testing.assert_close(half, (0.25 * m / (m + 0.01 * m.mean())).mean() * m.mean())
     # the old design's recipe is still there (its checkpoints load; it trains on the composite)
     old = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.student=embedding"]), None,
                           teacher=env / "teacher")

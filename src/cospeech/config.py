@@ -205,7 +205,9 @@ class DistillConfig:
     + (g_s − 1)Δs on one trunk) or the first run's ``"embedding"``.  Stage 1 of a "heads" student
     supervises its three outputs separately: main vs the teacher's ε2 (weight 1), Δa vs ε1 − ε0 and
     Δs vs ε2 − ε1 weighted ``delta_weight`` · (g − 1)² at the run's own (g_a, g_s) (how their errors
-    enter the composite there), plus ``composite_weight`` × the composite's error at the drawn scales.
+    enter the composite there), each example's Δ error relative to its own target's size
+    (``delta_norm`` "example"; "none": plain MSEs), plus ``composite_weight`` × the composite's error
+    at the drawn scales.
     """
     steps: int = 4
     #: 16 -> 8 -> 4: two rounds (what the first tiny run used, issue #20; N0 = 32 was not tried)
@@ -220,6 +222,7 @@ class DistillConfig:
     null_style_prob: float = 0.1
     student: str = "heads"
     delta_weight: float = 1.0
+    delta_norm: str = "example"
     composite_weight: float = 0.0
 
     def __post_init__(self) -> None:
@@ -238,6 +241,8 @@ class DistillConfig:
         for name in ("default_share", "null_style_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UserError(f"distill.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.delta_norm not in ("example", "none"):
+            raise UserError(f"distill.delta_norm must be example or none, got {self.delta_norm!r}")
         if self.student not in ("heads", "embedding"):
             raise UserError(f"distill.student must be heads or embedding, got {self.student!r}")
         for name in ("delta_weight", "composite_weight"):

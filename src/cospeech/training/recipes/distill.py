@@ -23,7 +23,13 @@ each is supervised against its own teacher term::
 with λ_a = ``delta_weight`` (g_a* − 1)², λ_s = ``delta_weight`` (g_s* − 1)² at the run's
 own scales (g_a*, g_s*) = (3.5, 5) for the shipped model: 6.25 and 16, i.e. each
 difference's error as it enters the composite at the operating point, so the small style
-term is not drowned by the large ε2; m = 0 on null-style examples (whose Δs is never used);
+term is not drowned by the large ε2; m = 0 on null-style examples (whose Δs is never used).
+With ``delta_norm = "example"`` (the default) the two Δ terms are balanced over timesteps:
+each example's squared error is divided by its own target's mean square (plus 1 % of the
+batch's) and the batch mean rescaled by the batch's mean square (:func:`_balanced_mse`), because
+ε1 − ε0 is about 100x larger (in mean square) at t = 499 than at t = 30 and a plain MSE left
+Δa worse than zero below t ≈ 350 (the first try, docs/shipped/distill/heads/README.md);
+``"none"``: the plain MSEs above.
 λ_c = ``composite_weight`` (0 by default) adds the composite at the drawn scales.  Means
 are over every element of the batch.  An ``"embedding"`` student (the first run's) has
 only the composite: L = ‖w ⊙ (f_ψ(x_t, t, a, s, g_a, g_s) − target)‖².
@@ -149,6 +155,25 @@ def _weighted_mse(out: torch.Tensor, target: torch.Tensor, weight: torch.Tensor 
     return (err * weight.to(err) if weight is not None else err).mean()
 
 
+def _balanced_mse(out: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None,
+                  rows: torch.Tensor | None = None) -> torch.Tensor:
+    """The per-example RELATIVE error ``e_i = mean(w (out_i − target_i)²) / (m_i + 0.01 m̄)``,
+    ``m_i = mean(w target_i²)``, averaged over the batch (or over ``rows: (B,)`` bool) and multiplied
+    by the batch's m̄ = mean_i m_i (no gradient), so it has the size of an MSE but every example
+    (every timestep) counts alike: the guidance differences are ~100x larger at t = 499 than at
+    t = 30, and a plain MSE fits only the noisy end (stage 1 of the first heads try)."""
+    wt = weight.to(out) if weight is not None else 1.0
+    dims = tuple(range(1, out.dim()))
+    num = ((out - target).pow(2) * wt).mean(dim=dims)
+    den = (target.pow(2) * wt).mean(dim=dims).detach()
+    if rows is not None:
+        num, den = num[rows], den[rows]
+        if num.numel() == 0:
+            return out.sum() * 0.0
+    m = den.mean()
+    return (num / (den + 0.01 * m + 1e-12)).mean() * m
+
+
 def teacher_branches(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch.Tensor, *, audio: torch.Tensor,
                      seed: torch.Tensor, style: torch.Tensor, null: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """The frozen teacher's ``(ε0, ε1, ε2)``, each ``(B, 34, 126)``, its raw outputs (no gradient).
@@ -208,7 +233,11 @@ def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: Di
         l_ds = _weighted_mse(styled * d_s, styled * ds_t, weight)
         out = main + cond.coef_a * d_a + cond.coef_s * d_s
         l_comp = _weighted_mse(out, target, weight)
-        loss = l_main + w_a * l_da + w_s * l_ds + (dc.composite_weight * l_comp if dc.composite_weight else 0.0)
+        if dc.delta_norm == "example":
+            fit_da, fit_ds = _balanced_mse(d_a, da_t, weight), _balanced_mse(d_s, ds_t, weight, rows=~null)
+        else:
+            fit_da, fit_ds = l_da, l_ds
+        loss = l_main + w_a * fit_da + w_s * fit_ds + (dc.composite_weight * l_comp if dc.composite_weight else 0.0)
         with torch.no_grad():
             rel_da = l_da / _weighted_mse(da_t, torch.zeros_like(da_t), weight).clamp_min(1e-12)
             rel_ds = l_ds / _weighted_mse(styled * ds_t, torch.zeros_like(ds_t), weight).clamp_min(1e-12)
