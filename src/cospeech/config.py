@@ -223,6 +223,8 @@ class DistillConfig:
     student: str = "heads"
     delta_weight: float = 1.0
     delta_norm: str = "example"
+    #: lr multiplier of a "heads" student's Δ heads (``lr`` x it; they start at zero, the trunk at the teacher)
+    head_lr_scale: float = 1.0
     composite_weight: float = 0.0
 
     def __post_init__(self) -> None:
@@ -245,6 +247,8 @@ class DistillConfig:
             raise UserError(f"distill.delta_norm must be example or none, got {self.delta_norm!r}")
         if self.student not in ("heads", "embedding"):
             raise UserError(f"distill.student must be heads or embedding, got {self.student!r}")
+        if not (math.isfinite(self.head_lr_scale) and self.head_lr_scale > 0):
+            raise UserError(f"distill.head_lr_scale must be a finite number > 0, got {self.head_lr_scale}")
         for name in ("delta_weight", "composite_weight"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise UserError(f"distill.{name} must be a finite number >= 0, got {getattr(self, name)}")

@@ -84,7 +84,8 @@ class Recipe:
     dataset of dict items; ``collate_fn``: None = torch's default;
     ``extra``: JSON-able dict stored in the checkpoint (builder arguments);
     ``drop_last``: drop a short final batch each epoch; ``find_unused_parameters``:
-    passed to DDP (set it when some trainable parameters get no gradient in a step).
+    passed to DDP (set it when some trainable parameters get no gradient in a step);
+    ``lr_scale``: learning-rate multipliers by parameter-name prefix.
     """
 
     name: str
@@ -97,6 +98,9 @@ class Recipe:
     extra: dict = field(default_factory=dict)
     drop_last: bool = False
     find_unused_parameters: bool = False
+    #: ``{name prefix: lr multiplier}``: those trainable parameters get ``train.lr`` times it (their own
+    #: Adam parameter group, after the rest); the first matching prefix counts
+    lr_scale: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -176,6 +180,16 @@ def _check_resumable(saved: dict, cfg: Config, run_dir: Path) -> None:
                         "use the run's config or a new --out")
 
 
+def _param_groups(params: dict[str, nn.Parameter], lr: float, scale: dict) -> list[dict]:
+    """Adam groups: every parameter at ``lr``, then one group per prefix of ``scale`` at ``lr`` times it."""
+    def group(name: str):
+        return next((k for k in scale if name.startswith(k)), None)
+    groups = [{"params": [p for k, p in params.items() if group(k) is None], "lr": lr}]
+    groups += [{"params": [p for k, p in params.items() if group(k) == pre], "lr": lr * float(f)}
+               for pre, f in scale.items()]
+    return [g for g in groups if g["params"]]
+
+
 def _select_trainable(model: nn.Module, names: Sequence[str] | None) -> dict[str, nn.Parameter]:
     named = dict(model.named_parameters())
     if names is None:
@@ -248,7 +262,7 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
 
     model = recipe.model.to(dev)
     params = _select_trainable(model, recipe.trainable)
-    opt = torch.optim.Adam(list(params.values()), lr=tc.lr, betas=tuple(tc.betas))
+    opt = torch.optim.Adam(_param_groups(params, tc.lr, recipe.lr_scale), lr=tc.lr, betas=tuple(tc.betas))
     ema = EMA(params, decay=tc.ema) if tc.ema > 0 else None
     gen = torch.Generator(device=dev)
     sampler = EpochBatchSampler(len(recipe.dataset), batch_size=tc.batch_size // info.world_size, seed=tc.seed,

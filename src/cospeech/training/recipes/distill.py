@@ -333,6 +333,12 @@ def _teacher(teacher) -> tuple[PersonalizedModel, object]:
     return frozen(model), info
 
 
+def _head_lr(cfg: Config, student: GuidedStudent) -> dict:
+    """``Recipe.lr_scale`` of a stage: the Δ heads of a "heads" student at ``distill.head_lr_scale`` x lr."""
+    f = cfg.distill.head_lr_scale
+    return {"denoiser.heads.": f} if student.design == "heads" and f != 1.0 else {}
+
+
 def _weight(cfg: Config) -> torch.Tensor | None:
     return None if cfg.refine.arm_weight == 1.0 else arm_feature_weight(cfg.refine.arm_weight)
 
@@ -365,7 +371,7 @@ def guidance_recipe(cfg: Config, corpus, *, teacher, dataset: ReferenceWindowDat
     extra = distilled_extra(tinfo, steps=cfg.distill.start_steps, stage="guidance", parent=tinfo.fingerprint,
                             dataset=dataset, design=student.design)
     return Recipe(name=GUIDANCE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
-                  trainable=trainable, extra=extra)
+                  trainable=trainable, extra=extra, lr_scale=_head_lr(cfg, student))
 
 
 def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
@@ -391,4 +397,4 @@ def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
     extra = distilled_extra(tinfo, steps=n, stage=f"round_{n}", parent=pinfo.fingerprint, dataset=dataset,
                             design=model.denoiser.design)
     return Recipe(name=PROGRESSIVE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
-                  trainable=trainable, extra=extra)
+                  trainable=trainable, extra=extra, lr_scale=_head_lr(cfg, model.denoiser))
