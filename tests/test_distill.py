@@ -183,6 +183,16 @@ def test_stage1_heads_loss_supervises_the_three_terms(env, tmp_path):
     half = _balanced_mse(0.5 * tg, tg, None)  # every example half-fitted: relative error 0.25 each
     m = tg.pow(2).mean(dim=(1, 2))
     torch.testing.assert_close(half, (0.25 * m / (m + 0.01 * m.mean())).mean() * m.mean())
+    # the heads' own learning rate: a separate Adam group
+    from cospeech.training.loop import _param_groups, _select_trainable
+    assert recipe.lr_scale == {}
+    fast = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.head_lr_scale=5"]), None,
+                           teacher=env / "teacher")
+    assert fast.lr_scale == {"denoiser.heads.": 5.0}
+    groups = _param_groups(_select_trainable(fast.model, fast.trainable), 1e-4, fast.lr_scale)
+    heads = {id(p) for p in fast.model.denoiser.heads.parameters()}
+    assert [g["lr"] for g in groups] == [1e-4, 5e-4] and {id(p) for p in groups[1]["params"]} == heads
+    assert not heads & {id(p) for p in groups[0]["params"]}
     # the old design's recipe is still there (its checkpoints load; it trains on the composite)
     old = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.student=embedding"]), None,
                           teacher=env / "teacher")
