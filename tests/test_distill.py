@@ -185,10 +185,11 @@ def test_stage1_heads_loss_supervises_the_three_terms(env, tmp_path):
     torch.testing.assert_close(half, (0.25 * m / (m + 0.01 * m.mean())).mean() * m.mean())
     # the heads' own learning rate: a separate Adam group
     from cospeech.training.loop import _param_groups, _select_trainable
-    assert recipe.lr_scale == {}
-    fast = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.head_lr_scale=5"]), None,
+    assert recipe.lr_scale == {"denoiser.heads.": 5.0}  # the default
+    fast = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.head_lr_scale=1"]), None,
                            teacher=env / "teacher")
-    assert fast.lr_scale == {"denoiser.heads.": 5.0}
+    assert fast.lr_scale == {}
+    fast = recipe
     groups = _param_groups(_select_trainable(fast.model, fast.trainable), 1e-4, fast.lr_scale)
     heads = {id(p) for p in fast.model.denoiser.heads.parameters()}
     assert [g["lr"] for g in groups] == [1e-4, 5e-4] and {id(p) for p in groups[1]["params"]} == heads

@@ -223,8 +223,9 @@ class DistillConfig:
     student: str = "heads"
     delta_weight: float = 1.0
     delta_norm: str = "example"
-    #: lr multiplier of a "heads" student's Δ heads (``lr`` x it; they start at zero, the trunk at the teacher)
-    head_lr_scale: float = 1.0
+    #: lr multiplier of a "heads" student's Δ heads (``lr`` x it; they start at zero, the trunk at the teacher):
+    #: 5 as in the second run (at 1x the audio-guidance head had learned 14 % of its target in 200 steps)
+    head_lr_scale: float = 5.0
     composite_weight: float = 0.0
 
     def __post_init__(self) -> None:
