@@ -221,7 +221,7 @@ class GuidedStudent(nn.Module):
     def components(self, x_t: torch.Tensor, t: torch.Tensor | int, *, cond: StudentCondition,
                    audio: torch.Tensor | None = None, audio_feat: torch.Tensor | None = None,
                    seed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """"heads" design: ``(main, Δa, Δs)``, each ``(B, 34, 126)``, of one trunk forward
+        """The "heads" design's ``(main, Δa, Δs)``, each ``(B, 34, 126)``, of ONE trunk forward
         (stage 1 supervises them separately)."""
         if self.design != "heads":
             raise ValueError(f"a {self.design!r} student has no guidance heads")
