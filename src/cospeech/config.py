@@ -200,6 +200,14 @@ class DistillConfig:
     DDIM steps on the nested trailing grid, rounds of ``round_steps`` optimizer steps
     halve the steps until ``steps``; ``start_steps / steps`` must be a power of two.
     ``lr``: Adam learning rate of every stage (replaces ``train.lr``).
+
+    ``student``: the student design (:mod:`cospeech.models.student`): ``"heads"`` (main + (g_a − 1)Δa
+    + (g_s − 1)Δs on one trunk) or the first run's ``"embedding"``.  Stage 1 of a "heads" student
+    supervises its three outputs separately: main vs the teacher's ε2 (weight 1), Δa vs ε1 − ε0 and
+    Δs vs ε2 − ε1 weighted ``delta_weight`` · (g − 1)² at the run's own (g_a, g_s) (how their errors
+    enter the composite there), each example's Δ error relative to its own target's size
+    (``delta_norm`` "example"; "none": plain MSEs), plus ``composite_weight`` × the composite's error
+    at the drawn scales.
     """
     steps: int = 4
     #: 16 -> 8 -> 4: two rounds (what the first tiny run used, issue #20; N0 = 32 was not tried)
@@ -212,6 +220,13 @@ class DistillConfig:
     g_s_range: tuple[float, float] = (0.0, 8.0)
     default_share: float = 0.2
     null_style_prob: float = 0.1
+    student: str = "heads"
+    delta_weight: float = 1.0
+    delta_norm: str = "example"
+    #: lr multiplier of a "heads" student's Δ heads (``lr`` x it; they start at zero, the trunk at the teacher):
+    #: 5 as in the second run (at 1x the audio-guidance head had learned 14 % of its target in 200 steps)
+    head_lr_scale: float = 5.0
+    composite_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "start_steps"):
@@ -229,6 +244,15 @@ class DistillConfig:
         for name in ("default_share", "null_style_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UserError(f"distill.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.delta_norm not in ("example", "none"):
+            raise UserError(f"distill.delta_norm must be example or none, got {self.delta_norm!r}")
+        if self.student not in ("heads", "embedding"):
+            raise UserError(f"distill.student must be heads or embedding, got {self.student!r}")
+        if not (math.isfinite(self.head_lr_scale) and self.head_lr_scale > 0):
+            raise UserError(f"distill.head_lr_scale must be a finite number > 0, got {self.head_lr_scale}")
+        for name in ("delta_weight", "composite_weight"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise UserError(f"distill.{name} must be a finite number >= 0, got {getattr(self, name)}")
 
     def rounds(self, steps: int | None = None, what: str = "distill.steps") -> list[int]:
         """The step counts of the progressive rounds, e.g. ``[16, 8, 4]`` for 32 -> 4 (empty for N0 = steps).
