@@ -1,13 +1,15 @@
 """Latency of the distilled sampler at the paper size (issue #20): one forward per step against the
 teacher's three guidance branches, in one run on this CPU.
 
-    .venv/bin/python bench/distill_latency.py [--size paper] [--threads 2] [--repeats 10] [--json OUT.json]
+    .venv/bin/python bench/distill_latency.py [--size paper] [--threads 2] [--repeats 10] [--student-steps 4,3]
+                                              [--json OUT.json]
 
 Latency depends only on the shapes, so random weights serve: the size's prior and style adapter
 (the teacher) and a :class:`~cospeech.models.student.GuidedStudent` built from them.  Each setting
 generates windows of 34 frames (2.27 s of audio) with a style: the teacher with fp32
 DDIM-15 (3 branches per forward, 15 forwards) and the shipped default SDE-DPM-Solver++-15, the
-student with ``distilled`` at 4 steps (1 branch, 4 forwards).  Reported: the median seconds per
+student with ``distilled`` at 4 steps (1 branch, 4 forwards; ``--student-steps`` adds other counts,
+e.g. 3 = a 12 -> 6 -> 3 progressive schedule).  Reported: the median seconds per
 window over ``--repeats`` windows (after one warm-up window), and the ratio to DDIM-15.  The
 quality of a CPU-trained paper-size student is a different question (not measured here).
 """
@@ -47,6 +49,7 @@ def main() -> int:
     p.add_argument("--size", default="paper")
     p.add_argument("--threads", type=int, default=torch.get_num_threads())
     p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--student-steps", default="4", help="comma-separated step counts of the student (4 first)")
     p.add_argument("--json", default=None)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -57,16 +60,20 @@ def main() -> int:
     style = np.random.default_rng(1).normal(size=teacher.adapter.style_dim)
     style = style.astype(np.float32)
     rows = {}
-    for name, model, sampler, steps in (("teacher ddim-15 (3 branches)", teacher, "ddim", 15),
-                                        ("teacher dpm_solver_pp_sde-15 (3 branches)", teacher, "dpm_solver_pp_sde", 15),
-                                        ("student distilled-4 (1 branch)", student, "distilled", 4)):
+    settings = [("teacher ddim-15 (3 branches)", teacher, "ddim", 15),
+                ("teacher dpm_solver_pp_sde-15 (3 branches)", teacher, "dpm_solver_pp_sde", 15)]
+    settings += [(f"student distilled-{n} (1 branch)", student, "distilled", n)
+                 for n in (int(x) for x in a.student_steps.split(","))]
+    for name, model, sampler, steps in settings:
         rows[name] = per_window(model, style, sampler, steps, a.repeats)
         print(f"{name:44s} {1000 * rows[name]:8.1f} ms / window", flush=True)
     ref = rows["teacher ddim-15 (3 branches)"]
-    speedup = ref / rows["student distilled-4 (1 branch)"]
-    print(f"distilled-4 is {speedup:.1f}x faster than fp32 DDIM-15 ({a.size}, {a.threads} thread(s))")
+    speedups = {k: ref / v for k, v in rows.items() if k.startswith("student")}
+    for k, v in speedups.items():
+        print(f"{k.split(' ')[1]} is {v:.1f}x faster than fp32 DDIM-15 ({a.size}, {a.threads} thread(s))")
+    speedup = speedups.get("student distilled-4 (1 branch)", next(iter(speedups.values())))
     out = {"size": a.size, "threads": a.threads, "repeats": a.repeats, "machine": machine_info(),
-           "s_per_window": rows, "speedup_vs_ddim15": speedup,
+           "s_per_window": rows, "speedup_vs_ddim15": speedup, "speedups_vs_ddim15": speedups,
            "params": {"teacher": sum(q.numel() for q in teacher.parameters()),
                       "student": sum(q.numel() for q in student.parameters())}}
     if a.json:
