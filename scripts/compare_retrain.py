@@ -100,9 +100,11 @@ def main() -> int:
     runs_dir = {"prior": a.retrain / "prior", "encoder": a.retrain / "encoder", "refined": a.retrain / "refined",
                 "fgd": a.retrain / "fgd", "judge": a.retrain / "judge", "judge_robot": a.retrain / "judge_robot"}
     times = {n: training_time(d) for n, d in runs_dir.items() if d.is_dir()}
+    tune = a.retrain / "model" / "guidance.json"  # the guidance choice on val (tune-guidance), seconds
+    tune_s = json.loads(tune.read_text()).get("settings", {}).get("seconds") if tune.is_file() else None
     out = {"split": "val", "domain": "mocap", "world": str(world), "seeds": a.seeds, "retrain": str(a.retrain),
            "instruments": "shipped fgd, judge, judge_robot", "ceilings": ceilings, "metrics": table, "runs": runs,
-           "training_time": times,
+           "training_time": times, "tune_guidance_s": tune_s,
            "rule": "reproduced: |mean_retrained - mean_shipped| <= 2 x max(per-seed s.d.)"}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=1))

@@ -290,7 +290,8 @@ def retrain_section(rt):
             *table(["metric", "shipped", "retrained", "reproduced"], rows), "",
             f"Training time of the retrained runs (one CPU thread): {est:.2f} h at their median step rate ({runs}); "
             f"{wall:.2f} h of wall time, which includes pauses and other jobs on the same cores. The guidance "
-            "choice (tune-guidance) comes on top.", ""]
+            "choice (tune-guidance) comes on top" + (f": {rt['tune_guidance_s'] / 60:.0f} min." if rt.get("tune_guidance_s")
+                                                     else "."), ""]
 
 
 LIMITS = ["## Limits", "",
