@@ -60,8 +60,6 @@ from .nao.windows import WINDOW_S, TrajectoryWindow
 #: Audio samples that complete generation window 0 (34 frames: 36,267) and each later one (30 frames: 32,000).
 FIRST_CHUNK = round(34 / FPS * SAMPLE_RATE)
 HOP_CHUNK = round(30 / FPS * SAMPLE_RATE)
-#: Frames of the held mean pose retargeted for :func:`ready_pose` (its last frame: past any smoothing).
-WINDOW_FRAMES_READY = 34
 
 
 class CallableSource:
@@ -165,9 +163,11 @@ def ready_pose(retarget_fn: Callable | None = None) -> np.ndarray:
     it and :meth:`~cospeech.robot.nao.NaoPlayer.play` blends it in from there.
     """
     from ..skeleton import MEAN_DIR_VEC
+    from ..timebase import WINDOW
 
     fn = retarget_window if retarget_fn is None else retarget_fn
-    mean = np.tile(np.asarray(MEAN_DIR_VEC, dtype=np.float32), (WINDOW_FRAMES_READY, 1))
+    # one window of the held pose; its last frame is past any start-up of the retargeter's smoothing
+    mean = np.tile(np.asarray(MEAN_DIR_VEC, dtype=np.float32), (WINDOW, 1))
     return np.asarray(fn(mean).angles[-1], dtype=np.float64)
 
 

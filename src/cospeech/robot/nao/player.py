@@ -194,13 +194,19 @@ class NaoPlayer:
             self._saved_stiffness = [float(s) for s in self._call("ALMotion", "getStiffnesses", list(self.joints))]
         self._call("ALMotion", "setStiffnesses", list(self.joints), [1.0] * len(self.joints))
 
-    def move_to(self, target, speed: float, what: str) -> float:
-        """Blocking straight move of the arms to ``target`` (rad) at peak ``speed`` rad/s; returns its duration."""
+    def _start_move(self, target, speed: float):
+        """Send a straight move of the arms to ``target`` (rad) at peak ``speed`` rad/s, checked against the
+        limits and URDF speeds from the current pose; returns ``(future, duration s)`` without waiting."""
         target = np.asarray(target, dtype=np.float64).reshape(1, -1)
         start = self.current_angles()
         duration = move_duration(start, target[0], speed)
         check_window(TrajectoryWindow([duration], target), start, 0.0)
         fut = self._async("ALMotion", "angleInterpolation", *self._interpolation_args(np.array([duration]), target))
+        return fut, duration
+
+    def move_to(self, target, speed: float, what: str) -> float:
+        """Blocking straight move of the arms to ``target`` (rad) at peak ``speed`` rad/s; returns its duration."""
+        fut, duration = self._start_move(target, speed)
         self._wait(fut, f"ALMotion.angleInterpolation ({what})", timeout=duration + 10.0)
         return duration
 
@@ -213,13 +219,9 @@ class NaoPlayer:
         ready.  The arms are woken first; if :meth:`play` never comes, the
         player's :meth:`close` sends them to rest.
         """
-        target = np.asarray(pose, dtype=np.float64).reshape(1, -1)
-        check_window(TrajectoryWindow([1.0], target))  # in the limits, finite
+        check_window(TrajectoryWindow([1.0], np.asarray(pose, dtype=np.float64).reshape(1, -1)))  # before waking
         self.wake_arms()
-        start = self.current_angles()
-        duration = move_duration(start, target[0], speed)
-        check_window(TrajectoryWindow([duration], target), start, 0.0)
-        fut = self._async("ALMotion", "angleInterpolation", *self._interpolation_args(np.array([duration]), target))
+        fut, duration = self._start_move(pose, speed)
         self._futures.append((fut, "ALMotion.angleInterpolation (get ready)"))
         self._ready = (fut, duration)
         return duration
@@ -441,7 +443,6 @@ def play_trajectory(url: str, traj: Trajectory, *, audio: str | None = None, tex
 
 
 __all__ = ["BLEND_S", "LIMIT_TOL", "MIN_MOVE_S", "PREPARE_SPEED", "RESYNC_SPEED_FRACTION", "REST_POSE",
-           "REST_SPEED",
-           "SEND_LEAD_S", "TCP_PORT", "TLS_PORT", "WINDOW_FRAMES", "WINDOW_S", "NaoPlayer", "PlayReport",
+           "REST_SPEED", "SEND_LEAD_S", "TCP_PORT", "TLS_PORT", "WINDOW_FRAMES", "WINDOW_S", "NaoPlayer", "PlayReport",
            "RobotError", "TrajectoryWindow", "WindowTiming", "check_window", "check_windows", "connect",
            "blend_in", "move_duration", "normalize_url", "play_trajectory", "resync_window", "split_trajectory"]
