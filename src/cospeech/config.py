@@ -227,8 +227,31 @@ class DistillConfig:
     #: 5 as in the second run (at 1x the audio-guidance head had learned 14 % of its target in 200 steps)
     head_lr_scale: float = 5.0
     composite_weight: float = 0.0
+    #: the distributional stage (:mod:`cospeech.training.recipes.distill_match`) after the last round:
+    #: optimizer steps (0 = none), teacher DDPM-500 samples in its pool, pool entries per batch, student
+    #: samples per entry (m >= 2), the share of entries at the run's own scales, and the velocity part's
+    #: weight in the energy score's features
+    match_steps: int = 0
+    match_pool: int = 1024
+    match_batch: int = 16
+    match_samples: int = 4
+    match_default_share: float = 0.5
+    match_velocity: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.match_steps < 0:
+            raise UserError(f"distill.match_steps must be >= 0, got {self.match_steps}")
+        if self.match_pool < 1:
+            raise UserError(f"distill.match_pool must be >= 1, got {self.match_pool}")
+        if self.match_batch < 1:
+            raise UserError(f"distill.match_batch must be >= 1, got {self.match_batch}")
+        if self.match_samples < 2:
+            raise UserError(f"distill.match_samples must be >= 2 (the energy score's spread term), "
+                            f"got {self.match_samples}")
+        if not 0.0 <= self.match_default_share <= 1.0:
+            raise UserError(f"distill.match_default_share must be in [0, 1], got {self.match_default_share}")
+        if not (math.isfinite(self.match_velocity) and self.match_velocity >= 0):
+            raise UserError(f"distill.match_velocity must be a finite number >= 0, got {self.match_velocity}")
         for name in ("steps", "start_steps"):
             if getattr(self, name) < 1:
                 raise UserError(f"distill.{name} must be >= 1, got {getattr(self, name)}")

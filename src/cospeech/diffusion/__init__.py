@@ -21,14 +21,14 @@ Nothing here knows about audio, style or skeletons.
 
 from .guidance import BranchFn, composite_guidance
 from .parameterization import PREDICTIONS, Parameterization, as_eps_model, diffusion_loss
-from .samplers import (SAMPLERS, Callback, ddim_sample, ddim_step, ddpm_sample, distilled_sample,
+from .samplers import (SAMPLERS, Callback, ddim_sample, ddim_step, ddpm_sample, distilled_chain, distilled_sample,
                        dpm_solver_pp_sample, dpm_solver_pp_sde_sample, nested_grid, sample, timestep_grid)
 from .schedule import EpsModel, NoiseSchedule, linear_schedule, schedule_of
 
 __all__ = [
     "NoiseSchedule", "linear_schedule", "schedule_of", "EpsModel",
     "ddpm_sample", "ddim_sample", "dpm_solver_pp_sample", "dpm_solver_pp_sde_sample", "SAMPLERS", "sample",
-    "timestep_grid", "Callback", "distilled_sample", "nested_grid", "ddim_step",
+    "timestep_grid", "Callback", "distilled_sample", "distilled_chain", "nested_grid", "ddim_step",
     "BranchFn", "composite_guidance",
     "PREDICTIONS", "Parameterization", "as_eps_model", "diffusion_loss",
 ]

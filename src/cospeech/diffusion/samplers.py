@@ -44,7 +44,7 @@ from .schedule import EpsModel, NoiseSchedule, _randn_like
 Tensor = torch.Tensor
 Callback = Callable[[int, int, Tensor, Tensor], None]
 
-__all__ = ["timestep_grid", "ddpm_sample", "ddim_sample", "dpm_solver_pp_sample", "distilled_sample",
+__all__ = ["timestep_grid", "ddpm_sample", "ddim_sample", "dpm_solver_pp_sample", "distilled_sample", "distilled_chain",
            "nested_grid", "ddim_step", "SAMPLERS", "sample", "Callback"]
 
 SPACINGS = ("trailing", "leading", "linspace")
@@ -308,13 +308,21 @@ def ddim_step(x: Tensor, x0: Tensor, ab_t: float, ab_s: float) -> Tensor:
 @torch.no_grad()
 def distilled_sample(model_fn: EpsModel, schedule: NoiseSchedule, x_T: Tensor, *, steps: int,
                      callback: Optional[Callback] = None) -> Tensor:
+    """:func:`distilled_chain` without gradients: the sampler of a step-distilled student (its doc)."""
+    return distilled_chain(model_fn, schedule, x_T, steps=steps, callback=callback)
+
+
+def distilled_chain(model_fn: EpsModel, schedule: NoiseSchedule, x_T: Tensor, *, steps: int,
+                    callback: Optional[Callback] = None) -> Tensor:
     """The sampler of a step-distilled student: ``steps`` deterministic DDIM steps on :func:`nested_grid`.
 
     Exactly ``steps`` calls of ``model_fn`` (one per grid point τ_n .. τ_1), each followed by
     :func:`ddim_step` to the next level (clean data after τ_1); no noise, so the result is a
     function of ``x_T`` alone.  With ``steps = n`` it is what a student distilled for ``n`` steps
     was trained to do (each of its steps = two steps of its ``2n``-step teacher).  Returns
-    ``(B, ...)`` in ``x_T``'s dtype.
+    ``(B, ...)`` in ``x_T``'s dtype.  Differentiable (no ``no_grad`` here): the distributional stage
+    of a distillation backpropagates through the whole chain; :func:`distilled_sample` is this
+    without gradients.
     """
     _check(schedule, x_T)
     grid = nested_grid(schedule.steps, steps)

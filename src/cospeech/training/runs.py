@@ -174,15 +174,22 @@ def _append(path, line: str) -> None:
         f.write(line.rstrip("\n") + "\n")
 
 
+def _pool_progress(done: int, total: int) -> None:
+    print(f"distill match: teacher DDPM-500 pool {done}/{total}", file=sys.stderr, flush=True)
+
+
 def distill_stages(dc) -> list[tuple[str, int]]:
     """``[(stage directory, sampler steps)]`` of a distillation: ``("guidance", N0)``, then one
-    ``("round_n", n)`` per progressive round (:meth:`~cospeech.config.DistillConfig.rounds`)."""
-    return [("guidance", dc.start_steps)] + [(f"round_{n}", n) for n in dc.rounds()]
+    ``("round_n", n)`` per progressive round (:meth:`~cospeech.config.DistillConfig.rounds`), then
+    ``("match_n", n)`` where ``distill.match_steps`` > 0 (the distributional stage)."""
+    match = [(f"match_{dc.steps}", dc.steps)] if dc.match_steps > 0 else []
+    return [("guidance", dc.start_steps)] + [(f"round_{n}", n) for n in dc.rounds()] + match
 
 
 def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = None,
                   opts: RunOptions = RunOptions(), command: str | None = None, on_step=None) -> TrainResult:
-    """Distil the personalized run ``model`` into ``out`` (kind "distilled"): guidance, then progressive rounds.
+    """Distil the personalized run ``model`` into ``out`` (kind "distilled"): guidance, then progressive rounds,
+    then (``distill.match_steps`` > 0) the distributional stage against the teacher's DDPM-500.
 
     ``cfg``: its ``distill`` section is used (the architecture, schedule and guidance come from the
     teacher); ``steps``: the final sampler steps (default ``distill.steps``); ``data``: the corpus
@@ -190,7 +197,7 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
     ``out/round_16``, ... (each a resumable run of :func:`~cospeech.training.train`; a finished
     stage is skipped on ``--resume``); the last one is written as ``out/model.safetensors``.
     ``opts.max_steps``: the optimizer steps of EVERY stage (default ``distill.guidance_steps`` /
-    ``distill.round_steps``).  ``command`` is appended to ``out/manifest.log`` with times.
+    ``distill.round_steps`` / ``distill.match_steps``).  ``command`` is appended to ``out/manifest.log`` with times.
     ``on_step(stage, step_info)``: after every optimizer step (tests; an exception aborts like a kill).
     Every input is checked (one-line :class:`UserError`) before anything is written.
     """
@@ -199,6 +206,7 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
 
     from .. import checkpoint as ckpt
     from .recipes.distill import SPLITS, distill_dataset, guidance_recipe, progressive_recipe
+    from .recipes.distill_match import match_recipe
 
     opts.check()
     tinfo = ckpt.read_info(model)
@@ -226,13 +234,19 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
     parent, res, record = None, None, []
     for name, n in distill_stages(dc):
         n_opt = opts.max_steps if opts.max_steps is not None else (
-            dc.guidance_steps if name == "guidance" else dc.round_steps)
+            dc.guidance_steps if name == "guidance" else dc.match_steps if name.startswith("match_") else dc.round_steps)
+        run_cfg = stage_cfg
         if parent is None:
             recipe = guidance_recipe(stage_cfg, data, teacher=tinfo.path, dataset=dataset)
+        elif name.startswith("match_"):
+            recipe = match_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, dataset=dataset,
+                                  pool_path=out / f"{name}_pool.safetensors",
+                                  progress=None if opts.quiet else _pool_progress)
+            run_cfg = replace(stage_cfg, train=replace(stage_cfg.train, batch_size=dc.match_batch))
         else:
             recipe = progressive_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, n=n, dataset=dataset)
         hook = None if on_step is None else (lambda info, _name=name: on_step(_name, info))
-        res = train_run(recipe, stage_cfg, out / name, replace(opts, max_steps=n_opt), on_step=hook)
+        res = train_run(recipe, run_cfg, out / name, replace(opts, max_steps=n_opt), on_step=hook)
         parent = out / name
         info = ckpt.read_info(parent)
         record.append({"stage": name, "steps": n, "optimizer_steps": res.steps, "fingerprint": info.fingerprint})

@@ -1,0 +1,223 @@
+"""Recipe: the distributional stage of a distillation -- the n-step student matched to its teacher's DDPM-500.
+
+Why a third stage (issue #20, docs/shipped/distill/match/README.md): guidance and progressive
+distillation (:mod:`.distill`) both aim at the teacher's deterministic DDIM ODE, and the teacher's
+own ODE does not reproduce its DDPM-500 samples: on the validation people the undistilled teacher
+under 16 and 64 deterministic steps moves 1.21-1.22x the arm amplitude of its DDPM-500 and has 0.68-0.74x
+its FGD.  A perfect ODE student would miss the two-sided bar by as much.  This stage trains the
+n-step student (the last progressive round, frozen copy = its start) on samples of the frozen
+teacher's DDPM-500 itself, with a proper scoring rule, so that it learns that sampler's
+conditional distribution, not the ODE's map.
+
+The targets are a pool (:func:`build_pool`, made once at the stage's start and kept in its run
+directory, so a resumed stage reads it back): ``distill.match_pool`` training windows (audio a,
+seed frames, a same-speaker reference whose frozen-E_φ embedding is s), each with scales (g_a, g_s)
+drawn as in :func:`.distill.draw_conditions` (``distill.match_default_share`` of them at the run's
+own scales) and ONE sample of the frozen teacher's DDPM-500 (500 steps x 3 branches: far too
+dear to draw afresh at every step on a CPU).  Per step, for B pool entries:
+
+    z   = the entry's DDPM-500 sample of ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1)
+    y_j = distilled_chain(student, x_T^j),  j = 1..m = ``distill.match_samples``  (n steps, backpropagated)
+
+    L = mean_B [ (1/m) Σ_j ‖φ(y_j) − φ(z)‖ − 1/(2m(m−1)) Σ_{j≠k} ‖φ(y_j) − φ(y_k)‖ ]
+
+the energy score (Gneiting & Raftery 2007), strictly proper: its expectation over z is minimised
+only by the student's conditional distribution equal to the teacher's.  φ(x) = [w ⊙ x, λ w ⊙ Δx]
+flattens a window ``(34, 126)`` and its frame differences Δx ``(33, 126)``, ``w`` the square root of
+the refinement's arm weighting, λ = ``distill.match_velocity`` × the batch's rms(x)/rms(Δx) of the
+targets (no gradient), so poses and velocities count alike at 1 (speed and jitter are bar metrics).
+Norms are taken as √(‖·‖² + 1e-8).  Seeds, audio and window geometry are the training windows',
+as in every stage, so seed-frame conditioning and streaming are unchanged.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from dataclasses import replace
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+from torch.utils.data import Dataset, default_collate
+
+from ... import checkpoint as ckpt
+from ...config import Config
+from ...diffusion import as_eps_model, composite_guidance, ddpm_sample, distilled_chain, schedule_of
+from ...errors import UserError
+from ...models import PersonalizedDenoiser
+from ...models.denoiser import parameterization_of
+from ...models.student import GuidedStudent
+from ...skeleton import DIM
+from ...timebase import WINDOW
+from ..loop import LossFn, Recipe
+from .distill import _teacher, _weight, distilled_extra, draw_conditions, frozen, reference_styles, teacher_dataset
+
+MATCH = "distill_match"
+
+__all__ = ["MATCH", "energy_score", "match_features", "teacher_ddpm", "PoolDataset", "build_pool", "match_loss",
+           "match_recipe"]
+
+
+def _norm(v: torch.Tensor) -> torch.Tensor:
+    return (v.pow(2).sum(dim=-1) + 1e-8).sqrt()
+
+
+def energy_score(y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of the energy score of the samples ``y: (B, m, D)`` (m >= 2) at the
+    observations ``z: (B, D)``: (1/m) Σ_j ‖y_j − z‖ − 1/(2m(m−1)) Σ_{j≠k} ‖y_j − y_k‖ (module doc)."""
+    b, m, _ = y.shape
+    if m < 2:
+        raise ValueError(f"the energy score needs m >= 2 samples per observation, got {m}")
+    attract = _norm(y - z[:, None]).mean(dim=1)
+    pair = _norm(y[:, :, None] - y[:, None])  # (B, m, m); the diagonal is √1e-8, masked out
+    off = ~torch.eye(m, dtype=torch.bool, device=y.device)
+    repel = pair[:, off].sum(dim=1) / (2 * m * (m - 1))
+    return (attract - repel).mean()
+
+
+def match_features(x: torch.Tensor, weight: torch.Tensor | None, lam: float | torch.Tensor) -> torch.Tensor:
+    """φ(x) ``(B, 34·126 + 33·126)`` of windows ``x: (B, 34, 126)`` (module doc); ``weight``: the arm
+    weighting ``(126,)`` or None; ``lam``: the velocity part's factor λ."""
+    w = 1.0 if weight is None else weight.to(x).sqrt()
+    xw = x * w
+    return torch.cat([xw.flatten(1), (lam * (xw[:, 1:] - xw[:, :-1])).flatten(1)], dim=1)
+
+
+def teacher_ddpm(teacher: PersonalizedDenoiser, schedule, param, *, audio: torch.Tensor, seed: torch.Tensor,
+                 style: torch.Tensor, null: torch.Tensor, g_a: torch.Tensor, g_s: torch.Tensor,
+                 generator: torch.Generator) -> torch.Tensor:
+    """One DDPM-500 sample ``(B, 34, 126)`` of the frozen teacher's composite guidance per example (the
+    sampler and guidance of generation: :func:`~cospeech.diffusion.ddpm_sample` over
+    :func:`~cospeech.diffusion.composite_guidance` of :meth:`PersonalizedDenoiser.branch_fn`);
+    ``x_T`` and the ancestral noise from ``generator``.  ``null: (B,)``: those rows use s∅ (ε2 = ε1)."""
+    b = audio.shape[0]
+    with torch.no_grad():
+        dev = teacher.adapter.null_style.device
+        drop = torch.cat([torch.ones(2 * b, dtype=torch.bool, device=dev), null.to(dev)])
+        mod = teacher.style_modulation(torch.cat([style] * 3), 3 * b, drop_style=drop)
+        branches = PersonalizedDenoiser.branch_fn(teacher.prior, audio_feat=teacher.encode_audio(audio), seed=seed,
+                                                  style_mod=mod)
+        fn = as_eps_model(composite_guidance(branches, g_a, g_s), schedule, param)
+        x_T = torch.randn((b, WINDOW, DIM), generator=generator, device=generator.device).to(audio.device)
+        return ddpm_sample(fn, schedule, x_T, generator=generator)
+
+
+class PoolDataset(Dataset):
+    """The pool's entries: the training window's item (``seed``, ``audio``, ...; its ``ref`` dropped)
+    plus ``style (256,)``, ``g_a``, ``g_s`` (floats), ``null`` (bool) and ``target (34, 126)``."""
+
+    def __init__(self, base: Dataset, pool: dict) -> None:
+        self.base, self.pool = base, pool
+
+    def __len__(self) -> int:
+        return int(self.pool["index"].shape[0])
+
+    def __getitem__(self, i: int) -> dict:
+        item = dict(self.base.base[int(self.base._keep[int(self.pool["index"][i])])])
+        item.update(style=self.pool["style"][i], g_a=self.pool["g_a"][i], g_s=self.pool["g_s"][i],
+                    null=self.pool["null"][i], target=self.pool["target"][i])
+        return item
+
+
+def build_pool(teacher_model, dataset, dc, *, g_a: float, g_s: float, schedule, param, size: int, seed: int,
+               chunk: int = 128, progress: Callable[[int, int], None] | None = None) -> dict:
+    """``size`` pool entries (module doc) as a dict of tensors: ``index (P,)`` (into ``dataset``),
+    ``style (P, 256)``, ``g_a``, ``g_s (P,)``, ``null (P,)`` bool, ``target (P, 34, 126)``.  Deterministic
+    in ``seed`` (the windows, the references, the scales and the DDPM noise); ``chunk`` windows per
+    batched DDPM call; ``progress(done, size)`` after each chunk."""
+    g = torch.Generator().manual_seed(int(seed))
+    n = len(dataset)
+    index = torch.randperm(n, generator=g)[:size] if size <= n else torch.randint(n, (size,), generator=g)
+    dc_pool = replace(dc, default_share=dc.match_default_share)
+    out: dict[str, list] = {k: [] for k in ("style", "g_a", "g_s", "null", "target")}
+    with torch.random.fork_rng(devices=[]):  # the reference segments' draws use torch's global generator
+        torch.manual_seed(int(seed))
+        for lo in range(0, size, chunk):
+            idx = index[lo:lo + chunk]
+            batch = default_collate([dataset[int(i)] for i in idx])
+            s = reference_styles(teacher_model.encoder, batch)
+            ga, gs, null = draw_conditions(len(idx), g, dc_pool, g_a, g_s, s.device)
+            z = teacher_ddpm(teacher_model.denoiser, schedule, param, audio=batch["audio"], seed=batch["seed"],
+                             style=s, null=null, g_a=ga, g_s=gs, generator=g)
+            for k, v in zip(("style", "g_a", "g_s", "null", "target"), (s, ga, gs, null, z)):
+                out[k].append(v)
+            if progress is not None:
+                progress(min(lo + chunk, size), size)
+    return {"index": index, **{k: torch.cat(v) for k, v in out.items()}}
+
+
+def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | None = None) -> LossFn:
+    """``loss_fn(distilled_model, batch, generator)`` of the distributional stage (module doc) on
+    :class:`PoolDataset` batches.  Draws the student's m·B starting noises.  Scalars: ``attract``
+    (mean feature distance of the student's samples to the target) and ``spread`` (between them)."""
+    schedule, m = student_schedule, dc.match_samples
+
+    def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
+        seed, audio, z = batch["seed"], batch["audio"], batch["target"]
+        b, dev = seed.shape[0], seed.device
+        student: GuidedStudent = model.denoiser
+        rep = lambda v: v.repeat_interleave(m, dim=0)  # noqa: E731  (example-major: rows i·m .. i·m + m − 1)
+        cond = student.condition(rep(batch["style"]), rep(batch["g_a"].float()), rep(batch["g_s"].float()), b * m,
+                                 null=rep(batch["null"]))
+        af, sd = student.encode_audio(rep(audio)), rep(seed)
+        fn = as_eps_model(lambda x, t: student(x, t, audio_feat=af, seed=sd, cond=cond), schedule, param)
+        x_T = torch.randn((b * m, WINDOW, DIM), generator=generator, device=generator.device).to(dev)
+        y = distilled_chain(fn, schedule, x_T, steps=n)
+        with torch.no_grad():
+            dz = z[:, 1:] - z[:, :-1]
+            lam = dc.match_velocity * z.pow(2).mean().sqrt() / dz.pow(2).mean().sqrt().clamp_min(1e-8)
+        fy = match_features(y, weight, lam).reshape(b, m, -1)
+        fz = match_features(z, weight, lam)
+        loss = energy_score(fy, fz)
+        with torch.no_grad():
+            attract = _norm(fy - fz[:, None]).mean()
+            off = ~torch.eye(m, dtype=torch.bool, device=dev)
+            spread = _norm(fy[:, :, None] - fy[:, None])[:, off].mean()
+        return loss, {"attract": attract, "spread": spread}
+
+    return loss_fn
+
+
+def match_recipe(cfg: Config, corpus, *, teacher, parent, pool_path, dataset=None,
+                 progress: Callable[[int, int], None] | None = None) -> Recipe:
+    """The distributional stage (kind ``"distilled"``, ``extra["stage"] = "match_n"``): ``parent`` (the
+    last progressive round's run, an n-step student) copied as the student, trained on the pool of the
+    frozen personalized ``teacher``'s DDPM-500 samples at ``pool_path`` (built there first if absent:
+    :func:`build_pool`, ``distill.match_pool`` entries, seeded by ``train.seed``).  ``cfg``: the
+    teacher's config with the run's ``distill`` section; batch ``distill.match_batch`` entries."""
+    from pathlib import Path
+
+    tmodel, tinfo = _teacher(teacher)
+    prev, pinfo = ckpt.load(parent, kinds=("distilled",))
+    if pinfo.extra["teacher_fingerprint"] != tinfo.fingerprint:
+        raise UserError(f"{pinfo.path} was distilled from another teacher than {tinfo.path}")
+    n = int(pinfo.extra["steps"])
+    if dataset is None:
+        dataset = teacher_dataset(cfg, corpus, tinfo)
+    schedule, param = schedule_of(cfg), parameterization_of(cfg)
+    pool_path = Path(pool_path)
+    if pool_path.is_file():
+        pool = load_file(str(pool_path))
+        if pool["index"].shape[0] != cfg.distill.match_pool:
+            raise UserError(f"{pool_path} holds {pool['index'].shape[0]} targets, not distill.match_pool "
+                            f"{cfg.distill.match_pool}: remove it or set the pool size it was made with")
+    else:
+        d = tinfo.config.diffusion
+        pool = build_pool(tmodel, dataset, cfg.distill, g_a=d.g_a, g_s=d.g_s, schedule=schedule, param=param,
+                          size=cfg.distill.match_pool, seed=cfg.train.seed, progress=progress)
+        pool_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = pool_path.with_suffix(".tmp")
+        save_file({k: v.contiguous() for k, v in pool.items()}, str(tmp))
+        tmp.replace(pool_path)  # never a partial pool
+    model = copy.deepcopy(prev)
+    model.encoder.requires_grad_(False)
+    model.denoiser.requires_grad_(True)
+    loss_fn = match_loss(schedule, n, cfg.distill, param=param, weight=_weight(cfg))
+    loss_fn.teacher = frozen(tmodel.denoiser)  # type: ignore[attr-defined]  # (tests: frozen, bit-identical)
+    trainable = [k for k, _ in model.named_parameters() if k.startswith("denoiser.")]
+    extra = distilled_extra(tinfo, steps=n, stage=f"match_{n}", parent=pinfo.fingerprint, dataset=dataset,
+                            design=model.denoiser.design)
+    extra["pool"] = int(pool["index"].shape[0])
+    return Recipe(name=MATCH, kind="distilled", model=model, loss_fn=loss_fn, dataset=PoolDataset(dataset, pool),
+                  trainable=trainable, extra=extra, drop_last=True)

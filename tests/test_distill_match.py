@@ -1,0 +1,186 @@
+"""The distributional stage of a distillation (issue #20): the energy score, the teacher's DDPM-500
+pool, the differentiable chain, and the stage inside ``train distill`` (resume, frozen teacher)."""
+
+import math
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from cospeech import checkpoint
+from cospeech.config import DistillConfig, build_config
+from cospeech.diffusion import (as_eps_model, composite_guidance, ddpm_sample, distilled_chain, distilled_sample,
+                                linear_schedule)
+from cospeech.errors import UserError
+from cospeech.models import PersonalizedDenoiser
+from cospeech.models.denoiser import parameterization_of
+from cospeech.training.recipes.distill_match import (build_pool, energy_score, match_features, match_recipe,
+                                                     teacher_ddpm)
+from cospeech.training.runs import RunOptions, distill_stages, train_distill
+from test_distill import QUICK, env  # noqa: F401  (the module's teacher and corpus)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+MATCH = [*QUICK, "distill.match_steps=3", "distill.match_pool=6", "distill.match_batch=3", "distill.match_samples=2"]
+
+
+def test_energy_score_golden_value():
+    y = torch.tensor([[[0.0, 0.0], [3.0, 4.0]]])  # m = 2 samples in 2-D
+    z = torch.tensor([[0.0, 4.0]])
+    # (1/m) Σ ‖y_j − z‖ = (4 + 3) / 2; the spread term: 1/(2·2·1) · (5 + 5)
+    assert math.isclose(float(energy_score(y, z)), 3.5 - 2.5, abs_tol=1e-6)
+    with pytest.raises(ValueError, match="m >= 2"):
+        energy_score(y[:, :1], z)
+
+
+def test_energy_score_prefers_the_target_spread_over_a_shrunk_or_widened_one():
+    """Proper: samples of the target law score best; shrunk ones (what a few-step ODE gives) score
+    worse.  Without the spread term the shrunk law would win."""
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn(4000, 8, generator=g)
+    score = {}
+    for scale in (0.5, 1.0, 1.5):
+        y = scale * torch.randn(4000, 4, 8, generator=g)
+        score[scale] = float(energy_score(y, z))
+        score[f"attract {scale}"] = float((y - z[:, None]).norm(dim=-1).mean())
+    assert score[1.0] < score[0.5] - 0.05 and score[1.0] < score[1.5] - 0.05, score
+    assert score["attract 0.5"] < score["attract 1.0"]  # the distance term alone favours shrinking
+
+
+def test_match_features_are_pose_and_scaled_velocity():
+    x = torch.randn(2, 34, 126, generator=torch.Generator().manual_seed(1))
+    w = torch.linspace(0.5, 2.0, 126)
+    f = match_features(x, w, 3.0)
+    assert f.shape == (2, 34 * 126 + 33 * 126)
+    xw = x * w.sqrt()
+    torch.testing.assert_close(f[:, :34 * 126], xw.flatten(1))
+    torch.testing.assert_close(f[:, 34 * 126:], (3.0 * (xw[:, 1:] - xw[:, :-1])).flatten(1))
+
+
+def test_the_chain_is_the_distilled_sampler_and_carries_gradients():
+    sched = linear_schedule()
+    a = torch.tensor(0.3, requires_grad=True)
+
+    def model_fn(x, t):
+        return a * x + 0.01 * t.double().reshape(-1, 1, 1).to(x)
+
+    x_T = torch.randn(2, 34, 126, generator=torch.Generator().manual_seed(0))
+    y = distilled_chain(model_fn, sched, x_T, steps=4)
+    with torch.no_grad():
+        ref = distilled_sample(model_fn, sched, x_T, steps=4)
+    assert torch.equal(y.detach(), ref)
+    y.pow(2).mean().backward()
+    assert a.grad is not None and float(a.grad.abs()) > 0
+
+
+def _teacher(env):
+    model, info = checkpoint.load(env / "teacher")
+    return model, info
+
+
+def test_teacher_ddpm_is_ddpm500_of_the_composite(env):  # noqa: F811
+    model, info = _teacher(env)
+    cfg, teacher = info.config, model.denoiser
+    sched = linear_schedule()
+    param = parameterization_of(cfg)
+    g = torch.Generator().manual_seed(3)
+    audio, seed = 0.1 * torch.randn(2, 36267, generator=g), 0.1 * torch.randn(2, 4, 126, generator=g)
+    s = torch.randn(2, teacher.adapter.style_dim, generator=g)
+    ga, gs, null = torch.tensor([2.0, 3.0]), torch.tensor([4.0, 1.0]), torch.tensor([False, True])
+    got = teacher_ddpm(teacher, sched, param, audio=audio, seed=seed, style=s, null=null, g_a=ga, g_s=gs,
+                       generator=torch.Generator().manual_seed(7))
+    # the same sample from the generation path's pieces: branch_fn, composite_guidance, ddpm_sample
+    drop = torch.tensor([True] * 4 + [False, True])
+    mod = teacher.style_modulation(torch.cat([s] * 3), 6, drop_style=drop)
+    fn = as_eps_model(composite_guidance(PersonalizedDenoiser.branch_fn(
+        teacher.prior, audio_feat=teacher.encode_audio(audio), seed=seed, style_mod=mod), ga, gs), sched, param)
+    g2 = torch.Generator().manual_seed(7)
+    x_T = torch.randn((2, 34, 126), generator=g2)
+    with torch.no_grad():
+        want = ddpm_sample(fn, sched, x_T, generator=g2)
+    torch.testing.assert_close(got, want)
+
+
+def test_the_pool_is_deterministic_and_holds_its_conditions(env):  # noqa: F811
+    from cospeech.training.recipes.distill import teacher_dataset
+    model, info = _teacher(env)
+    cfg = build_config(preset_name="tiny", overrides=MATCH)
+    ds = teacher_dataset(cfg, None, info)
+    kw = dict(g_a=3.0, g_s=2.0, schedule=linear_schedule(), param=parameterization_of(cfg), size=5, chunk=2)
+    seen = []
+    a = build_pool(model, ds, cfg.distill, seed=0, progress=lambda d, n: seen.append((d, n)), **kw)
+    b = build_pool(model, ds, cfg.distill, seed=0, **kw)
+    c = build_pool(model, ds, cfg.distill, seed=1, **kw)
+    assert seen == [(2, 5), (4, 5), (5, 5)]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert not torch.equal(a["target"], c["target"])
+    assert a["target"].shape == (5, 34, 126) and a["style"].shape == (5, model.denoiser.adapter.style_dim)
+    assert torch.isfinite(a["target"]).all()
+
+
+def test_match_stage_trains_resumes_and_keeps_the_teacher(env, tmp_path):  # noqa: F811
+    cfg = build_config(preset_name="tiny", overrides=MATCH)
+    assert [n for n, _ in distill_stages(cfg.distill)] == ["guidance", "round_2", "match_2"]
+    opts = RunOptions(quiet=True, max_steps=3, checkpoint_every=2)
+    before = checkpoint.read_info(env / "teacher").fingerprint
+    train_distill(cfg, tmp_path / "a", model=env / "teacher", opts=opts)
+    pool = tmp_path / "a" / "match_2_pool.safetensors"
+    assert load_file(str(pool))["target"].shape == (6, 34, 126)
+    info = checkpoint.read_info(tmp_path / "a")
+    assert info.extra["stage"] == "match_2" and info.extra["steps"] == 2 and info.extra["pool"] == 6
+    assert [r["stage"] for r in info.extra["stages"]] == ["guidance", "round_2", "match_2"]
+    assert checkpoint.read_info(tmp_path / "a" / "round_2").fingerprint != info.fingerprint  # it trained
+
+    # killed inside the match stage, resumed: the same weights, and the pool is read back, not redrawn
+    def kill(stage, step):
+        if stage == "match_2" and step.step == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_distill(cfg, tmp_path / "b", model=env / "teacher", opts=opts, on_step=kill)
+    stamp = (tmp_path / "b" / "match_2_pool.safetensors").stat().st_mtime_ns
+    train_distill(cfg, tmp_path / "b", model=env / "teacher", opts=RunOptions(**{**opts.__dict__, "resume": True}))
+    assert (tmp_path / "b" / "match_2_pool.safetensors").stat().st_mtime_ns == stamp
+    assert checkpoint.read_info(tmp_path / "b").fingerprint == info.fingerprint
+    assert checkpoint.read_info(env / "teacher").fingerprint == before
+
+    # a pool of another size is refused in one line
+    bad = build_config(preset_name="tiny", overrides=[*MATCH, "distill.match_pool=4"])
+    with pytest.raises(UserError, match="holds 6 targets, not distill.match_pool 4"):
+        match_recipe(bad, None, teacher=env / "teacher", parent=tmp_path / "a" / "round_2", pool_path=pool)
+
+
+def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):  # noqa: F811
+    from cospeech.training import train
+    from cospeech.training.recipes.distill import guidance_recipe
+    cfg = build_config(preset_name="tiny", overrides=[*MATCH, "train.lr=3e-3", "train.batch_size=3"])
+    train(guidance_recipe(cfg, None, teacher=env / "teacher"), cfg=cfg, run_dir=tmp_path / "g", progress=False,
+          max_steps=1)
+    recipe = match_recipe(cfg, None, teacher=env / "teacher", parent=tmp_path / "g",
+                          pool_path=tmp_path / "pool.safetensors")
+    teacher = recipe.loss_fn.teacher
+    sd = {k: v.clone() for k, v in teacher.state_dict().items()}
+    batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(len(recipe.dataset))])
+
+    def fixed_loss():
+        with torch.no_grad():
+            return sum(float(recipe.loss_fn(recipe.model, batch, torch.Generator().manual_seed(k))[0])
+                       for k in range(4)) / 4
+
+    before = fixed_loss()
+    train(recipe, cfg=cfg, run_dir=tmp_path / "m", progress=False, max_steps=25)
+    after = fixed_loss()
+    assert after < before - 0.05 * abs(before), (before, after)
+    for k, v in sd.items():
+        assert torch.equal(teacher.state_dict()[k], v), k
+    assert all(not p.requires_grad for p in teacher.parameters())
+
+
+@pytest.mark.parametrize("key,value,msg", [("match_samples", 1, "match_samples must be >= 2"),
+                                           ("match_pool", 0, "match_pool must be >= 1"),
+                                           ("match_steps", -1, "match_steps must be >= 0"),
+                                           ("match_default_share", 1.5, "match_default_share must be in"),
+                                           ("match_velocity", float("nan"), "match_velocity must be")])
+def test_bad_match_settings_are_one_line_errors(key, value, msg):
+    with pytest.raises(UserError, match=msg):
+        DistillConfig(**{key: value})
