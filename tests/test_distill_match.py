@@ -144,6 +144,15 @@ def test_match_stage_trains_resumes_and_keeps_the_teacher(env, tmp_path):  # noq
     assert checkpoint.read_info(tmp_path / "b").fingerprint == info.fingerprint
     assert checkpoint.read_info(env / "teacher").fingerprint == before
 
+    # a finished distillation takes the match stage on resume (the earlier stages ignore its settings)
+    train_distill(build_config(preset_name="tiny", overrides=QUICK), tmp_path / "c", model=env / "teacher", opts=opts)
+    train_distill(cfg, tmp_path / "c", model=env / "teacher", opts=RunOptions(**{**opts.__dict__, "resume": True}))
+    assert checkpoint.read_info(tmp_path / "c").fingerprint == info.fingerprint
+    with pytest.raises(UserError, match="cannot resume with a different config"):  # but the match stage does not
+        other = build_config(preset_name="tiny", overrides=[*MATCH, "distill.match_velocity=0.5"])
+        train_distill(other, tmp_path / "c", model=env / "teacher",
+                      opts=RunOptions(**{**opts.__dict__, "resume": True}))
+
     # a pool of another size is refused in one line
     bad = build_config(preset_name="tiny", overrides=[*MATCH, "distill.match_pool=4"])
     with pytest.raises(UserError, match="holds 6 targets, not distill.match_pool 4"):

@@ -101,6 +101,9 @@ class Recipe:
     #: ``{name prefix: lr multiplier}``: those trainable parameters get ``train.lr`` times it (their own
     #: Adam parameter group, after the rest); the first matching prefix counts
     lr_scale: dict = field(default_factory=dict)
+    #: config-key prefixes that may also differ on resume, because this recipe does not read them (e.g. the
+    #: guidance stage of a distillation and the later stage's ``distill.match_`` settings)
+    ignores: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -169,12 +172,12 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def _check_resumable(saved: dict, cfg: Config, run_dir: Path) -> None:
+def _check_resumable(saved: dict, cfg: Config, run_dir: Path, ignores: tuple[str, ...] = ()) -> None:
     a, b = (_flat(json.loads(json.dumps(d))) for d in (saved, cfg.to_dict()))  # tuples == lists
     # a config section added to cospeech after the run started (e.g. ``distill``) is not a change
     new_sections = {k.split(".")[0] for k in b} - {k.split(".")[0] for k in a}
     diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUMABLE_CHANGES
-                  and k.split(".")[0] not in new_sections)
+                  and k.split(".")[0] not in new_sections and not k.startswith(tuple(ignores)))
     if diff:
         raise UserError(f"{run_dir}: cannot resume with a different config ({', '.join(diff[:6])} differ); "
                         "use the run's config or a new --out")
@@ -256,7 +259,7 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
     if state is not None:
         if state.get("version") != STATE_VERSION or state.get("recipe") != recipe.name:
             raise UserError(f"{state_path}: not a {recipe.name!r} training state of this cospeech")
-        _check_resumable(state["config"], cfg, run_dir)
+        _check_resumable(state["config"], cfg, run_dir, recipe.ignores)
     elif resume and info.is_main and progress:
         print(f"cospeech: no checkpoint in {run_dir}; starting a new run", file=sys.stderr)
 

@@ -88,6 +88,9 @@ from .refine import SPLITS, ReferenceWindowDataset, arm_feature_weight
 
 GUIDANCE = "distill_guidance"
 PROGRESSIVE = "distill_progressive"
+#: the distributional stage's settings, which the guidance stage and the rounds never read (so a finished
+#: distillation can be resumed with a match stage added)
+MATCH_KEYS = "distill.match_"
 
 __all__ = ["GUIDANCE", "PROGRESSIVE", "distill_dataset", "draw_conditions", "reference_styles", "teacher_branches",
            "teacher_composite", "guidance_loss", "progressive_target", "progressive_loss", "guidance_recipe",
@@ -371,7 +374,8 @@ def guidance_recipe(cfg: Config, corpus, *, teacher, dataset: ReferenceWindowDat
     extra = distilled_extra(tinfo, steps=cfg.distill.start_steps, stage="guidance", parent=tinfo.fingerprint,
                             dataset=dataset, design=student.design)
     return Recipe(name=GUIDANCE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
-                  trainable=trainable, extra=extra, lr_scale=_head_lr(cfg, student))
+                  trainable=trainable, extra=extra, lr_scale=_head_lr(cfg, student),
+                  ignores=(MATCH_KEYS,))
 
 
 def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
@@ -397,4 +401,5 @@ def progressive_recipe(cfg: Config, corpus, *, teacher, parent, n: int,
     extra = distilled_extra(tinfo, steps=n, stage=f"round_{n}", parent=pinfo.fingerprint, dataset=dataset,
                             design=model.denoiser.design)
     return Recipe(name=PROGRESSIVE, kind="distilled", model=model, loss_fn=loss_fn, dataset=dataset,
-                  trainable=trainable, extra=extra, lr_scale=_head_lr(cfg, model.denoiser))
+                  trainable=trainable, extra=extra, lr_scale=_head_lr(cfg, model.denoiser),
+                  ignores=(MATCH_KEYS,))
