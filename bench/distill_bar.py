@@ -8,7 +8,8 @@ Rows: the teacher under ``ddpm`` (500 steps, the reference), its shipped default
 ``distilled``-4 (= DDIM-4 undistilled, the control), then every stage of the distilled run at its
 own step count (and at ``--steps``).  Each row: arm amplitude, mean speed, jitter share,
 speech-motion r, FGD, SRA (mean over the seeds; no temporal smoothing unless ``--smooth``) and the
-bar: amplitude, speed, FGD, r within ±10 % of the reference, SRA within ±3 points, jitter <= 1.5x.
+bar: amplitude, speed, FGD, r within ±10 % of the reference, SRA within ±3 points, jitter <= 1.5x; rows
+keep their per-seed values (``per_seed``), and the SRA's standard error over seeds is printed with it.
 ``--timing``: ms per window (1 thread, median) of each sampler.  Rows are appended to ``--out`` as
 they finish (a JSON list), so a partial run keeps its rows; rows already there are not recomputed:
 copy the teacher rows of an earlier bar into a new ``--out`` to score new students against the
@@ -31,6 +32,13 @@ from cospeech.benchmark.curves import ValidationBench, snapshot_row
 from cospeech.config import DEFAULT_SAMPLER, DEFAULT_STEPS
 
 BAR = {"arm_amplitude": 0.10, "speed": 0.10, "fgd": 0.10, "coupling_r": 0.10}
+
+
+def seed_se(row: dict, key: str) -> float:
+    """Standard error of a row's seed mean of ``key`` (s.d. over its seeds / √seeds; nan for one seed or a
+    row written before rows kept their seeds)."""
+    v = np.asarray(row.get("per_seed", {}).get(key, []), float)
+    return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
 
 
 def check_bar(row: dict, ref: dict) -> dict:
@@ -110,6 +118,7 @@ def main(argv=None) -> int:
         out.write_text(json.dumps(rows, indent=1))
         print(f"{name}: amp {row['arm_amplitude']:.4f} speed {row['speed']:.4f} jitter {row['jitter']:.4f} "
               f"r {row['coupling_r']:.3f} fgd {row.get('fgd', float('nan')):.2f} sra {row.get('sra', float('nan')):.3f} "
+              f"± {seed_se(row, 'sra'):.3f} "
               f"({row['seconds']:.0f} s)", file=sys.stderr, flush=True)
     ref = next((r for r in rows if r["name"] == "teacher ddpm-500"), None)
     if ref is not None:

@@ -183,6 +183,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
         per_seed.append(st)
     for key in per_seed[0]:
         row[key] = float(np.mean([s[key] for s in per_seed]))
+    row["per_seed"] = {key: [float(s[key]) for s in per_seed] for key in per_seed[0]}  # the seed spread
     for key in ("arm_amplitude", "speed", "coupling_r", "jitter"):
         row[f"{key}_ratio"] = row[key] / bench.real[key] if bench.real[key] else float("nan")
     return row
