@@ -157,6 +157,8 @@ def test_match_stage_trains_resumes_and_keeps_the_teacher(env, tmp_path):  # noq
     bad = build_config(preset_name="tiny", overrides=[*MATCH, "distill.match_pool=4"])
     with pytest.raises(UserError, match="holds 6 targets, not distill.match_pool 4"):
         match_recipe(bad, None, teacher=env / "teacher", parent=tmp_path / "a" / "round_2", pool_path=pool)
+    with pytest.raises(UserError, match="a match stage to 3 steps needs a parent for at least as many"):
+        match_recipe(cfg, None, teacher=env / "teacher", parent=tmp_path / "a" / "round_2", pool_path=pool, steps=3)
 
 
 def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):  # noqa: F811
@@ -193,3 +195,16 @@ def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):
 def test_bad_match_settings_are_one_line_errors(key, value, msg):
     with pytest.raises(UserError, match=msg):
         DistillConfig(**{key: value})
+
+
+def test_with_a_match_stage_any_step_count_below_the_start_is_allowed():
+    dc = DistillConfig(match_steps=10, steps=3)
+    assert dc.rounds() == [8, 4]  # halve to the fewest steps >= 3, then match to 3
+    assert distill_stages(dc) == [("guidance", 16), ("round_8", 8), ("round_4", 4), ("match_3", 3)]
+    assert distill_stages(DistillConfig(match_steps=10)) == [("guidance", 16), ("round_8", 8), ("round_4", 4),
+                                                             ("match_4", 4)]
+    assert DistillConfig(match_steps=10, steps=16).rounds() == []
+    with pytest.raises(UserError, match="--steps 32 is more than distill.start_steps 16"):
+        DistillConfig(match_steps=10).rounds(32, "--steps")
+    with pytest.raises(UserError, match="not distill.start_steps 16 halved"):  # without one, the strict rule
+        DistillConfig(steps=3).rounds()

@@ -280,15 +280,20 @@ class DistillConfig:
     def rounds(self, steps: int | None = None, what: str = "distill.steps") -> list[int]:
         """The step counts of the progressive rounds, e.g. ``[16, 8, 4]`` for 32 -> 4 (empty for N0 = steps).
 
-        A one-line :class:`UserError` (naming ``what``) unless ``start_steps = steps · 2^r``."""
+        A one-line :class:`UserError` (naming ``what``) unless ``start_steps = steps · 2^r``.  With a
+        distributional stage (``match_steps`` > 0) any ``steps`` <= ``start_steps`` is allowed: the
+        rounds halve down to the fewest steps >= ``steps`` and the match stage trains its own
+        ``steps``-step chain from there (e.g. 16 -> 8 -> 4, then match to 3)."""
         n = self.steps if steps is None else int(steps)
         r, m = 0, self.start_steps
         if n < 1:
             raise UserError(f"{what} must be >= 1, got {n}")
-        while m > n and m % 2 == 0:
+        if self.match_steps > 0 and n > self.start_steps:
+            raise UserError(f"{what} {n} is more than distill.start_steps {self.start_steps}")
+        while m > n and m % 2 == 0 and (self.match_steps == 0 or m // 2 >= n):
             m //= 2
             r += 1
-        if m != n:
+        if m != n and self.match_steps == 0:
             halvings = [self.start_steps >> k for k in range(self.start_steps.bit_length())
                         if (self.start_steps >> k) << k == self.start_steps]
             raise UserError(f"{what} {n} is not distill.start_steps {self.start_steps} halved a whole number of "

@@ -239,7 +239,7 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
         if parent is None:
             recipe = guidance_recipe(stage_cfg, data, teacher=tinfo.path, dataset=dataset)
         elif name.startswith("match_"):
-            recipe = match_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, dataset=dataset,
+            recipe = match_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, steps=n, dataset=dataset,
                                   pool_path=out / f"{name}_pool.safetensors",
                                   progress=None if opts.quiet else _pool_progress)
             run_cfg = replace(stage_cfg, train=replace(stage_cfg.train, batch_size=dc.match_batch))

@@ -179,10 +179,11 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
     return loss_fn
 
 
-def match_recipe(cfg: Config, corpus, *, teacher, parent, pool_path, dataset=None,
+def match_recipe(cfg: Config, corpus, *, teacher, parent, pool_path, steps: int | None = None, dataset=None,
                  progress: Callable[[int, int], None] | None = None) -> Recipe:
     """The distributional stage (kind ``"distilled"``, ``extra["stage"] = "match_n"``): ``parent`` (the
-    last progressive round's run, an n-step student) copied as the student, trained on the pool of the
+    last progressive round's run, an n'-step student) copied as the student of an n-step chain (``steps``,
+    n <= n'; None: n = n'), trained on the pool of the
     frozen personalized ``teacher``'s DDPM-500 samples at ``pool_path`` (built there first if absent:
     :func:`build_pool`, ``distill.match_pool`` entries, seeded by ``train.seed``).  ``cfg``: the
     teacher's config with the run's ``distill`` section; batch ``distill.match_batch`` entries."""
@@ -192,7 +193,10 @@ def match_recipe(cfg: Config, corpus, *, teacher, parent, pool_path, dataset=Non
     prev, pinfo = ckpt.load(parent, kinds=("distilled",))
     if pinfo.extra["teacher_fingerprint"] != tinfo.fingerprint:
         raise UserError(f"{pinfo.path} was distilled from another teacher than {tinfo.path}")
-    n = int(pinfo.extra["steps"])
+    n = int(pinfo.extra["steps"]) if steps is None else int(steps)
+    if not 1 <= n <= int(pinfo.extra["steps"]):
+        raise UserError(f"a match stage to {n} steps needs a parent for at least as many; {pinfo.path} is for "
+                        f"{pinfo.extra['steps']}")
     if dataset is None:
         dataset = teacher_dataset(cfg, corpus, tinfo)
     schedule, param = schedule_of(cfg), parameterization_of(cfg)
