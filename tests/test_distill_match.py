@@ -49,11 +49,20 @@ def test_energy_score_prefers_the_target_spread_over_a_shrunk_or_widened_one():
 def test_match_features_are_pose_and_scaled_velocity():
     x = torch.randn(2, 34, 126, generator=torch.Generator().manual_seed(1))
     w = torch.linspace(0.5, 2.0, 126)
-    f = match_features(x, w, 3.0)
-    assert f.shape == (2, 34 * 126 + 33 * 126)
+    f = match_features(x, w, 3.0, "window")
+    assert f.shape == (2, 1, 34 * 126 + 33 * 126)
     xw = x * w.sqrt()
-    torch.testing.assert_close(f[:, :34 * 126], xw.flatten(1))
-    torch.testing.assert_close(f[:, 34 * 126:], (3.0 * (xw[:, 1:] - xw[:, :-1])).flatten(1))
+    torch.testing.assert_close(f[:, 0, :34 * 126], xw.flatten(1))
+    torch.testing.assert_close(f[:, 0, 34 * 126:], (3.0 * (xw[:, 1:] - xw[:, :-1])).flatten(1))
+    bones = match_features(x, w, 3.0, "bones")
+    assert bones.shape == (2, 42, 34 * 3 + 33 * 3)
+    k = 7  # bone 7 is columns 21..23
+    torch.testing.assert_close(bones[:, k, :102], xw[:, :, 21:24].flatten(1))
+    torch.testing.assert_close(bones[:, k, 102:], (3.0 * (xw[:, 1:, 21:24] - xw[:, :-1, 21:24])).flatten(1))
+    # the same numbers, regrouped
+    torch.testing.assert_close(bones.pow(2).sum(), f.pow(2).sum())
+    with pytest.raises(ValueError, match="unknown match space"):
+        match_features(x, w, 3.0, "frames")
 
 
 def test_the_chain_is_the_distilled_sampler_and_carries_gradients():
@@ -191,7 +200,8 @@ def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):
                                            ("match_pool", 0, "match_pool must be >= 1"),
                                            ("match_steps", -1, "match_steps must be >= 0"),
                                            ("match_default_share", 1.5, "match_default_share must be in"),
-                                           ("match_velocity", float("nan"), "match_velocity must be")])
+                                           ("match_velocity", float("nan"), "match_velocity must be"),
+                                           ("match_space", "frames", "match_space must be bones or window")])
 def test_bad_match_settings_are_one_line_errors(key, value, msg):
     with pytest.raises(UserError, match=msg):
         DistillConfig(**{key: value})

@@ -237,6 +237,8 @@ class DistillConfig:
     match_samples: int = 4
     match_default_share: float = 0.5
     match_velocity: float = 1.0
+    #: the energy score's feature space: "bones" (one score per bone trajectory) or "window" (one per window)
+    match_space: str = "bones"
 
     def __post_init__(self) -> None:
         if self.match_steps < 0:
@@ -250,6 +252,8 @@ class DistillConfig:
                             f"got {self.match_samples}")
         if not 0.0 <= self.match_default_share <= 1.0:
             raise UserError(f"distill.match_default_share must be in [0, 1], got {self.match_default_share}")
+        if self.match_space not in ("bones", "window"):
+            raise UserError(f"distill.match_space must be bones or window, got {self.match_space!r}")
         if not (math.isfinite(self.match_velocity) and self.match_velocity >= 0):
             raise UserError(f"distill.match_velocity must be a finite number >= 0, got {self.match_velocity}")
         for name in ("steps", "start_steps"):

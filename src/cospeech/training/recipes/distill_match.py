@@ -22,10 +22,15 @@ dear to draw afresh at every step on a CPU).  Per step, for B pool entries:
     L = mean_B [ (1/m) Σ_j ‖φ(y_j) − φ(z)‖ − 1/(2m(m−1)) Σ_{j≠k} ‖φ(y_j) − φ(y_k)‖ ]
 
 the energy score (Gneiting & Raftery 2007), strictly proper: its expectation over z is minimised
-only by the student's conditional distribution equal to the teacher's.  φ(x) = [w ⊙ x, λ w ⊙ Δx]
-flattens a window ``(34, 126)`` and its frame differences Δx ``(33, 126)``, ``w`` the square root of
-the refinement's arm weighting, λ = ``distill.match_velocity`` × the batch's rms(x)/rms(Δx) of the
-targets (no gradient), so poses and velocities count alike at 1 (speed and jitter are bar metrics).
+only by the student's conditional distribution equal to the teacher's.  The features φ(x)
+(:func:`match_features`) are, per bone (``distill.match_space`` "bones", the default), the bone's
+trajectory w ⊙ x ``(34, 3)`` and its frame differences λ w ⊙ Δx ``(33, 3)``, and L is the mean of
+the 42 bones' scores: each bone's motion distribution is matched.  One score over the whole window
+("window": φ of 8442 dimensions) matched the overall spread and got it in the wrong places: the
+first try moved 1.6x the arm amplitude of the DDPM-500 it was trained on
+(docs/shipped/distill/match/README.md).  ``w`` is the square root of the refinement's arm weighting,
+λ = ``distill.match_velocity`` × the batch's rms(x)/rms(Δx) of the targets (no gradient), so poses
+and velocities count alike at 1 (speed and jitter are bar metrics).
 Norms are taken as √(‖·‖² + 1e-8).  Seeds, audio and window geometry are the training windows',
 as in every stage, so seed-frame conditioning and streaming are unchanged.
 """
@@ -48,14 +53,16 @@ from ...errors import UserError
 from ...models import PersonalizedDenoiser
 from ...models.denoiser import parameterization_of
 from ...models.student import GuidedStudent
-from ...skeleton import DIM
+from ...skeleton import DIM, N_BONES
 from ...timebase import WINDOW
 from ..loop import LossFn, Recipe
 from .distill import _teacher, _weight, distilled_extra, draw_conditions, frozen, reference_styles, teacher_dataset
 
 MATCH = "distill_match"
+#: the feature spaces of the energy score (:func:`match_features`)
+MATCH_SPACES = ("window", "bones")
 
-__all__ = ["MATCH", "energy_score", "match_features", "teacher_ddpm", "PoolDataset", "build_pool", "match_loss",
+__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "teacher_ddpm", "PoolDataset", "build_pool", "match_loss",
            "match_recipe"]
 
 
@@ -76,12 +83,23 @@ def energy_score(y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     return (attract - repel).mean()
 
 
-def match_features(x: torch.Tensor, weight: torch.Tensor | None, lam: float | torch.Tensor) -> torch.Tensor:
-    """φ(x) ``(B, 34·126 + 33·126)`` of windows ``x: (B, 34, 126)`` (module doc); ``weight``: the arm
-    weighting ``(126,)`` or None; ``lam``: the velocity part's factor λ."""
+def match_features(x: torch.Tensor, weight: torch.Tensor | None, lam: float | torch.Tensor,
+                   space: str = "window") -> torch.Tensor:
+    """φ(x) of windows ``x: (B, 34, 126)`` (module doc) as ``(B, G, D)``: ``space`` "window": G = 1,
+    D = 34·126 + 33·126 (the whole window and its frame differences); "bones": G = 42 bones, D = 34·3 +
+    33·3 (each bone's trajectory and its differences: the energy score then matches every bone's own
+    motion, which one score over 8442 dimensions barely constrains).  ``weight``: the arm weighting
+    ``(126,)`` or None; ``lam``: the velocity part's factor λ."""
+    if space not in MATCH_SPACES:
+        raise ValueError(f"unknown match space {space!r} ({', '.join(MATCH_SPACES)})")
+    b = x.shape[0]
     w = 1.0 if weight is None else weight.to(x).sqrt()
     xw = x * w
-    return torch.cat([xw.flatten(1), (lam * (xw[:, 1:] - xw[:, :-1])).flatten(1)], dim=1)
+    vel = lam * (xw[:, 1:] - xw[:, :-1])
+    if space == "window":
+        return torch.cat([xw.flatten(1), vel.flatten(1)], dim=1)[:, None]
+    per_bone = lambda v: v.reshape(b, v.shape[1], N_BONES, 3).permute(0, 2, 1, 3).flatten(2)  # noqa: E731
+    return torch.cat([per_bone(xw), per_bone(vel)], dim=2)
 
 
 def teacher_ddpm(teacher: PersonalizedDenoiser, schedule, param, *, audio: torch.Tensor, seed: torch.Tensor,
@@ -167,8 +185,10 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
         with torch.no_grad():
             dz = z[:, 1:] - z[:, :-1]
             lam = dc.match_velocity * z.pow(2).mean().sqrt() / dz.pow(2).mean().sqrt().clamp_min(1e-8)
-        fy = match_features(y, weight, lam).reshape(b, m, -1)
-        fz = match_features(z, weight, lam)
+        fy = match_features(y, weight, lam, dc.match_space)  # (B·m, G, D)
+        g_, d_ = fy.shape[1:]
+        fy = fy.reshape(b, m, g_, d_).permute(0, 2, 1, 3).reshape(b * g_, m, d_)  # one observation per (window, group)
+        fz = match_features(z, weight, lam, dc.match_space).reshape(b * g_, d_)
         loss = energy_score(fy, fz)
         with torch.no_grad():
             attract = _norm(fy - fz[:, None]).mean()
