@@ -109,22 +109,34 @@ def test_teacher_ddpm_is_ddpm500_of_the_composite(env):  # noqa: F811
     torch.testing.assert_close(got, want)
 
 
-def test_the_pool_is_deterministic_and_holds_its_conditions(env):  # noqa: F811
+def test_the_pool_streams_like_generation_and_is_deterministic(env):  # noqa: F811
     from cospeech.training.recipes.distill import teacher_dataset
     model, info = _teacher(env)
-    cfg = build_config(preset_name="tiny", overrides=MATCH)
+    cfg = build_config(preset_name="tiny", overrides=[*MATCH, "distill.match_chain=2"])
     ds = teacher_dataset(cfg, None, info)
     kw = dict(g_a=3.0, g_s=2.0, schedule=linear_schedule(), param=parameterization_of(cfg), size=5, chunk=2)
     seen = []
     a = build_pool(model, ds, cfg.distill, seed=0, progress=lambda d, n: seen.append((d, n)), **kw)
     b = build_pool(model, ds, cfg.distill, seed=0, **kw)
     c = build_pool(model, ds, cfg.distill, seed=1, **kw)
-    assert seen == [(2, 5), (4, 5), (5, 5)]
+    assert seen == [(2, 6), (4, 6), (5, 6), (6, 6)]  # 3 chains of 2 windows, 2 chains per call
     for k in a:
         assert torch.equal(a[k], b[k]), k
     assert not torch.equal(a["target"], c["target"])
-    assert a["target"].shape == (5, 34, 126) and a["style"].shape == (5, model.denoiser.adapter.style_dim)
-    assert torch.isfinite(a["target"]).all()
+    assert a["target"].shape == (5, 34, 126) and a["seed"].shape == (5, 4, 126)
+    assert a["style"].shape == (5, model.denoiser.adapter.style_dim) and torch.isfinite(a["target"]).all()
+    wi = [ds.base.window_index()[j] for j in ds._keep]
+    for c0 in (0, 2):  # chains: (entries 0, 1), (2, 3), (4, -)
+        assert torch.equal(a["seed"][c0], torch.zeros(4, 126))  # window 0 from the mean pose
+        assert torch.equal(a["seed"][c0 + 1], a["target"][c0][30:])  # window 1 from the teacher's last frames
+        (clip0, t0), (clip1, t1) = wi[int(a["index"][c0])], wi[int(a["index"][c0 + 1])]
+        assert clip0 == clip1 and (t0, t1) == (0, 30)
+        for key in ("style", "g_a", "g_s", "null"):
+            assert torch.equal(a[key][c0], a[key][c0 + 1]), key
+    # the pool's seed replaces the real one in the training item
+    from cospeech.training.recipes.distill_match import PoolDataset
+    item = PoolDataset(ds, a)[1]
+    assert torch.equal(item["seed"], a["seed"][1]) and torch.equal(item["target"], a["target"][1])
 
 
 def test_match_stage_trains_resumes_and_keeps_the_teacher(env, tmp_path):  # noqa: F811
@@ -201,7 +213,8 @@ def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):
                                            ("match_steps", -1, "match_steps must be >= 0"),
                                            ("match_default_share", 1.5, "match_default_share must be in"),
                                            ("match_velocity", float("nan"), "match_velocity must be"),
-                                           ("match_space", "frames", "match_space must be bones or window")])
+                                           ("match_space", "frames", "match_space must be bones or window"),
+                                           ("match_chain", 0, "match_chain must be >= 1")])
 def test_bad_match_settings_are_one_line_errors(key, value, msg):
     with pytest.raises(UserError, match=msg):
         DistillConfig(**{key: value})

@@ -233,6 +233,8 @@ class DistillConfig:
     #: weight in the energy score's features
     match_steps: int = 0
     match_pool: int = 1024
+    #: consecutive windows per streamed chain of the pool (window 0 from the mean pose, as generation starts)
+    match_chain: int = 4
     match_batch: int = 16
     match_samples: int = 4
     match_default_share: float = 0.5
@@ -245,6 +247,8 @@ class DistillConfig:
             raise UserError(f"distill.match_steps must be >= 0, got {self.match_steps}")
         if self.match_pool < 1:
             raise UserError(f"distill.match_pool must be >= 1, got {self.match_pool}")
+        if self.match_chain < 1:
+            raise UserError(f"distill.match_chain must be >= 1, got {self.match_chain}")
         if self.match_batch < 1:
             raise UserError(f"distill.match_batch must be >= 1, got {self.match_batch}")
         if self.match_samples < 2:

@@ -54,11 +54,14 @@ from ...models import PersonalizedDenoiser
 from ...models.denoiser import parameterization_of
 from ...models.student import GuidedStudent
 from ...skeleton import DIM, N_BONES
-from ...timebase import WINDOW
+from ...timebase import SEED_FRAMES, WINDOW
 from ..loop import LossFn, Recipe
 from .distill import _teacher, _weight, distilled_extra, draw_conditions, frozen, reference_styles, teacher_dataset
 
 MATCH = "distill_match"
+#: frames between consecutive generation windows (= cospeech.generation.window.HOP): a window's last
+#: SEED_FRAMES frames seed the next
+HOP = WINDOW - SEED_FRAMES
 #: the feature spaces of the energy score (:func:`match_features`)
 MATCH_SPACES = ("window", "bones")
 
@@ -122,8 +125,8 @@ def teacher_ddpm(teacher: PersonalizedDenoiser, schedule, param, *, audio: torch
 
 
 class PoolDataset(Dataset):
-    """The pool's entries: the training window's item (``seed``, ``audio``, ...; its ``ref`` dropped)
-    plus ``style (256,)``, ``g_a``, ``g_s`` (floats), ``null`` (bool) and ``target (34, 126)``."""
+    """The pool's entries: the training window's item (its ``audio``, ...; no ``ref``) with the pool's
+    ``seed (4, 126)`` (the teacher's own frames, as in streaming) plus ``style (256,)``, ``g_a``, ``g_s`` (floats), ``null`` (bool) and ``target (34, 126)``."""
 
     def __init__(self, base: Dataset, pool: dict) -> None:
         self.base, self.pool = base, pool
@@ -133,36 +136,66 @@ class PoolDataset(Dataset):
 
     def __getitem__(self, i: int) -> dict:
         item = dict(self.base.base[int(self.base._keep[int(self.pool["index"][i])])])
-        item.update(style=self.pool["style"][i], g_a=self.pool["g_a"][i], g_s=self.pool["g_s"][i],
+        item.update(seed=self.pool["seed"][i], style=self.pool["style"][i], g_a=self.pool["g_a"][i], g_s=self.pool["g_s"][i],
                     null=self.pool["null"][i], target=self.pool["target"][i])
         return item
 
 
+def _chains(dataset, n: int, k: int, generator: torch.Generator) -> torch.Tensor:
+    """``(n, k)`` dataset indices: n chains of k consecutive generation windows (clip frames 0, HOP, ..,
+    (k − 1)·HOP) of distinct clips drawn from ``generator`` (clips repeat only when there are fewer than n)."""
+    where = {key: i for i, key in enumerate(dataset.base.window_index()[j] for j in dataset._keep)}
+    clips = sorted({c for c, t in where if t == 0 and all((c, HOP * j) in where for j in range(k))})
+    if not clips:
+        raise UserError(f"no clip of the corpus holds {k} consecutive windows ({(k - 1) * HOP + WINDOW} frames)")
+    pick = (torch.randperm(len(clips), generator=generator)[:n] if n <= len(clips)
+            else torch.randint(len(clips), (n,), generator=generator))
+    return torch.tensor([[where[(clips[int(c)], HOP * j)] for j in range(k)] for c in pick])
+
+
 def build_pool(teacher_model, dataset, dc, *, g_a: float, g_s: float, schedule, param, size: int, seed: int,
                chunk: int = 128, progress: Callable[[int, int], None] | None = None) -> dict:
-    """``size`` pool entries (module doc) as a dict of tensors: ``index (P,)`` (into ``dataset``),
-    ``style (P, 256)``, ``g_a``, ``g_s (P,)``, ``null (P,)`` bool, ``target (P, 34, 126)``.  Deterministic
-    in ``seed`` (the windows, the references, the scales and the DDPM noise); ``chunk`` windows per
-    batched DDPM call; ``progress(done, size)`` after each chunk."""
+    """``size`` pool entries (module doc) as a dict of tensors: ``index (P,)`` (into ``dataset``: the
+    window's audio), ``seed (P, 4, 126)``, ``style (P, 256)``, ``g_a``, ``g_s (P,)``, ``null (P,)`` bool and
+    ``target (P, 34, 126)``.
+
+    The teacher STREAMS, as generation does (:mod:`cospeech.generation.stream`): the entries are chains of
+    ``distill.match_chain`` consecutive windows of one clip, window 0 seeded with the mean pose (zeros)
+    and window j + 1 with the last frames ``[HOP:]`` of the teacher's window j, each chain with one
+    style (its first window's reference) and one (g_a, g_s).  So the student learns the teacher's
+    answer to the teacher's own seeds, which is what it meets when it streams (real seed frames were
+    tried first: 1.06x the teacher's amplitude on those windows, 1.6x when streaming).
+    Deterministic in ``seed`` (the clips, the references, the scales and the DDPM noise); ``chunk``
+    chains per batched DDPM call; ``progress(done, size)`` after each window of a chunk."""
+    k = dc.match_chain
     g = torch.Generator().manual_seed(int(seed))
-    n = len(dataset)
-    index = torch.randperm(n, generator=g)[:size] if size <= n else torch.randint(n, (size,), generator=g)
+    n_chains = -(-size // k)
+    chains = _chains(dataset, n_chains, k, g)
     dc_pool = replace(dc, default_share=dc.match_default_share)
-    out: dict[str, list] = {k: [] for k in ("style", "g_a", "g_s", "null", "target")}
+    out: dict[str, list] = {key: [[] for _ in range(k)] for key in ("seed", "style", "g_a", "g_s", "null", "target")}
     with torch.random.fork_rng(devices=[]):  # the reference segments' draws use torch's global generator
         torch.manual_seed(int(seed))
-        for lo in range(0, size, chunk):
-            idx = index[lo:lo + chunk]
-            batch = default_collate([dataset[int(i)] for i in idx])
-            s = reference_styles(teacher_model.encoder, batch)
-            ga, gs, null = draw_conditions(len(idx), g, dc_pool, g_a, g_s, s.device)
-            z = teacher_ddpm(teacher_model.denoiser, schedule, param, audio=batch["audio"], seed=batch["seed"],
-                             style=s, null=null, g_a=ga, g_s=gs, generator=g)
-            for k, v in zip(("style", "g_a", "g_s", "null", "target"), (s, ga, gs, null, z)):
-                out[k].append(v)
-            if progress is not None:
-                progress(min(lo + chunk, size), size)
-    return {"index": index, **{k: torch.cat(v) for k, v in out.items()}}
+        done = 0
+        for lo in range(0, n_chains, chunk):
+            rows = chains[lo:lo + chunk]
+            first = default_collate([dataset[int(i)] for i in rows[:, 0]])
+            s = reference_styles(teacher_model.encoder, first)
+            ga, gs, null = draw_conditions(len(rows), g, dc_pool, g_a, g_s, s.device)
+            sd = torch.zeros((len(rows), SEED_FRAMES, DIM), device=s.device)
+            for j in range(k):
+                audio = first["audio"] if j == 0 else torch.stack([dataset.base[int(dataset._keep[int(i)])]["audio"]
+                                                                   for i in rows[:, j]]).to(s.device)
+                z = teacher_ddpm(teacher_model.denoiser, schedule, param, audio=audio, seed=sd, style=s, null=null,
+                                 g_a=ga, g_s=gs, generator=g)
+                for key, v in zip(("seed", "style", "g_a", "g_s", "null", "target"), (sd, s, ga, gs, null, z)):
+                    out[key][j].append(v)
+                sd = z[:, HOP:]
+                done += len(rows)
+                if progress is not None:
+                    progress(min(done, n_chains * k), n_chains * k)
+    # entry order: chain-major (chain c's windows at c·k .. c·k + k − 1), then the first ``size``
+    cat = {key: torch.stack([torch.cat(v[j]) for j in range(k)], dim=1).flatten(0, 1) for key, v in out.items()}
+    return {"index": chains.flatten()[:size], **{key: v[:size] for key, v in cat.items()}}
 
 
 def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | None = None) -> LossFn:
