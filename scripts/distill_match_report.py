@@ -86,7 +86,7 @@ def main() -> int:
         "  is 0.8-0.95x the teacher.",
         "* The match stage learns window 0 (0.15-0.16) but over-disperses the later windows (1.0-1.35x), more",
         "  on these unseen people than on its own pool's training people (1.1-1.2x at step 300) and more the",
-        "  longer it trains (step 100 -> 300): it fits its 512 targets, not the teacher's law.  On the full",
+        "  longer it trains (step 100 -> 300), as if it fitted its 512 targets rather than the teacher's law.  On the full",
         "  12-s sequences, where the student streams from its own seeds over ~6 windows, the excess grows to",
         "  the 1.25-1.35x of the bar.",
         "",

@@ -219,13 +219,16 @@ def _register_distill(sub) -> None:
                                    "style stay inputs), then halve its deterministic DDIM steps by progressive "
                                    "distillation from distill.start_steps (default 16) to --steps (kind 'distilled'; its "
                                    "default sampler is 'distilled' at that step count).  Stages train into "
-                                   "RUN/guidance, RUN/round_16, ...; the command lines go to RUN/manifest.log.")
+                                   "RUN/guidance, RUN/round_16, ...; the command lines go to RUN/manifest.log.  "
+                                   "--set distill.match_steps=N adds a stage RUN/match_<steps> that trains the "
+                                   "student's whole chain on a pool of the teacher's DDPM-500 samples with the "
+                                   "energy score (experimental, off by default).")
     p.add_argument("--model", required=True, metavar="RUN", help="the personalized teacher (run or checkpoint)")
     p.add_argument("--data", default=None, metavar="CORPUS",
                    help="corpus to distil on (default: the teacher's training corpus)")
     p.add_argument("--steps", type=int, default=None, metavar="N",
                    help="sampler steps of the result (default distill.steps = 4; distill.start_steps halved "
-                        "a whole number of times)")
+                        "a whole number of times, or any count below it with a match stage)")
     add_run_args(p)
     p.set_defaults(func=cmd_distill)
 

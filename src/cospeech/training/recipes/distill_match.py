@@ -25,14 +25,14 @@ the energy score (Gneiting & Raftery 2007), strictly proper: its expectation ove
 only by the student's conditional distribution equal to the teacher's.  The features φ(x)
 (:func:`match_features`) are, per bone (``distill.match_space`` "bones", the default), the bone's
 trajectory w ⊙ x ``(34, 3)`` and its frame differences λ w ⊙ Δx ``(33, 3)``, and L is the mean of
-the 42 bones' scores: each bone's motion distribution is matched.  One score over the whole window
-("window": φ of 8442 dimensions) matched the overall spread and got it in the wrong places: the
-first try moved 1.6x the arm amplitude of the DDPM-500 it was trained on
+the 42 bones' scores: each bone's motion distribution is matched.  "window" is one score over the
+whole window (φ of 8442 dimensions); on the validation people both gave the same excess amplitude
 (docs/shipped/distill/match/README.md).  ``w`` is the square root of the refinement's arm weighting,
 λ = ``distill.match_velocity`` × the batch's rms(x)/rms(Δx) of the targets (no gradient), so poses
 and velocities count alike at 1 (speed and jitter are bar metrics).
-Norms are taken as √(‖·‖² + 1e-8).  Seeds, audio and window geometry are the training windows',
-as in every stage, so seed-frame conditioning and streaming are unchanged.
+Norms are taken as √(‖·‖² + 1e-8).  Audio and window geometry are the training windows', the seed
+frames the teacher's own as it streams (:func:`build_pool`), so seed-frame conditioning and
+window-after-window streaming are unchanged.
 """
 
 from __future__ import annotations
@@ -163,8 +163,9 @@ def build_pool(teacher_model, dataset, dc, *, g_a: float, g_s: float, schedule, 
     ``distill.match_chain`` consecutive windows of one clip, window 0 seeded with the mean pose (zeros)
     and window j + 1 with the last frames ``[HOP:]`` of the teacher's window j, each chain with one
     style (its first window's reference) and one (g_a, g_s).  So the student learns the teacher's
-    answer to the teacher's own seeds, which is what it meets when it streams (real seed frames were
-    tried first: 1.06x the teacher's amplitude on those windows, 1.6x when streaming).
+    answer to the teacher's own seeds, which is what it meets when it streams (a pool with the data's
+    real seed frames was tried first: 1.6x the teacher's amplitude when streaming, against 1.25-1.3x
+    with this one; docs/shipped/distill/match/README.md).
     Deterministic in ``seed`` (the clips, the references, the scales and the DDPM noise); ``chunk``
     chains per batched DDPM call; ``progress(done, size)`` after each window of a chunk."""
     k = dc.match_chain
