@@ -26,10 +26,12 @@ def bar_table(rows: list[dict], label) -> list[str]:
 def main() -> int:
     d = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/shipped/distill/match")
     teacher = json.loads((d / "teacher_samplers.json").read_text())
-    tries = [r for f in ("try1_try2_realseed_pool.json", "try3_streamed_pool.json", "try4_streamed_pool_lr3e-5.json")
+    tries = [r for f in ("try1_try2_realseed_pool.json", "try3_streamed_pool.json", "try4_streamed_pool_lr3e-5.json",
+                                                                 "try5_streamed_pool1024.json")
              for r in json.loads((d / f).read_text())]
     chains = json.loads((d / "val_chains.json").read_text())
-    names = ["round_4 (ODE student)", "try 3, step 100", "try 3, step 300", "try 4, step 300"]
+    names = ["round_4 (ODE student)", "try 3, step 100", "try 3, step 300", "try 4, step 300", "try 5, step 100",
+             "try 5, step 300"]
     lines = [
         "# The distributional stage of the distillation (issue #20, session 11)",
         "",
@@ -52,13 +54,14 @@ def main() -> int:
         "n-step student on a pool of the teacher's DDPM-500 samples with the energy score, a strictly proper",
         "scoring rule (`distill.match_steps` > 0; off by default).",
         "",
-        "## Four tries (val bar, 4 steps)",
+        "## Five tries (val bar, 4 steps)",
         "",
         "Pools of 512 DDPM-500 samples of training windows (half at g_a 3.5 / g_s 5); batch 16 windows x",
         "m = 4 student samples, backpropagated through the whole 4-step chain; lr 1e-4 unless stated.",
-        "Tries 1-2 (the real seed frames of the data) started from `round_8`, 1b-4 from `round_4`; tries 3-4",
+        "Tries 1-2 (the real seed frames of the data) started from `round_8`, 1b-5 from `round_4`; tries 3-5",
         "use a pool that streams as generation does (chains of 4 windows, window 0 from the mean pose,",
-        "window j + 1 seeded with the teacher's own last frames).",
+        "window j + 1 seeded with the teacher's own last frames); try 5 a pool of 1024.  `round_4` and",
+        "`round_8` are the ODE students of `../heads` trained again on this machine (the same bar digits).",
         "",
         *bar_table(tries, lambda r: f"{r['label']}, step {r['step']}"),
         "",
@@ -84,18 +87,24 @@ def main() -> int:
         "* The ODE student's deficit is mostly **window 0**, the move away from the mean pose that seeds",
         "  generation: the teacher's DDPM-500 moves 0.19 there and the ODE student 0.08; on later windows it",
         "  is 0.8-0.95x the teacher.",
-        "* The match stage learns window 0 (0.15-0.16) but over-disperses the later windows (1.0-1.35x), more",
-        "  on these unseen people than on its own pool's training people (1.1-1.2x at step 300) and more the",
-        "  longer it trains (step 100 -> 300), as if it fitted its 512 targets rather than the teacher's law.  On the full",
-        "  12-s sequences, where the student streams from its own seeds over ~6 windows, the excess grows to",
-        "  the 1.25-1.35x of the bar.",
+        "* The match stage learns window 0 (0.14-0.17) and moves 1.0-1.35x the teacher on the later windows",
+        "  of these unseen people when each window is seeded with the TEACHER's frames (try 5, the pool of",
+        "  1024: 1.0-1.18x).  Yet on the bar, where the student streams from its OWN seeds over ~6 windows,",
+        "  try 5 moves 1.58x.  This points to exposure to its own seeds (windows it never met in training)",
+        "  rather than the fit to the pool: doubling the pool did not lower the bar's amplitude (1.25x ->",
+        "  1.58x at step 300).",
+        "* The reference is itself noisy: the teacher's DDPM-500 at 6 seeds (`teacher_6seeds.json`) has SRA",
+        "  72.2 ± 2.0 % (2 seeds: 69.5 %) and speech r 0.259 (2 seeds: 0.326): the ±3-point SRA side is",
+        "  about 1.5 standard errors of one 6-seed row, and r has a 6-seed standard error of 14 % (0.037),",
+        "  more than the ±10 % of its side.",
         "",
         "## Next",
         "",
-        "* A far larger pool (the generalisation gap): 512 targets cost 15 min of DDPM-500 on this CPU.",
-        "* Chains as long as the evaluation's (6 windows), or rollouts on the student's own seeds.",
-        "* The energy score plus the progressive objective as an anchor on the later windows.",
-        "* The bar's SRA side needs 6 or more seeds: a 2-seed SRA is too noisy for ±3 points.",
+        "* Rollouts on the student's own seeds: train each chain's window j + 1 on the student's window j",
+        "  (the teacher's DDPM-500 target then needs drawing on those seeds, or a seed-free loss on them).",
+        "* Chains as long as the evaluation's (6 windows); the energy score with the progressive objective",
+        "  as an anchor on the later windows.",
+        "* Judge the bar at 6 or more seeds (and more people for SRA and r).",
     ]
     (d / "README.md").write_text("\n".join(lines) + "\n")
     return 0
