@@ -125,7 +125,7 @@ def test_the_pool_streams_like_generation_and_is_deterministic(env):  # noqa: F8
     assert not torch.equal(a["target"], c["target"])
     assert a["target"].shape == (5, 34, 126) and a["seed"].shape == (5, 4, 126)
     assert a["style"].shape == (5, model.denoiser.adapter.style_dim) and torch.isfinite(a["target"]).all()
-    wi = [ds.base.window_index()[j] for j in ds._keep]
+    wi = ds.window_index()
     for c0 in (0, 2):  # chains: (entries 0, 1), (2, 3), (4, -)
         assert torch.equal(a["seed"][c0], torch.zeros(4, 126))  # window 0 from the mean pose
         assert torch.equal(a["seed"][c0 + 1], a["target"][c0][30:])  # window 1 from the teacher's last frames

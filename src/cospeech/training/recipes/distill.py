@@ -92,7 +92,7 @@ PROGRESSIVE = "distill_progressive"
 #: distillation can be resumed with a match stage added)
 MATCH_KEYS = "distill.match_"
 
-__all__ = ["GUIDANCE", "PROGRESSIVE", "distill_dataset", "draw_conditions", "reference_styles", "teacher_branches",
+__all__ = ["GUIDANCE", "PROGRESSIVE", "distill_dataset", "draw_conditions", "reference_styles", "teacher_branch_fn", "teacher_branches",
            "teacher_composite", "guidance_loss", "progressive_target", "progressive_loss", "guidance_recipe",
            "progressive_recipe", "distilled_extra", "frozen"]
 
@@ -177,19 +177,26 @@ def _balanced_mse(out: torch.Tensor, target: torch.Tensor, weight: torch.Tensor 
     return (num / (den + 0.01 * m + 1e-12)).mean() * m
 
 
+def teacher_branch_fn(teacher: PersonalizedDenoiser, *, audio: torch.Tensor, seed: torch.Tensor, style: torch.Tensor,
+                      null: torch.Tensor):
+    """The frozen teacher's batched ``branch_fn(x (3B, 34, 126), t (3B,)) -> [ε0; ε1; ε2]`` for a batch
+    (:meth:`PersonalizedDenoiser.branch_fn`, the one builder of them, with the style modulation and the
+    audio features computed once).  ``style: (B, 256)``; ``null: (B,)`` bool: those examples' ε2 takes
+    the null style s∅ too (so ε2 = ε1).  Call it under ``torch.no_grad()``."""
+    b = audio.shape[0]
+    dev = teacher.adapter.null_style.device
+    drop = torch.cat([torch.ones(2 * b, dtype=torch.bool, device=dev), null.to(dev)])
+    mod = teacher.style_modulation(torch.cat([style] * 3), 3 * b, drop_style=drop)
+    return PersonalizedDenoiser.branch_fn(teacher.prior, audio_feat=teacher.encode_audio(audio), seed=seed,
+                                          style_mod=mod)
+
+
 def teacher_branches(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch.Tensor, *, audio: torch.Tensor,
                      seed: torch.Tensor, style: torch.Tensor, null: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """The frozen teacher's ``(ε0, ε1, ε2)``, each ``(B, 34, 126)``, its raw outputs (no gradient).
-
-    ``style: (B, 256)``; ``null: (B,)`` bool: those examples' ε2 takes the null style s∅ too (so ε2 = ε1).
-    One batched call of the 3 branches (:meth:`PersonalizedDenoiser.branch_fn`, the one builder of them)."""
-    b = x_t.shape[0]
+    """The frozen teacher's ``(ε0, ε1, ε2)``, each ``(B, 34, 126)``, its raw outputs (no gradient): one
+    batched call of :func:`teacher_branch_fn` (its arguments)."""
     with torch.no_grad():
-        dev = teacher.adapter.null_style.device
-        drop = torch.cat([torch.ones(2 * b, dtype=torch.bool, device=dev), null.to(dev)])
-        mod = teacher.style_modulation(torch.cat([style] * 3), 3 * b, drop_style=drop)
-        fn = PersonalizedDenoiser.branch_fn(teacher.prior, audio_feat=teacher.encode_audio(audio), seed=seed,
-                                            style_mod=mod)
+        fn = teacher_branch_fn(teacher, audio=audio, seed=seed, style=style, null=null)
         t3 = torch.as_tensor(t, device=x_t.device)
         return tuple(fn(torch.cat([x_t] * 3), t3.repeat(3) if t3.ndim == 1 else t3).chunk(3))
 

@@ -56,7 +56,8 @@ from ...models.student import GuidedStudent
 from ...skeleton import DIM, N_BONES
 from ...timebase import SEED_FRAMES, WINDOW
 from ..loop import LossFn, Recipe
-from .distill import _teacher, _weight, distilled_extra, draw_conditions, frozen, reference_styles, teacher_dataset
+from .distill import (_teacher, _weight, distilled_extra, draw_conditions, frozen, reference_styles,
+                      teacher_branch_fn, teacher_dataset)
 
 MATCH = "distill_match"
 #: frames between consecutive generation windows (= cospeech.generation.window.HOP): a window's last
@@ -110,17 +111,12 @@ def teacher_ddpm(teacher: PersonalizedDenoiser, schedule, param, *, audio: torch
                  generator: torch.Generator) -> torch.Tensor:
     """One DDPM-500 sample ``(B, 34, 126)`` of the frozen teacher's composite guidance per example (the
     sampler and guidance of generation: :func:`~cospeech.diffusion.ddpm_sample` over
-    :func:`~cospeech.diffusion.composite_guidance` of :meth:`PersonalizedDenoiser.branch_fn`);
+    :func:`~cospeech.diffusion.composite_guidance` of :func:`.distill.teacher_branch_fn`);
     ``x_T`` and the ancestral noise from ``generator``.  ``null: (B,)``: those rows use s∅ (ε2 = ε1)."""
-    b = audio.shape[0]
     with torch.no_grad():
-        dev = teacher.adapter.null_style.device
-        drop = torch.cat([torch.ones(2 * b, dtype=torch.bool, device=dev), null.to(dev)])
-        mod = teacher.style_modulation(torch.cat([style] * 3), 3 * b, drop_style=drop)
-        branches = PersonalizedDenoiser.branch_fn(teacher.prior, audio_feat=teacher.encode_audio(audio), seed=seed,
-                                                  style_mod=mod)
+        branches = teacher_branch_fn(teacher, audio=audio, seed=seed, style=style, null=null)
         fn = as_eps_model(composite_guidance(branches, g_a, g_s), schedule, param)
-        x_T = torch.randn((b, WINDOW, DIM), generator=generator, device=generator.device).to(audio.device)
+        x_T = torch.randn((audio.shape[0], WINDOW, DIM), generator=generator, device=generator.device).to(audio.device)
         return ddpm_sample(fn, schedule, x_T, generator=generator)
 
 
@@ -135,7 +131,7 @@ class PoolDataset(Dataset):
         return int(self.pool["index"].shape[0])
 
     def __getitem__(self, i: int) -> dict:
-        item = dict(self.base.base[int(self.base._keep[int(self.pool["index"][i])])])
+        item = self.base.window_item(int(self.pool["index"][i]))
         item.update(seed=self.pool["seed"][i], style=self.pool["style"][i], g_a=self.pool["g_a"][i], g_s=self.pool["g_s"][i],
                     null=self.pool["null"][i], target=self.pool["target"][i])
         return item
@@ -144,7 +140,7 @@ class PoolDataset(Dataset):
 def _chains(dataset, n: int, k: int, generator: torch.Generator) -> torch.Tensor:
     """``(n, k)`` dataset indices: n chains of k consecutive generation windows (clip frames 0, HOP, ..,
     (k − 1)·HOP) of distinct clips drawn from ``generator`` (clips repeat only when there are fewer than n)."""
-    where = {key: i for i, key in enumerate(dataset.base.window_index()[j] for j in dataset._keep)}
+    where = {key: i for i, key in enumerate(dataset.window_index())}
     clips = sorted({c for c, t in where if t == 0 and all((c, HOP * j) in where for j in range(k))})
     if not clips:
         raise UserError(f"no clip of the corpus holds {k} consecutive windows ({(k - 1) * HOP + WINDOW} frames)")
@@ -184,7 +180,7 @@ def build_pool(teacher_model, dataset, dc, *, g_a: float, g_s: float, schedule, 
             ga, gs, null = draw_conditions(len(rows), g, dc_pool, g_a, g_s, s.device)
             sd = torch.zeros((len(rows), SEED_FRAMES, DIM), device=s.device)
             for j in range(k):
-                audio = first["audio"] if j == 0 else torch.stack([dataset.base[int(dataset._keep[int(i)])]["audio"]
+                audio = first["audio"] if j == 0 else torch.stack([dataset.window_item(int(i))["audio"]
                                                                    for i in rows[:, j]]).to(s.device)
                 z = teacher_ddpm(teacher_model.denoiser, schedule, param, audio=audio, seed=sd, style=s, null=null,
                                  g_a=ga, g_s=gs, generator=g)

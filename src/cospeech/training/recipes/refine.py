@@ -197,8 +197,17 @@ class ReferenceWindowDataset(Dataset):
     def __len__(self) -> int:
         return len(self._keep)
 
+    def window_index(self) -> list[tuple[str, int]]:
+        """``(clip id, start frame)`` of every item, in item order."""
+        index = self.base.window_index()
+        return [index[int(j)] for j in self._keep]
+
+    def window_item(self, i: int) -> dict:
+        """Item ``i``'s target window alone (``base``'s item: no reference is drawn)."""
+        return self.base[int(self._keep[i])]
+
     def __getitem__(self, i: int) -> dict:
-        item = self.base[int(self._keep[i])]
+        item = self.window_item(i)
         cid, start = self._plans[int(self._plan_of[i])].draw()
         seg = np.asarray(self.base.corpus.clip(cid).motion(start, start + self.ref_frames), np.float32)
         ref = motion_windows(seg - MEAN_DIR_VEC, self.base.window, self.base.stride)
