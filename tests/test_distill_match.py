@@ -231,3 +231,64 @@ def test_with_a_match_stage_any_step_count_below_the_start_is_allowed():
         DistillConfig(match_steps=10).rounds(32, "--steps")
     with pytest.raises(UserError, match="not distill.start_steps 16 halved"):  # without one, the strict rule
         DistillConfig(steps=3).rounds()
+
+
+ROLL = [*MATCH, "distill.match_rollout=true", "distill.match_chain=2", "distill.match_batch=4"]
+
+
+def test_rollout_streams_each_student_sample_on_its_own_seeds(env, tmp_path, monkeypatch):  # noqa: F811
+    """With distill.match_rollout a batch is whole chains; window 0 starts from the mean pose and window 1
+    of every student sample is seeded with that sample's own window 0 (frames [30:], no gradient)."""
+    from cospeech.training import train
+    from cospeech.training.recipes import distill_match
+    from cospeech.training.recipes.distill import guidance_recipe
+    from cospeech.training.recipes.distill_match import ChainPoolDataset, PoolDataset, match_batch_size
+    cfg = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3"])
+    assert match_batch_size(cfg.distill) == 2  # 4 entries = 2 chains of 2
+    train(guidance_recipe(cfg, None, teacher=env / "teacher"), cfg=cfg, run_dir=tmp_path / "g", progress=False,
+          max_steps=1)
+    recipe = match_recipe(cfg, None, teacher=env / "teacher", parent=tmp_path / "g",
+                          pool_path=tmp_path / "pool.safetensors")
+    ds = recipe.dataset
+    assert isinstance(ds, ChainPoolDataset) and len(ds) == 3  # 6 entries
+    entries = PoolDataset(ds.entries.base, ds.entries.pool)
+    item = ds[1]
+    assert item["audio"].shape[0] == 2 and item["target"].shape == (2, 34, 126)
+    for j in range(2):
+        assert torch.equal(item["audio"][j], torch.as_tensor(entries[2 + j]["audio"]))
+        assert torch.equal(item["target"][j], entries[2 + j]["target"])
+    assert torch.equal(item["seed"], torch.zeros(4, 126))
+    with pytest.raises(IndexError):
+        ds[3]
+
+    outs, seeds = [], []
+    real_chain = distill_match.distilled_chain
+    monkeypatch.setattr(distill_match, "distilled_chain", lambda *a, **k: outs.append(real_chain(*a, **k)) or outs[-1])
+    recipe.model.denoiser.register_forward_pre_hook(lambda mod, args, kw: seeds.append(kw["seed"]), with_kwargs=True)
+    batch = torch.utils.data.default_collate([ds[0], ds[1]])
+    loss, scalars = recipe.loss_fn(recipe.model, batch, torch.Generator().manual_seed(0))
+    n = recipe.extra["steps"]
+    assert len(outs) == 2 and len(seeds) == 2 * n  # 2 windows x n steps, all m·B = 4 rows at once
+    assert outs[0].shape == (4, 34, 126)
+    assert all(torch.equal(s, torch.zeros(4, 4, 126)) for s in seeds[:n])
+    for s in seeds[n:]:
+        assert torch.equal(s, outs[0][:, 30:].detach()) and not s.requires_grad
+    assert not torch.equal(seeds[n][0], seeds[n][1])  # each sample its own stream
+    loss.backward()
+    grads = [p.grad for p in recipe.model.denoiser.parameters() if p.requires_grad and p.grad is not None]
+    assert grads and sum(float(g.abs().sum()) for g in grads) > 0  # the chains are trained, seeds aside
+
+
+def test_rollout_stage_runs_inside_train_distill(env, tmp_path):  # noqa: F811
+    cfg = build_config(preset_name="tiny", overrides=ROLL)
+    train_distill(cfg, tmp_path / "r", model=env / "teacher", opts=RunOptions(quiet=True, max_steps=2))
+    info = checkpoint.read_info(tmp_path / "r")
+    assert info.extra["stage"] == "match_2" and info.config.distill.match_rollout
+    assert checkpoint.read_info(tmp_path / "r" / "round_2").fingerprint != info.fingerprint
+
+
+@pytest.mark.parametrize("kw", [dict(match_rollout=True, match_batch=6, match_chain=4),
+                                dict(match_rollout=True, match_pool=2, match_chain=4, match_batch=8)])
+def test_rollout_needs_whole_chains(kw):
+    with pytest.raises(UserError, match="match_rollout trains whole chains"):
+        DistillConfig(**kw)

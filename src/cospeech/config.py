@@ -241,6 +241,9 @@ class DistillConfig:
     match_velocity: float = 1.0
     #: the energy score's feature space: "bones" (one score per bone trajectory) or "window" (one per window)
     match_space: str = "bones"
+    #: train on the student's own streams: a batch is match_batch / match_chain whole chains of the pool,
+    #: window j + 1 of each student sample seeded with that sample's own window j (not the teacher's)
+    match_rollout: bool = False
 
     def __post_init__(self) -> None:
         if self.match_steps < 0:
@@ -256,6 +259,10 @@ class DistillConfig:
                             f"got {self.match_samples}")
         if not 0.0 <= self.match_default_share <= 1.0:
             raise UserError(f"distill.match_default_share must be in [0, 1], got {self.match_default_share}")
+        if self.match_rollout and (self.match_batch % self.match_chain or self.match_pool < self.match_chain):
+            raise UserError(f"distill.match_rollout trains whole chains: distill.match_batch ({self.match_batch}) must be "
+                            f"a multiple of distill.match_chain ({self.match_chain}) and distill.match_pool "
+                            f"({self.match_pool}) at least one chain")
         if self.match_space not in ("bones", "window"):
             raise UserError(f"distill.match_space must be bones or window, got {self.match_space!r}")
         if not (math.isfinite(self.match_velocity) and self.match_velocity >= 0):

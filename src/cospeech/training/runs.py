@@ -206,7 +206,7 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
 
     from .. import checkpoint as ckpt
     from .recipes.distill import SPLITS, distill_dataset, guidance_recipe, progressive_recipe
-    from .recipes.distill_match import match_recipe
+    from .recipes.distill_match import match_batch_size, match_recipe
 
     opts.check()
     tinfo = ckpt.read_info(model)
@@ -242,7 +242,7 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
             recipe = match_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, steps=n, dataset=dataset,
                                   pool_path=out / f"{name}_pool.safetensors",
                                   progress=None if opts.quiet else _pool_progress)
-            run_cfg = replace(stage_cfg, train=replace(stage_cfg.train, batch_size=dc.match_batch))
+            run_cfg = replace(stage_cfg, train=replace(stage_cfg.train, batch_size=match_batch_size(dc)))
         else:
             recipe = progressive_recipe(stage_cfg, data, teacher=tinfo.path, parent=parent, n=n, dataset=dataset)
         hook = None if on_step is None else (lambda info, _name=name: on_step(_name, info))

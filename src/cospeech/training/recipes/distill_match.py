@@ -66,8 +66,8 @@ HOP = WINDOW - SEED_FRAMES
 #: the feature spaces of the energy score (:func:`match_features`)
 MATCH_SPACES = ("window", "bones")
 
-__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "teacher_ddpm", "PoolDataset", "build_pool", "match_loss",
-           "match_recipe"]
+__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
+           "build_pool", "match_loss", "match_batch_size", "match_recipe"]
 
 
 def _norm(v: torch.Tensor) -> torch.Tensor:
@@ -137,6 +137,28 @@ class PoolDataset(Dataset):
         return item
 
 
+class ChainPoolDataset(Dataset):
+    """The pool's whole chains (``distill.match_rollout``): chain c = entries c·k .. c·k + k − 1 (:func:`build_pool`'s
+    order; a last, partial chain is left out).  An item: the window-0 entry's item (its ``seed``: the
+    mean pose; ``style``, ``g_a``, ``g_s``, ``null``) with ``audio`` and ``target`` stacked over the
+    chain's k windows: ``(k, ...)`` and ``(k, 34, 126)``."""
+
+    def __init__(self, base: Dataset, pool: dict, k: int) -> None:
+        self.entries, self.k = PoolDataset(base, pool), int(k)
+
+    def __len__(self) -> int:
+        return len(self.entries) // self.k
+
+    def __getitem__(self, c: int) -> dict:
+        if not 0 <= c < len(self):
+            raise IndexError(c)
+        items = [self.entries[c * self.k + j] for j in range(self.k)]
+        first = dict(items[0])
+        first["audio"] = torch.stack([torch.as_tensor(it["audio"]) for it in items])
+        first["target"] = torch.stack([it["target"] for it in items])
+        return first
+
+
 def _chains(dataset, n: int, k: int, generator: torch.Generator) -> torch.Tensor:
     """``(n, k)`` dataset indices: n chains of k consecutive generation windows (clip frames 0, HOP, ..,
     (k − 1)·HOP) of distinct clips drawn from ``generator`` (clips repeat only when there are fewer than n)."""
@@ -195,10 +217,35 @@ def build_pool(teacher_model, dataset, dc, *, g_a: float, g_s: float, schedule, 
     return {"index": chains.flatten()[:size], **{key: v[:size] for key, v in cat.items()}}
 
 
+def _score(y: torch.Tensor, z: torch.Tensor, b: int, m: int, weight, lam, space: str):
+    """The energy score of the student's windows ``y: (B·m, 34, 126)`` (example-major) at the targets
+    ``z: (B, 34, 126)``, with the ``attract`` and ``spread`` scalars (module doc)."""
+    fy = match_features(y, weight, lam, space)  # (B·m, G, D)
+    g_, d_ = fy.shape[1:]
+    fy = fy.reshape(b, m, g_, d_).permute(0, 2, 1, 3).reshape(b * g_, m, d_)  # one observation per (window, group)
+    fz = match_features(z, weight, lam, space).reshape(b * g_, d_)
+    loss = energy_score(fy, fz)
+    with torch.no_grad():
+        attract = _norm(fy - fz[:, None]).mean()
+        off = ~torch.eye(m, dtype=torch.bool, device=y.device)
+        spread = _norm(fy[:, :, None] - fy[:, None])[:, off].mean()
+    return loss, attract, spread
+
+
+def _velocity_factor(dc, z: torch.Tensor) -> torch.Tensor:
+    """λ = ``distill.match_velocity`` x rms(z) / rms(Δz) over the targets ``z (..., 34, 126)`` (no gradient)."""
+    with torch.no_grad():
+        dz = z[..., 1:, :] - z[..., :-1, :]
+        return dc.match_velocity * z.pow(2).mean().sqrt() / dz.pow(2).mean().sqrt().clamp_min(1e-8)
+
+
 def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | None = None) -> LossFn:
-    """``loss_fn(distilled_model, batch, generator)`` of the distributional stage (module doc) on
-    :class:`PoolDataset` batches.  Draws the student's m·B starting noises.  Scalars: ``attract``
-    (mean feature distance of the student's samples to the target) and ``spread`` (between them)."""
+    """``loss_fn(distilled_model, batch, generator)`` of the distributional stage (module doc): on
+    :class:`PoolDataset` batches, or with ``distill.match_rollout`` on :class:`ChainPoolDataset` batches
+    (:func:`_rollout_loss`).  Draws the student's m·B starting noises.  Scalars: ``attract`` (mean
+    feature distance of the student's samples to the target) and ``spread`` (between them)."""
+    if dc.match_rollout:
+        return _rollout_loss(student_schedule, n, dc, param=param, weight=weight)
     schedule, m = student_schedule, dc.match_samples
 
     def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
@@ -212,21 +259,55 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
         fn = as_eps_model(lambda x, t: student(x, t, audio_feat=af, seed=sd, cond=cond), schedule, param)
         x_T = torch.randn((b * m, WINDOW, DIM), generator=generator, device=generator.device).to(dev)
         y = distilled_chain(fn, schedule, x_T, steps=n)
-        with torch.no_grad():
-            dz = z[:, 1:] - z[:, :-1]
-            lam = dc.match_velocity * z.pow(2).mean().sqrt() / dz.pow(2).mean().sqrt().clamp_min(1e-8)
-        fy = match_features(y, weight, lam, dc.match_space)  # (B·m, G, D)
-        g_, d_ = fy.shape[1:]
-        fy = fy.reshape(b, m, g_, d_).permute(0, 2, 1, 3).reshape(b * g_, m, d_)  # one observation per (window, group)
-        fz = match_features(z, weight, lam, dc.match_space).reshape(b * g_, d_)
-        loss = energy_score(fy, fz)
-        with torch.no_grad():
-            attract = _norm(fy - fz[:, None]).mean()
-            off = ~torch.eye(m, dtype=torch.bool, device=dev)
-            spread = _norm(fy[:, :, None] - fy[:, None])[:, off].mean()
+        loss, attract, spread = _score(y, z, b, m, weight, _velocity_factor(dc, z), dc.match_space)
         return loss, {"attract": attract, "spread": spread}
 
     return loss_fn
+
+
+def _rollout_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | None = None) -> LossFn:
+    """The loss on the student's own streams (``distill.match_rollout``), on :class:`ChainPoolDataset`
+    batches of B chains of k windows.  Each of the m samples of a chain streams as generation does:
+    window 0 from the chain's pool seed (the mean pose), window j + 1 seeded with THAT sample's own
+    window j (frames [HOP:], no gradient: the seed is an input, as it is at generation).  L is the mean
+    over the k windows of the energy score of window j's m samples at the teacher's window j.
+
+    Why: trained on the teacher's seeds alone, the student met its own seeds first when it streamed,
+    and there moved 1.25-1.6x the teacher's amplitude (docs/shipped/distill/match/README.md).  Window j
+    of the teacher's chain and window j of a student's stream are both draws of that window given the
+    chain's audio, style, scales and window-0 seed, so the score stays proper for each window's law."""
+    schedule, m = student_schedule, dc.match_samples
+
+    def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
+        audio, z = batch["audio"], batch["target"]  # (B, k, ...), (B, k, 34, 126)
+        b, k, dev = z.shape[0], z.shape[1], z.device
+        student: GuidedStudent = model.denoiser
+        rep = lambda v: v.repeat_interleave(m, dim=0)  # noqa: E731  (example-major: rows i·m .. i·m + m − 1)
+        cond = student.condition(rep(batch["style"]), rep(batch["g_a"].float()), rep(batch["g_s"].float()), b * m,
+                                 null=rep(batch["null"]))
+        lam = _velocity_factor(dc, z)
+        sd = rep(batch["seed"])
+        losses, attract, spread = [], [], []
+        for j in range(k):
+            af = student.encode_audio(rep(audio[:, j]))
+            fn = as_eps_model(lambda x, t, af=af, sd=sd: student(x, t, audio_feat=af, seed=sd, cond=cond), schedule,
+                              param)
+            x_T = torch.randn((b * m, WINDOW, DIM), generator=generator, device=generator.device).to(dev)
+            y = distilled_chain(fn, schedule, x_T, steps=n)
+            loss, a, sp = _score(y, z[:, j], b, m, weight, lam, dc.match_space)
+            losses.append(loss)
+            attract.append(a)
+            spread.append(sp)
+            sd = y[:, HOP:].detach()
+        return torch.stack(losses).mean(), {"attract": torch.stack(attract).mean(), "spread": torch.stack(spread).mean()}
+
+    return loss_fn
+
+
+def match_batch_size(dc) -> int:
+    """Dataset items per optimizer step of the match stage: ``distill.match_batch`` pool entries, i.e.
+    ``match_batch / match_chain`` whole chains with ``distill.match_rollout``."""
+    return dc.match_batch // dc.match_chain if dc.match_rollout else dc.match_batch
 
 
 def match_recipe(cfg: Config, corpus, *, teacher, parent, pool_path, steps: int | None = None, dataset=None,
@@ -273,5 +354,6 @@ def match_recipe(cfg: Config, corpus, *, teacher, parent, pool_path, steps: int 
     extra = distilled_extra(tinfo, steps=n, stage=f"match_{n}", parent=pinfo.fingerprint, dataset=dataset,
                             design=model.denoiser.design)
     extra["pool"] = int(pool["index"].shape[0])
-    return Recipe(name=MATCH, kind="distilled", model=model, loss_fn=loss_fn, dataset=PoolDataset(dataset, pool),
+    data = ChainPoolDataset(dataset, pool, cfg.distill.match_chain) if cfg.distill.match_rollout else PoolDataset(dataset, pool)
+    return Recipe(name=MATCH, kind="distilled", model=model, loss_fn=loss_fn, dataset=data,
                   trainable=trainable, extra=extra, drop_last=True)
