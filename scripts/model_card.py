@@ -294,6 +294,42 @@ def retrain_section(rt):
                                                      else "."), ""]
 
 
+def span(values, unit, fmt=".2f") -> str:
+    """``lo–hi unit`` of a list of numbers (one number: itself)."""
+    lo, hi = min(values), max(values)
+    return f"{lo:{fmt}}{unit}" if f"{lo:{fmt}}" == f"{hi:{fmt}}" else f"{lo:{fmt}}–{hi:{fmt}}{unit}"
+
+
+def diagnostics_section(dg):
+    """Speech coupling within person and the robot judge's posture share (scripts/val_diagnostics.py)."""
+    rows = []
+    for r in dg["rows"]:
+        o, pr, re_ = r["ours"], r["prior"], r["real"]
+        rows.append([Path(r["world"]).name, str(r["people"]),
+                     f"{num(re_['r'], '.2f')} / {num(o['r'], '.2f')} / {num(pr['r'], '.2f')}",
+                     f"{num(re_['r_within'], '.2f')} / {num(o['r_within'], '.2f')} / {num(pr['r_within'], '.2f')}",
+                     f"{num(re_['pause_ratio'], '.2f')} / {num(o['pause_ratio'], '.2f')} / {num(pr['pause_ratio'], '.2f')}",
+                     pct(r["robot_ceiling"]), pct(o["robot_sra"]), pct(o["robot_sra_real_pose"]),
+                     " / ".join(pct(r[k]) for k in sorted(k for k in r if k.startswith("robot_real_x")))])
+    return ["## Diagnostics (validation people)", "",
+            f"`scripts/val_diagnostics.py` on the `{dg['domain']}` people of split `{dg['split']}` of each world "
+            f"({dg['seeds']} seeds, {dg['sampler']}; the shipped models, not retrained). Speech coupling "
+            "(real / ours / prior): the pooled r of 1-s arm speed against speech RMS, the same r within person "
+            "(each sequence standardised on its own: does a person move more when they speak more?), and the "
+            "pause / speech speed ratio. Robot space: the NAO-judge SRA of the real motion (ceiling), of ours, "
+            "of ours with each person's generated mean pose replaced by their real mean pose, and of the real "
+            "motion with its movement scaled ×0.6 / ×0.8 about its mean pose.", "",
+            *table(["world", "people", "pooled r", "r within person", "pause ratio", "robot ceiling",
+                    "robot ours", "ours, real pose", "real ×0.6 / ×0.8"], rows), "",
+            "Reading: within a person, ours' r is " + span([r["ours"]["r_within"] / r["real"]["r_within"]
+                                                               for r in dg["rows"]], "×") + " the real motion's "
+            "(pooled: " + span([r["ours"]["r"] / r["real"]["r"] for r in dg["rows"]], "×") + "); the real pose "
+            "lifts ours' robot SRA by " + span([100 * (r["ours"]["robot_sra_real_pose"] - r["ours"]["robot_sra"])
+                                                for r in dg["rows"]], " points", ".0f") + ", while the real "
+            "movement at ×0.8 keeps " + span([r["robot_real_x0.8"] / r["robot_ceiling"] for r in dg["rows"]], "×",
+                                              ".2f") + " of the ceiling.", ""]
+
+
 LIMITS = ["## Limits", "",
           "* Trained on the synthetic world only: its people, voices (espeak-ng) and capture domains. They are a "
           "test bed for the method, not a model of human gesture; for real people train the `paper` recipe on "
@@ -324,6 +360,8 @@ def main() -> int:
         out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
     if (d / "retrain.json").is_file():
         out += retrain_section(json.loads((d / "retrain.json").read_text()))
+    if (d / "val_diagnostics.json").is_file():
+        out += diagnostics_section(json.loads((d / "val_diagnostics.json").read_text()))
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
                    for f in d.glob("eval_seed*/metrics.json"))
     out += (eval_section(evals) + bar_section(evals)) if evals else ["*(no test evaluation yet)*", ""]

@@ -62,6 +62,30 @@ def test_coupling_golden_cases():
     assert c["r_ci95"] == speech_motion_coupling(noisy, [audio] * 4)["r_ci95"]  # a fixed generator
 
 
+def test_within_person_r_removes_the_between_person_part():
+    """Two people: A speaks louder and moves more than B, so the pooled r is high; yet each moves LESS
+    when they speak more, so the within-person r is exactly -1."""
+    seconds, fps = 12, 15
+    t = np.arange(seconds * 16000) / 16000
+    frames = np.arange(seconds * fps)
+
+    def person(loud, quiet, fast, slow):  # level / speed in even and odd seconds
+        level = np.where(t.astype(int) % 2 == 0, loud, quiet)
+        audio = (level * np.sin(2 * np.pi * 200 * t)).astype(np.float32)
+        speed = np.where((frames // fps) % 2 == 0, slow, fast)  # slow while louder
+        return np.cumsum(speed)[:, None] * np.array([[1.0, 0.0]]), audio
+
+    (xa, aa), (xb, ab) = person(0.3, 0.2, 2.0, 1.5), person(0.1, 0.05, 0.5, 0.2)
+    c = speech_motion_coupling([xa, xb], [aa, ab])
+    assert c["r"] > 0.7 and c["r_within"] == pytest.approx(-1.0, abs=1e-6)
+    lo, hi = c["r_within_ci95"]
+    assert lo == pytest.approx(-1.0, abs=1e-6) and hi == pytest.approx(-1.0, abs=1e-6)
+    # a person whose speed never changes tells nothing about following the speech: left out
+    still = frames[:, None] * np.array([[0.5, 0.0]])
+    assert speech_motion_coupling([xa, still], [aa, ab])["r_within"] == pytest.approx(-1.0, abs=1e-6)
+    assert np.isnan(speech_motion_coupling([still], [ab])["r_within"])
+
+
 @pytest.mark.parametrize("seqs, audios, msg", [
     ([np.zeros((30, 2))], [], "as many speech segments"),
     ([np.zeros(30)], [np.zeros(32000)], r"\(T, D\)"),

@@ -84,7 +84,7 @@ def _motion_stats(seqs: list[np.ndarray], audios: list[np.ndarray]) -> dict:
     return {"arm_amplitude": float(np.mean([gesture_amplitude(s, ARM_COLUMNS) for s in seqs])),
             "speed": float(np.mean([mean_speed(s) for s in seqs])),
             "jitter": float(np.mean([jitter_share(s) for s in seqs])),
-            "coupling_r": c["r"], "pause_ratio": c["pause_ratio"]}
+            "coupling_r": c["r"], "coupling_r_within": c["r_within"], "pause_ratio": c["pause_ratio"]}
 
 
 @dataclass
@@ -184,7 +184,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
     for key in per_seed[0]:
         row[key] = float(np.mean([s[key] for s in per_seed]))
     row["per_seed"] = {key: [float(s[key]) for s in per_seed] for key in per_seed[0]}  # the seed spread
-    for key in ("arm_amplitude", "speed", "coupling_r", "jitter"):
+    for key in ("arm_amplitude", "speed", "coupling_r", "coupling_r_within", "jitter"):
         row[f"{key}_ratio"] = row[key] / bench.real[key] if bench.real[key] else float("nan")
     return row
 

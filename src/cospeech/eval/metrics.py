@@ -211,6 +211,15 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
     :data:`R_BOOTSTRAP` draws of a fixed generator (``[nan, nan]`` for a
     single sequence).  A 12-s sequence has 12 windows, so r of a few people
     is uncertain by about ±0.1-0.2: read ratios of two r's with it.
+
+    ``r_within`` (and ``r_within_ci95``): the same correlation after each
+    sequence's speeds and energies are standardised on their own (sequences
+    where either is constant are left out; nan if none is left).  The pooled
+    ``r`` also counts between-person differences (a louder voice beside a
+    livelier mover); ``r_within`` asks only whether a person moves more when
+    they speak more.  On the validation people of worlds 0-2 real motion gave
+    pooled 0.38 / 0.43 / 0.25 and within 0.25 / 0.28 / 0.31, the shipped "ours"
+    0.29 / 0.24 / 0.00 and 0.13 / −0.01 / 0.08 (session 12).
     """
     if len(sequences) != len(audios) or not len(sequences):
         raise UserError(f"speech-motion coupling needs as many speech segments as motions (>= 1), got "
@@ -218,6 +227,7 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
     if window < 2:
         raise UserError(f"speech-motion coupling needs window >= 2 frames, got {window}")
     speeds, rms, pause, owner = [], [], [], []
+    zv, ze, zo = [], [], []  # per-sequence standardised speeds and energies, their sequence
     for k, (x, a) in enumerate(zip(sequences, audios)):
         x = np.asarray(x, dtype=np.float64)
         a = np.asarray(a, dtype=np.float64).reshape(-1)
@@ -235,15 +245,26 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
             rms += e
             pause += [v <= level for v in e]
             owner += [k] * len(e)
+            sv, se = np.array(speeds[-len(e):]), np.array(e)
+            if sv.std() > 0 and se.std() > 0:
+                zv.append((sv - sv.mean()) / sv.std())
+                ze.append((se - se.mean()) / se.std())
+                zo += [k] * len(e)
     if len(speeds) < 3:
         raise UserError(f"speech-motion coupling needs >= 3 windows of {window} frames, got {len(speeds)}")
     v, e, p = np.array(speeds), np.array(rms), np.array(pause)
     r = float(np.corrcoef(v, e)[0, 1]) if v.std() > 0 and e.std() > 0 else 0.0
     speech = float(v[~p].mean()) if (~p).any() else float("nan")
     quiet = float(v[p].mean()) if p.any() else float("nan")
+    if zv:
+        vz, ez, oz = np.concatenate(zv), np.concatenate(ze), np.array(zo)
+        within, within_ci = float(np.corrcoef(vz, ez)[0, 1]), _r_interval(vz, ez, oz)
+    else:
+        within, within_ci = float("nan"), [float("nan"), float("nan")]
     return {"r": r, "speech_speed": speech, "pause_speed": quiet,
             "pause_ratio": quiet / speech if speech > 0 and p.any() else float("nan"),
-            "windows": int(len(v)), "pause_windows": int(p.sum()), "r_ci95": _r_interval(v, e, np.array(owner))}
+            "windows": int(len(v)), "pause_windows": int(p.sum()), "r_ci95": _r_interval(v, e, np.array(owner)),
+            "r_within": within, "r_within_ci95": within_ci}
 
 
 #: bootstrap draws of :func:`speech_motion_coupling`'s interval of r

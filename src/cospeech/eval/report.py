@@ -251,7 +251,8 @@ def _blocks(m: dict, figs: list[tuple[str, str]]) -> list[tuple]:
         st = m["stats"]
         keys = [("speed", "speed (/frame)"), ("amplitude", "amplitude"), ("arm_amplitude", "arm amplitude"),
                 ("jitter", "power > 2 Hz"), ("jerk", "jerk"), ("beat", "beat consistency"), ("diversity", "L1 div."),
-                ("speech_r", "speech–speed r"), ("pause_ratio", "pause / speech speed"),
+                ("speech_r", "speech–speed r"), ("speech_r_within", "r within person"),
+                ("pause_ratio", "pause / speech speed"),
                 ("latency_s_per_window", "s / window")]
         B += [("h2", f"Motion statistics (test set {st.get('test_set')})"),
               ("table", ["Motion"] + [k[1] for k in keys],

@@ -76,7 +76,7 @@ class _Stats:
 
     def __init__(self):
         self.v = {"speed": [], "amplitude": [], "arm_amplitude": [], "jitter": [], "jerk": [], "beat": [],
-                  "diversity": [], "speech_r": [], "pause_ratio": []}
+                  "diversity": [], "speech_r": [], "speech_r_within": [], "pause_ratio": []}
         self.r_ci: list[list[float]] = []  # per added set (seed): the 95 % interval of speech_r
         self.secs = self.wins = 0.0
 
@@ -88,6 +88,7 @@ class _Stats:
         if sum(len(x) // 15 for x, _ in pairs) >= 3:  # the speech drives the motion: arm speed vs speech energy
             c = speech_motion_coupling([x for x, _ in pairs], [a for _, a in pairs], ARM_COLUMNS)
             self.v["speech_r"].append(c["r"])
+            self.v["speech_r_within"].append(c["r_within"])
             self.r_ci.append(c["r_ci95"])
             self.v["pause_ratio"].append(c["pause_ratio"])
         for seqs, auds in zip(seqs_per_person, audios_per_person):
