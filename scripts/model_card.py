@@ -321,13 +321,24 @@ def diagnostics_section(dg):
             "motion with its movement scaled ×0.6 / ×0.8 about its mean pose.", "",
             *table(["world", "people", "pooled r", "r within person", "pause ratio", "robot ceiling",
                     "robot ours", "ours, real pose", "real ×0.6 / ×0.8"], rows), "",
+            "Per-person tracking of ours (across each world's people; seed means): does a person with more / "
+            "faster / smoother real motion get more / faster / smoother generated motion, and does their arm "
+            "posture carry over (slope 1: fully, 0: everyone the same; error against the spread of the real "
+            "postures)?", "",
+            *table(["world", "amplitude corr", "speed corr", "jitter corr", "posture slope", "posture error / spread"],
+                   [[Path(r["world"]).name, num(r["ours"]["amp_corr"], ".2f"), num(r["ours"]["speed_corr"], ".2f"),
+                     num(r["ours"]["jitter_corr"], ".2f"), num(r["ours"]["pose_slope"], ".2f"),
+                     f"{num(r['ours']['pose_error'], '.2f')} / {num(r['ours']['pose_spread'], '.2f')}"]
+                    for r in dg["rows"]]), "",
             "Reading: within a person, ours' r is " + span([r["ours"]["r_within"] / r["real"]["r_within"]
                                                                for r in dg["rows"]], "×") + " the real motion's "
             "(pooled: " + span([r["ours"]["r"] / r["real"]["r"] for r in dg["rows"]], "×") + "); the real pose "
             "lifts ours' robot SRA by " + span([100 * (r["ours"]["robot_sra_real_pose"] - r["ours"]["robot_sra"])
                                                 for r in dg["rows"]], " points", ".0f") + ", while the real "
             "movement at ×0.8 keeps " + span([r["robot_real_x0.8"] / r["robot_ceiling"] for r in dg["rows"]], "×",
-                                              ".2f") + " of the ceiling.", ""]
+                                              ".2f") + " of the ceiling; ours' posture error is " + span([r["ours"]["pose_error"] / r["ours"]["pose_spread"]
+                                                          for r in dg["rows"]], "×") + " the spread of the real postures "
+            "(it is wrong by more than the people differ), and a person's jitter share does not carry over.", ""]
 
 
 LIMITS = ["## Limits", "",

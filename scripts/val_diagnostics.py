@@ -9,6 +9,11 @@ with the default sampler:
 
 * **speech coupling**: :func:`~cospeech.eval.metrics.speech_motion_coupling` on the arm coordinates,
   the pooled r, the within-person ``r_within`` and the pause / speech speed ratio;
+* **per-person tracking**: across the people, the correlation of ours' per-person arm amplitude,
+  speed and jitter share with the same people's real ones (does a livelier person get livelier
+  motion?), and of the arm posture: the slope of ours' per-person mean pose on the real one about
+  the people's average (1 = the posture carries over, 0 = everyone gets the same) and the rms
+  posture error against the rms spread of the real postures;
 * **robot space**: the NAO-space SRA of ours as generated, and with each person's generated mean
   pose replaced by that person's real mean pose (the posture alone moved, the movement kept); and
   the real motion with its movement scaled ×0.6 / ×0.8 about its mean pose.  The gap between
@@ -27,7 +32,7 @@ from cospeech import pretrained
 from cospeech.benchmark.curves import ValidationBench
 from cospeech.config import DEFAULT_SAMPLER
 from cospeech.eval.conditions import Space, enroll_styles, generate_for, load_net
-from cospeech.eval.metrics import speech_motion_coupling
+from cospeech.eval.metrics import gesture_amplitude, jitter_share, mean_speed, speech_motion_coupling
 from cospeech.eval.protocol import EvalConfig
 from cospeech.eval.scorers import Judge
 from cospeech.skeleton import ARM_COLUMNS
@@ -47,6 +52,26 @@ def posed_like(per_person, real_per_person):
     for seqs, real in zip(per_person, real_per_person):
         pose = np.mean([m.mean(0) for m in real], axis=0)
         out.append([s - s.mean(0) + pose for s in seqs])
+    return out
+
+
+def person_stats(seqs) -> dict:
+    """Per-person kinematics of a person's sequences: arm amplitude, speed, jitter share, arm mean pose."""
+    return {"amp": float(np.mean([gesture_amplitude(x, ARM_COLUMNS) for x in seqs])),
+            "speed": float(np.mean([mean_speed(x) for x in seqs])),
+            "jitter": float(np.mean([jitter_share(x) for x in seqs])),
+            "pose": np.mean([x[:, ARM_COLUMNS].mean(0) for x in seqs], axis=0)}
+
+
+def tracking(real: list[dict], ours: list[dict]) -> dict:
+    """Across people: corr of ours' per-person amp / speed / jitter with the real ones, posture slope and error."""
+    out = {f"{k}_corr": float(np.corrcoef([r[k] for r in real], [o[k] for o in ours])[0, 1])
+           for k in ("amp", "speed", "jitter")}
+    p, q = np.array([r["pose"] for r in real]), np.array([o["pose"] for o in ours])
+    mu = p.mean(0)
+    a, b = p - mu, q - mu
+    out.update(pose_slope=float((a * b).sum() / (a * a).sum()), pose_error=float(np.sqrt(((q - p) ** 2).sum(1).mean())),
+               pose_spread=float(np.sqrt((a * a).sum(1).mean())))
     return out
 
 
@@ -71,6 +96,7 @@ def world_row(world: Path, nets: dict, seeds: int) -> dict:
                                 g_s=d.g_s if styled else 0.0, cfg=cfg, seed=seed)[0] for i, p in enumerate(ts.people)]
             st = coupling([s for r in per for s in r], bench.audios)
             if styled:
+                st.update(tracking([person_stats(r) for r in real], [person_stats(g) for g in per]))
                 st["robot_sra"] = robot.score(robot.embed_sequences(per))["sra"]
                 st["robot_sra_real_pose"] = robot.score(robot.embed_sequences(posed_like(per, real)))["sra"]
             per_seed.append(st)
@@ -94,7 +120,9 @@ def main() -> int:
         print(f"{w}: r real {r['real']['r']:.2f} / within {r['real']['r_within']:.2f}; ours {r['ours']['r']:.2f} / "
               f"{r['ours']['r_within']:.2f}; prior {r['prior']['r']:.2f} / {r['prior']['r_within']:.2f}; robot SRA "
               f"ours {r['ours']['robot_sra']:.3f}, with the real pose {r['ours']['robot_sra_real_pose']:.3f}, "
-              f"ceiling {r['robot_ceiling']:.3f}", flush=True)
+              f"ceiling {r['robot_ceiling']:.3f}; per person: amp corr {r['ours']['amp_corr']:.2f}, jitter corr "
+              f"{r['ours']['jitter_corr']:.2f}, pose slope {r['ours']['pose_slope']:.2f}, error "
+              f"{r['ours']['pose_error']:.3f} vs spread {r['ours']['pose_spread']:.3f}", flush=True)
     a.out.write_text(json.dumps({"split": "val", "domain": "mocap", "seeds": a.seeds, "sampler": DEFAULT_SAMPLER,
                                  "rows": rows}, indent=1))
     print(f"-> {a.out}")
