@@ -338,7 +338,8 @@ def diagnostics_section(dg):
             "movement at ×0.8 keeps " + span([r["robot_real_x0.8"] / r["robot_ceiling"] for r in dg["rows"]], "×",
                                               ".2f") + " of the ceiling; ours' posture error is " + span([r["ours"]["pose_error"] / r["ours"]["pose_spread"]
                                                           for r in dg["rows"]], "×") + " the spread of the real postures "
-            "(it is wrong by more than the people differ), and a person's jitter share does not carry over.", ""]
+            "(above 1: it is wrong by more than the people differ), and a person's real jitter share correlates "
+            "with ours' at " + span([r["ours"]["jitter_corr"] for r in dg["rows"]], "") + ".", ""]
 
 
 LIMITS = ["## Limits", "",
