@@ -46,6 +46,18 @@ def test_energy_score_prefers_the_target_spread_over_a_shrunk_or_widened_one():
     assert score["attract 0.5"] < score["attract 1.0"]  # the distance term alone favours shrinking
 
 
+def test_a_smaller_spread_weight_moves_the_best_scale_to_its_1d_value():
+    """ρ < 1 (distill.match_repel): for a 1-D Gaussian of s.d. 1 the minimising s.d. is ρ/√(2 − ρ²):
+    0.79 at ρ = 0.88, where the proper score (ρ = 1) is minimised at 1."""
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn(200000, 1, generator=g)
+    u = torch.randn(200000, 8, 1, generator=g)
+    scales = torch.linspace(0.5, 1.3, 17)
+    best = {rho: float(scales[int(torch.stack([energy_score(s * u, z, rho) for s in scales]).argmin())])
+            for rho in (1.0, 0.88)}
+    assert best[1.0] == pytest.approx(1.0, abs=0.051) and best[0.88] == pytest.approx(0.79, abs=0.051), best
+
+
 def test_match_features_are_pose_and_scaled_velocity():
     x = torch.randn(2, 34, 126, generator=torch.Generator().manual_seed(1))
     w = torch.linspace(0.5, 2.0, 126)
@@ -214,7 +226,9 @@ def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):
                                            ("match_default_share", 1.5, "match_default_share must be in"),
                                            ("match_velocity", float("nan"), "match_velocity must be"),
                                            ("match_space", "frames", "match_space must be bones or window"),
-                                           ("match_chain", 0, "match_chain must be >= 1")])
+                                           ("match_chain", 0, "match_chain must be >= 1"),
+                                           ("match_repel", 0.0, r"match_repel must be in \(0, 1\]"),
+                                           ("match_repel", 1.2, r"match_repel must be in \(0, 1\]")])
 def test_bad_match_settings_are_one_line_errors(key, value, msg):
     with pytest.raises(UserError, match=msg):
         DistillConfig(**{key: value})

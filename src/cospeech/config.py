@@ -244,6 +244,8 @@ class DistillConfig:
     #: train on the student's own streams: a batch is match_batch / match_chain whole chains of the pool,
     #: window j + 1 of each student sample seeded with that sample's own window j (not the teacher's)
     match_rollout: bool = False
+    #: the weight ρ of the energy score's spread term (1 = the proper score; below 1 narrower samples win)
+    match_repel: float = 1.0
 
     def __post_init__(self) -> None:
         if self.match_steps < 0:
@@ -265,6 +267,8 @@ class DistillConfig:
                             f"({self.match_pool}) at least one chain")
         if self.match_space not in ("bones", "window"):
             raise UserError(f"distill.match_space must be bones or window, got {self.match_space!r}")
+        if not (math.isfinite(self.match_repel) and 0 < self.match_repel <= 1):
+            raise UserError(f"distill.match_repel must be in (0, 1], got {self.match_repel}")
         if not (math.isfinite(self.match_velocity) and self.match_velocity >= 0):
             raise UserError(f"distill.match_velocity must be a finite number >= 0, got {self.match_velocity}")
         for name in ("steps", "start_steps"):

@@ -74,17 +74,19 @@ def _norm(v: torch.Tensor) -> torch.Tensor:
     return (v.pow(2).sum(dim=-1) + 1e-8).sqrt()
 
 
-def energy_score(y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+def energy_score(y: torch.Tensor, z: torch.Tensor, repel: float = 1.0) -> torch.Tensor:
     """Mean over the batch of the energy score of the samples ``y: (B, m, D)`` (m >= 2) at the
-    observations ``z: (B, D)``: (1/m) Σ_j ‖y_j − z‖ − 1/(2m(m−1)) Σ_{j≠k} ‖y_j − y_k‖ (module doc)."""
+    observations ``z: (B, D)``: (1/m) Σ_j ‖y_j − z‖ − ρ/(2m(m−1)) Σ_{j≠k} ‖y_j − y_k‖ (module doc),
+    ρ = ``repel`` (1: the proper score; ρ < 1 favours a narrower law: for a 1-D Gaussian of s.d. σ the
+    minimising s.d. is σρ/√(2 − ρ²), e.g. 0.79σ at ρ = 0.88)."""
     b, m, _ = y.shape
     if m < 2:
         raise ValueError(f"the energy score needs m >= 2 samples per observation, got {m}")
     attract = _norm(y - z[:, None]).mean(dim=1)
     pair = _norm(y[:, :, None] - y[:, None])  # (B, m, m); the diagonal is √1e-8, masked out
     off = ~torch.eye(m, dtype=torch.bool, device=y.device)
-    repel = pair[:, off].sum(dim=1) / (2 * m * (m - 1))
-    return (attract - repel).mean()
+    spread = repel * pair[:, off].sum(dim=1) / (2 * m * (m - 1))
+    return (attract - spread).mean()
 
 
 def match_features(x: torch.Tensor, weight: torch.Tensor | None, lam: float | torch.Tensor,
@@ -217,14 +219,14 @@ def build_pool(teacher_model, dataset, dc, *, g_a: float, g_s: float, schedule, 
     return {"index": chains.flatten()[:size], **{key: v[:size] for key, v in cat.items()}}
 
 
-def _score(y: torch.Tensor, z: torch.Tensor, b: int, m: int, weight, lam, space: str):
+def _score(y: torch.Tensor, z: torch.Tensor, b: int, m: int, weight, lam, space: str, repel: float = 1.0):
     """The energy score of the student's windows ``y: (B·m, 34, 126)`` (example-major) at the targets
     ``z: (B, 34, 126)``, with the ``attract`` and ``spread`` scalars (module doc)."""
     fy = match_features(y, weight, lam, space)  # (B·m, G, D)
     g_, d_ = fy.shape[1:]
     fy = fy.reshape(b, m, g_, d_).permute(0, 2, 1, 3).reshape(b * g_, m, d_)  # one observation per (window, group)
     fz = match_features(z, weight, lam, space).reshape(b * g_, d_)
-    loss = energy_score(fy, fz)
+    loss = energy_score(fy, fz, repel)
     with torch.no_grad():
         attract = _norm(fy - fz[:, None]).mean()
         off = ~torch.eye(m, dtype=torch.bool, device=y.device)
@@ -259,7 +261,7 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
         fn = as_eps_model(lambda x, t: student(x, t, audio_feat=af, seed=sd, cond=cond), schedule, param)
         x_T = torch.randn((b * m, WINDOW, DIM), generator=generator, device=generator.device).to(dev)
         y = distilled_chain(fn, schedule, x_T, steps=n)
-        loss, attract, spread = _score(y, z, b, m, weight, _velocity_factor(dc, z), dc.match_space)
+        loss, attract, spread = _score(y, z, b, m, weight, _velocity_factor(dc, z), dc.match_space, dc.match_repel)
         return loss, {"attract": attract, "spread": spread}
 
     return loss_fn
@@ -294,7 +296,7 @@ def _rollout_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor |
                               param)
             x_T = torch.randn((b * m, WINDOW, DIM), generator=generator, device=generator.device).to(dev)
             y = distilled_chain(fn, schedule, x_T, steps=n)
-            loss, a, sp = _score(y, z[:, j], b, m, weight, lam, dc.match_space)
+            loss, a, sp = _score(y, z[:, j], b, m, weight, lam, dc.match_space, dc.match_repel)
             losses.append(loss)
             attract.append(a)
             spread.append(sp)
