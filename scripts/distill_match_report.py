@@ -23,6 +23,15 @@ def bar_table(rows: list[dict], label) -> list[str]:
     return out
 
 
+def six_seed_lines(d: Path) -> list[str]:
+    """The 6-seed rows of try 7 against the teacher's 6-seed DDPM-500 (``try7_6seeds.json``), if measured."""
+    f = d / "try7_6seeds.json"
+    if not f.is_file():
+        return []
+    return ["At 6 seeds, against the teacher's 6-seed DDPM-500 row (`teacher_6seeds.json`; `try7_6seeds.json`):", "",
+            *bar_table(json.loads(f.read_text()), lambda r: f"{r['label']}, step {r['step']}, 6 seeds"), ""]
+
+
 def main() -> int:
     d = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/shipped/distill/match")
     teacher = json.loads((d / "teacher_samplers.json").read_text())
@@ -97,6 +106,31 @@ def main() -> int:
         "  72.2 ± 2.0 % (2 seeds: 69.5 %) and speech r 0.259 (2 seeds: 0.326): the ±3-point SRA side is",
         "  about 1.5 standard errors of one 6-seed row, and r has a 6-seed standard error of 14 % (0.037),",
         "  more than the ±10 % of its side.",
+        "",
+        "## Session 12: training on the student's own streams",
+        "",
+        "Try 6 (`distill.match_rollout`): the same pool, but a batch is 4 whole chains and each student",
+        "sample's window j + 1 is seeded with its OWN window j (no gradient through the seed), so it trains",
+        "on what it meets when it streams.  Try 7 adds `distill.match_repel` ρ = 0.88, the weight of the",
+        "energy score's spread term (a 1-D Gaussian's minimising s.d. is then 0.79σ: a counterweight to the",
+        "over-dispersion of tries 3-6, chosen from that formula, not by a sweep).  Both from `round_4`, 300",
+        "steps, lr 1e-4, about 7 min on one thread.",
+        "",
+        *bar_table(json.loads((d / "try6_rollout.json").read_text()) + json.loads((d / "try7_rollout_rho088.json").read_text()),
+                   lambda r: f"{r['label']}, step {r['step']}"),
+        "",
+        *six_seed_lines(d),
+        "`try6_drift.json` (`scripts/distill_drift.py`, the bar's streams): the arm s.d. split into the",
+        "movement within each 30-frame hop and the drift of the hops' mean poses.",
+        "",
+        "| student | total | within hops | between hops | hop 0 off the mean |",
+        "|---|---|---|---|---|",
+        *[f"| {r['label']} | {r['total']:.3f} | {r['within']:.3f} | {r['between']:.3f} | {r['first_off']:.3f} |"
+          for r in json.loads((d / "try6_drift.json").read_text())["rows"]],
+        "",
+        "Streaming on its own seeds removes the excess DRIFT (between hops: try 6 1.04x the teacher, try 5",
+        "1.42x) but not the excess movement within each window (1.26x); the spread weight of try 7 takes",
+        "that down to the teacher's amplitude and speed.",
         "",
         "## Next",
         "",

@@ -33,6 +33,12 @@ and velocities count alike at 1 (speed and jitter are bar metrics).
 Norms are taken as √(‖·‖² + 1e-8).  Audio and window geometry are the training windows', the seed
 frames the teacher's own as it streams (:func:`build_pool`), so seed-frame conditioning and
 window-after-window streaming are unchanged.
+
+``distill.match_rollout`` trains on the student's own streams instead (:func:`_rollout_loss`): whole pool
+chains, each student sample's window j + 1 seeded with its own window j.  On the validation people it
+removed the excess drift of the posture between windows (1.04x the teacher's, against 1.42x without)
+but not the excess movement within them (1.26x): docs/shipped/distill/match/README.md, try 6.
+``distill.match_repel`` (ρ < 1) weighs the spread term down, a knob against that over-dispersion (try 7).
 """
 
 from __future__ import annotations
