@@ -222,7 +222,8 @@ def _register_distill(sub) -> None:
                                    "RUN/guidance, RUN/round_16, ...; the command lines go to RUN/manifest.log.  "
                                    "--set distill.match_steps=N adds a stage RUN/match_<steps> that trains the "
                                    "student's whole chain on a pool of the teacher's DDPM-500 samples with the "
-                                   "energy score (experimental, off by default).")
+                                   "energy score (experimental, off by default); distill.match_rollout=true trains "
+                                   "it on its own streams, distill.match_repel<1 weighs the score's spread down.")
     p.add_argument("--model", required=True, metavar="RUN", help="the personalized teacher (run or checkpoint)")
     p.add_argument("--data", default=None, metavar="CORPUS",
                    help="corpus to distil on (default: the teacher's training corpus)")
