@@ -23,6 +23,11 @@ def bar_table(rows: list[dict], label) -> list[str]:
     return out
 
 
+def passes(rows: list[dict]) -> str:
+    """How many of ``rows`` pass each line of the bar, e.g. "Passed: arm amp. 4/5, speed 5/5, ..."."""
+    return "Passed: " + ", ".join(f"{name} {sum(r['bar'][k][1] for r in rows)}/{len(rows)}" for k, name in BAR_KEYS) + "."
+
+
 def ratio(d: Path, i: int) -> str:
     """Row ``i`` of ``stages_6seeds.json``: its speech r as a ratio to the teacher's 6-seed DDPM-500."""
     r = json.loads((d / "stages_6seeds.json").read_text())[i]
@@ -140,6 +145,23 @@ def main() -> int:
         "Streaming on its own seeds removes the excess DRIFT (between hops: try 6 1.04x the teacher, try 5",
         "1.42x) but not the excess movement within each window (1.26x); the spread weight of try 7 takes",
         "that down to the teacher's amplitude and speed.",
+        "",
+        "## Three steps (6 seeds)",
+        "",
+        "At paper size 3 distilled steps are 9.7x (2 threads) / 10.4x (1 thread) faster than DDIM-15, 4 steps",
+        "7.3x / 7.9x (session 10): only 3 steps meet the issue's 8x.  Try 9 is try 7's stage to a 3-step chain",
+        "(the match stage may end below its parent's steps); try 10 adds an EMA (decay 0.99) of the student's",
+        "weights, against the swings between snapshots.  Each row at 6 seeds against the teacher's 6-seed",
+        "DDPM-500 (`try9_3steps_6seeds.json`, `try10_3steps_ema_6seeds.json`):",
+        "",
+        *bar_table([r for f in ("try9_3steps_6seeds.json", "try10_3steps_ema_6seeds.json")
+                    for r in json.loads((d / f).read_text())], lambda r: f"{r['label']}, step {r['step']}"),
+        "",
+        passes([r for f in ("try9_3steps_6seeds.json", "try10_3steps_ema_6seeds.json")
+                for r in json.loads((d / f).read_text())]) + "  Speech r and SRA do not hold from one",
+        "snapshot to the next (r 0.67-1.00x, SRA -8.6 to +4.3 points): step 200 of try 9 misses only FGD",
+        "(0.85x) and step 300 only r (0.899x), but picking the snapshot that passes would pick noise, and",
+        "the EMA did not steady r.  None is shipped.",
         "",
         "## Where the speech coupling goes (6 seeds)",
         "",
