@@ -2,7 +2,7 @@
 VALIDATION people only (split ``val``, mocap: :class:`cospeech.benchmark.curves.ValidationBench`).
 
     python bench/distill_bar.py --teacher RUN --distill RUN2 --data WORLD --fgd FGD --judge JUDGE \\
-        --out RUN2/bar.json [--seeds 2] [--rows teacher,students] [--steps 4]
+        --out RUN2/bar.json [--seeds 6] [--rows teacher,students] [--steps 4]
 
 Rows: the teacher under ``ddpm`` (500 steps, the reference), its shipped default sampler and its own
 ``distilled``-4 (= DDIM-4 undistilled, the control), then every stage of the distilled run at its
@@ -74,7 +74,9 @@ def main(argv=None) -> int:
     p.add_argument("--fgd", required=True)
     p.add_argument("--judge", required=True)
     p.add_argument("--out", required=True)
-    p.add_argument("--seeds", type=int, default=2)
+    # 6: at 2 seeds the teacher's own SRA moved 2.7 points and its speech r 26 % from its 6-seed value, and
+    # students' SRA swung up to 19 points between neighbouring snapshots (docs/shipped/distill/match/README.md)
+    p.add_argument("--seeds", type=int, default=6)
     p.add_argument("--seconds", type=float, default=12.0)
     p.add_argument("--rows", default="teacher,students")
     p.add_argument("--timing", action="store_true")
