@@ -34,6 +34,23 @@ def ratio(d: Path, i: int) -> str:
     return f"{r['bar']['coupling_r'][0]:.2f}x"
 
 
+def g1600_lines(d: Path) -> list[str]:
+    """The run at the default guidance length (``guidance1600_6seeds.json``), if measured."""
+    f = d / "guidance1600_6seeds.json"
+    if not f.is_file():
+        return []
+    rows = json.loads(f.read_text())
+    return ["## The default guidance length (1,600 steps; 6 seeds)", "",
+            "The same recipe with `distill.guidance_steps=1600` (the default; the runs above used 500), then the",
+            "rounds 16 -> 8 -> 4 x 350 and try 7's stage (`guidance1600_6seeds.json`).  The audio-guidance head's",
+            f"relative error at the end of the guidance stage: {rows[0].get('rel_da', float('nan')):.2f} "
+            "(0.50 after 500 steps).", "",
+            *bar_table(rows, lambda r: r["label"]), "",
+            "The longer guidance stage helps its own speech coupling (the 500-step student had 0.76x), but the",
+            "rounds take it away again, and the match stage does not bring it back; without the rounds the",
+            "coupling survives at some snapshots while the SRA falls.", ""]
+
+
 def six_seed_lines(d: Path) -> list[str]:
     """The 6-seed rows of try 7 against the teacher's 6-seed DDPM-500 (``try7_6seeds.json``), if measured."""
     f = d / "try7_6seeds.json"
@@ -177,11 +194,15 @@ def main() -> int:
         "guidance head may simply be under-trained: the next run (`distill.guidance_steps=1600`, then try 7's",
         "stage) tests that.",
         "",
+        *g1600_lines(d),
         "## Next",
         "",
-        "* The speech coupling: a guidance stage of the default length (1,600 steps), then the rounds and",
-        "  try 7's stage; if r is still short, weigh the audio-guidance head up (`distill.delta_weight`) or",
-        "  add the composite error at the drawn scales (`distill.composite_weight`).",
+        "* The speech coupling is lost in the progressive rounds (guidance student 0.87x -> round_4 0.52x at",
+        "  1,600 guidance steps): rounds that also match the audio-guidance direction (the Δa head's own",
+        "  target, not only the composite), or a match stage whose features include the speech (e.g. the",
+        "  per-window speed against the speech energy), are the next things to try.",
+        "* The SRA of students trained straight from the guidance student falls 6-14 points: the style head",
+        "  needs the same care (its relative error is 0.26 after 1,600 steps).",
         "* Judge the bar at 6 or more seeds (and more people for SRA and r): at 2 seeds the SRA swings by",
         "  up to 19 points between neighbouring snapshots.",
     ]
