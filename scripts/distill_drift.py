@@ -21,9 +21,7 @@ from cospeech.benchmark.curves import ValidationBench
 from cospeech.eval.conditions import enroll_styles, generate_for, load_net
 from cospeech.eval.protocol import EvalConfig
 from cospeech.skeleton import ARM_COLUMNS
-from cospeech.timebase import WINDOW, SEED_FRAMES
-
-HOP = WINDOW - SEED_FRAMES
+from cospeech.timebase import HOP
 
 
 def decompose(seqs) -> dict:

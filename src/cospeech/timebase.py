@@ -15,6 +15,8 @@ from .skeleton import DIM, normalize_vectors
 WINDOW = 34  # frames (2.27 s)
 STRIDE = 10  # frames
 SEED_FRAMES = 4  # prefix frames that condition each window
+#: frames a generation window advances over the previous one (34 − 4 = 30); the overlap is the seed
+HOP = WINDOW - SEED_FRAMES
 AUDIO_WINDOW = round(WINDOW / FPS * SAMPLE_RATE)  # 36,267 samples
 ENROLL_WINDOWS = 12
 ENROLL_FRAMES = (ENROLL_WINDOWS - 1) * STRIDE + WINDOW  # 144 frames = 9.6 s

@@ -29,7 +29,7 @@ from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser
 from ..models.student import GuidedStudent
 from ..skeleton import DIM, normalize, normalize_vectors
-from ..timebase import SEED_FRAMES, WINDOW
+from ..timebase import HOP, SEED_FRAMES, WINDOW
 
 __all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported", "n_frames_for", "n_windows_for",
            "resolve_precision", "smooth_window"]
@@ -38,8 +38,6 @@ __all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported
 #: (a bfloat16 copy of the prior's weights; the sampler's own arithmetic stays float32).
 PRECISIONS = ("fp32", "bf16")
 
-#: Frames a window advances over the previous one (34 − 4 = 30); the overlap is the seed.
-HOP = WINDOW - SEED_FRAMES
 
 
 def smooth_window(x: torch.Tensor, sigma: float) -> torch.Tensor:

@@ -34,7 +34,7 @@ Norms are taken as √(‖·‖² + 1e-8).  Audio and window geometry are the tr
 frames the teacher's own as it streams (:func:`build_pool`), so seed-frame conditioning and
 window-after-window streaming are unchanged.
 
-``distill.match_rollout`` trains on the student's own streams instead (:func:`_rollout_loss`): whole pool
+``distill.match_rollout`` trains on the student's own streams instead (:func:`match_loss`): whole pool
 chains, each student sample's window j + 1 seeded with its own window j.  On the validation people it
 removed the excess drift of the posture between windows (1.04x the teacher's, against 1.42x without)
 but not the excess movement within them (1.26x): docs/shipped/distill/match/README.md, try 6.
@@ -60,15 +60,12 @@ from ...models import PersonalizedDenoiser
 from ...models.denoiser import parameterization_of
 from ...models.student import GuidedStudent
 from ...skeleton import DIM, N_BONES
-from ...timebase import SEED_FRAMES, WINDOW
+from ...timebase import HOP, SEED_FRAMES, WINDOW
 from ..loop import LossFn, Recipe
 from .distill import (_teacher, _weight, distilled_extra, draw_conditions, frozen, reference_styles,
                       teacher_branch_fn, teacher_dataset)
 
 MATCH = "distill_match"
-#: frames between consecutive generation windows (= cospeech.generation.window.HOP): a window's last
-#: SEED_FRAMES frames seed the next
-HOP = WINDOW - SEED_FRAMES
 #: the feature spaces of the energy score (:func:`match_features`)
 MATCH_SPACES = ("window", "bones")
 
@@ -248,47 +245,28 @@ def _velocity_factor(dc, z: torch.Tensor) -> torch.Tensor:
 
 
 def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | None = None) -> LossFn:
-    """``loss_fn(distilled_model, batch, generator)`` of the distributional stage (module doc): on
-    :class:`PoolDataset` batches, or with ``distill.match_rollout`` on :class:`ChainPoolDataset` batches
-    (:func:`_rollout_loss`).  Draws the student's m·B starting noises.  Scalars: ``attract`` (mean
-    feature distance of the student's samples to the target) and ``spread`` (between them)."""
-    if dc.match_rollout:
-        return _rollout_loss(student_schedule, n, dc, param=param, weight=weight)
+    """``loss_fn(distilled_model, batch, generator)`` of the distributional stage (module doc) on
+    :class:`PoolDataset` batches (one window per entry, seeded with the pool's seed), or with
+    ``distill.match_rollout`` on :class:`ChainPoolDataset` batches of B chains of k windows.
+
+    Each of the m samples of a chain streams as generation does: window 0 from the chain's pool seed
+    (the mean pose), window j + 1 seeded with THAT sample's own window j (frames [HOP:], no gradient:
+    the seed is an input, as it is at generation).  L is the mean over the k windows of the energy
+    score of window j's m samples at the teacher's window j; a :class:`PoolDataset` batch is the case
+    k = 1.  Why the rollout: trained on the teacher's seeds alone, the student met its own seeds first
+    when it streamed, and there moved 1.25-1.6x the teacher's amplitude
+    (docs/shipped/distill/match/README.md).  Window j of the teacher's chain and window j of a
+    student's stream are both draws of that window given the chain's audio, style, scales and window-0
+    seed, so the score stays proper for each window's law.  Draws the student's m·B starting noises
+    per window.  Scalars: ``attract`` (mean feature distance of the student's samples to the target)
+    and ``spread`` (between them)."""
     schedule, m = student_schedule, dc.match_samples
 
     def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
-        seed, audio, z = batch["seed"], batch["audio"], batch["target"]
-        b, dev = seed.shape[0], seed.device
-        student: GuidedStudent = model.denoiser
-        rep = lambda v: v.repeat_interleave(m, dim=0)  # noqa: E731  (example-major: rows i·m .. i·m + m − 1)
-        cond = student.condition(rep(batch["style"]), rep(batch["g_a"].float()), rep(batch["g_s"].float()), b * m,
-                                 null=rep(batch["null"]))
-        af, sd = student.encode_audio(rep(audio)), rep(seed)
-        fn = as_eps_model(lambda x, t: student(x, t, audio_feat=af, seed=sd, cond=cond), schedule, param)
-        x_T = torch.randn((b * m, WINDOW, DIM), generator=generator, device=generator.device).to(dev)
-        y = distilled_chain(fn, schedule, x_T, steps=n)
-        loss, attract, spread = _score(y, z, b, m, weight, _velocity_factor(dc, z), dc.match_space, dc.match_repel)
-        return loss, {"attract": attract, "spread": spread}
-
-    return loss_fn
-
-
-def _rollout_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | None = None) -> LossFn:
-    """The loss on the student's own streams (``distill.match_rollout``), on :class:`ChainPoolDataset`
-    batches of B chains of k windows.  Each of the m samples of a chain streams as generation does:
-    window 0 from the chain's pool seed (the mean pose), window j + 1 seeded with THAT sample's own
-    window j (frames [HOP:], no gradient: the seed is an input, as it is at generation).  L is the mean
-    over the k windows of the energy score of window j's m samples at the teacher's window j.
-
-    Why: trained on the teacher's seeds alone, the student met its own seeds first when it streamed,
-    and there moved 1.25-1.6x the teacher's amplitude (docs/shipped/distill/match/README.md).  Window j
-    of the teacher's chain and window j of a student's stream are both draws of that window given the
-    chain's audio, style, scales and window-0 seed, so the score stays proper for each window's law."""
-    schedule, m = student_schedule, dc.match_samples
-
-    def loss_fn(model: nn.Module, batch: dict, generator: torch.Generator):
-        audio, z = batch["audio"], batch["target"]  # (B, k, ...), (B, k, 34, 126)
-        b, k, dev = z.shape[0], z.shape[1], z.device
+        audio, z = batch["audio"], batch["target"]
+        if not dc.match_rollout:  # one window per entry: a chain of k = 1
+            audio, z = audio[:, None], z[:, None]
+        b, k, dev = z.shape[0], z.shape[1], z.device  # (B, k, ...), (B, k, 34, 126)
         student: GuidedStudent = model.denoiser
         rep = lambda v: v.repeat_interleave(m, dim=0)  # noqa: E731  (example-major: rows i·m .. i·m + m − 1)
         cond = student.condition(rep(batch["style"]), rep(batch["g_a"].float()), rep(batch["g_s"].float()), b * m,
