@@ -410,3 +410,14 @@ def test_runs_started_before_the_distill_section_existed_still_resume(tmp_path):
         _check_resumable(cfg.to_dict(), changed, tmp_path)
     longer = build_config(preset_name="tiny", overrides=["distill.round_steps=7", "distill.guidance_steps=9"])
     _check_resumable(cfg.to_dict(), longer, tmp_path)  # how long, not what: like train.epochs
+
+
+def test_runs_started_before_a_key_existed_resume_only_at_its_default(tmp_path):
+    from cospeech.training.loop import _check_resumable
+    cfg = build_config(preset_name="tiny")
+    saved = cfg.to_dict()
+    del saved["distill"]["match_repel"]  # the run predates the key: it ran with the default
+    _check_resumable(saved, cfg, tmp_path)
+    changed = build_config(preset_name="tiny", overrides=["distill.match_repel=0.9"])
+    with pytest.raises(UserError, match="distill.match_repel"):
+        _check_resumable(saved, changed, tmp_path)

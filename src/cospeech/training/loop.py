@@ -174,8 +174,11 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 def _check_resumable(saved: dict, cfg: Config, run_dir: Path, ignores: tuple[str, ...] = ()) -> None:
     a, b = (_flat(json.loads(json.dumps(d))) for d in (saved, cfg.to_dict()))  # tuples == lists
-    # a config section added to cospeech after the run started (e.g. ``distill``) is not a change
+    # a config section added to cospeech after the run started (e.g. ``distill``) is not a change, nor
+    # is a key added to a section since, where this config leaves it at its default (the run had it so)
     new_sections = {k.split(".")[0] for k in b} - {k.split(".")[0] for k in a}
+    defaults = _flat(json.loads(json.dumps(Config().to_dict())))
+    a.update({k: v for k, v in b.items() if k not in a and k in defaults and v == defaults[k]})
     diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUMABLE_CHANGES
                   and k.split(".")[0] not in new_sections and not k.startswith(tuple(ignores)))
     if diff:
