@@ -14,8 +14,9 @@ from cospeech.diffusion import (as_eps_model, composite_guidance, ddpm_sample, d
 from cospeech.errors import UserError
 from cospeech.models import PersonalizedDenoiser
 from cospeech.models.denoiser import parameterization_of
-from cospeech.training.recipes.distill_match import (build_pool, energy_score, match_features, match_recipe,
-                                                     teacher_ddpm)
+from cospeech.skeleton import ARM_COLUMNS
+from cospeech.training.recipes.distill_match import (arm_speed, build_pool, energy_score, match_features, match_recipe,
+                                                     speed_score, teacher_ddpm)
 from cospeech.training.runs import RunOptions, distill_stages, train_distill
 from test_distill import QUICK, env  # noqa: F401  (the module's teacher and corpus)
 
@@ -75,6 +76,42 @@ def test_match_features_are_pose_and_scaled_velocity():
     torch.testing.assert_close(bones.pow(2).sum(), f.pow(2).sum())
     with pytest.raises(ValueError, match="unknown match space"):
         match_features(x, w, 3.0, "frames")
+
+
+def _ramps(speeds: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Windows (B, 34, 126) whose first arm column moves at ``speeds`` per frame; the non-arm columns move
+    at random (the arm speed must ignore them)."""
+    x = torch.randn(len(speeds), 34, 126, generator=generator).cumsum(dim=1)
+    arm = torch.as_tensor(ARM_COLUMNS)
+    x[:, :, arm] = 0.0
+    x[:, :, arm[0]] = speeds[:, None] * torch.arange(34.0)
+    return x
+
+
+def test_arm_speed_is_the_per_frame_arm_speed_only():
+    g = torch.Generator().manual_seed(3)
+    v = torch.tensor([0.1, 0.7])
+    s = arm_speed(_ramps(v, g))
+    assert s.shape == (2, 33)
+    torch.testing.assert_close(s, v[:, None].expand(2, 33), atol=1e-4, rtol=0)
+
+
+def test_the_speed_score_prefers_a_student_whose_speed_follows_the_condition():
+    """distill.match_speed: the targets move fast in half the windows (loud speech) and slowly in the other
+    half.  A student that moves at the pooled mix whatever the window scores worse than one that follows
+    each window's speed, though both have the same speeds over all windows (what the bone score sees
+    of speed, pooled, cannot tell them apart)."""
+    g = torch.Generator().manual_seed(0)
+    b, m = 64, 4
+    fast = (torch.arange(b) % 2).float()
+    speed = 0.05 + 0.3 * fast
+    z = _ramps(speed, g)
+    follows = _ramps(speed.repeat_interleave(m) * (1 + 0.1 * torch.randn(b * m, generator=g)), g)
+    mixed = _ramps((0.05 + 0.3 * (torch.rand(b * m, generator=g) < 0.5).float()), g)
+    s_follow, s_mixed = speed_score(follows, z, b, m, 1.0), speed_score(mixed, z, b, m, 1.0)
+    assert float(s_follow) < 0.5 * float(s_mixed), (float(s_follow), float(s_mixed))
+    # unit-free: the same windows scaled by 10 score the same
+    torch.testing.assert_close(speed_score(10 * follows, 10 * z, b, m, 1.0), s_follow, rtol=1e-4, atol=1e-5)
 
 
 def test_the_chain_is_the_distilled_sampler_and_carries_gradients():
@@ -228,7 +265,9 @@ def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):
                                            ("match_space", "frames", "match_space must be bones or window"),
                                            ("match_chain", 0, "match_chain must be >= 1"),
                                            ("match_repel", 0.0, r"match_repel must be in \(0, 1\]"),
-                                           ("match_repel", 1.2, r"match_repel must be in \(0, 1\]")])
+                                           ("match_repel", 1.2, r"match_repel must be in \(0, 1\]"),
+                                           ("match_speed", -0.5, "match_speed must be a finite number >= 0"),
+                                           ("match_speed", float("inf"), "match_speed must be a finite number >= 0")])
 def test_bad_match_settings_are_one_line_errors(key, value, msg):
     with pytest.raises(UserError, match=msg):
         DistillConfig(**{key: value})
@@ -291,6 +330,16 @@ def test_rollout_streams_each_student_sample_on_its_own_seeds(env, tmp_path, mon
     loss.backward()
     grads = [p.grad for p in recipe.model.denoiser.parameters() if p.requires_grad and p.grad is not None]
     assert grads and sum(float(g.abs().sum()) for g in grads) > 0  # the chains are trained, seeds aside
+
+    # distill.match_speed = μ adds μ x the arm-speed score of every window to the same loss (same noises)
+    sped = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3", "distill.match_speed=2.0"])
+    with_speed = match_recipe(sped, None, teacher=env / "teacher", parent=tmp_path / "g",
+                              pool_path=tmp_path / "pool.safetensors")
+    with torch.no_grad():
+        base, _ = recipe.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
+        total, sc = with_speed.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
+    assert "speed_score" not in scalars and float(sc["speed_score"]) > 0
+    torch.testing.assert_close(total, base + 2.0 * sc["speed_score"], rtol=1e-5, atol=1e-6)
 
 
 def test_rollout_stage_runs_inside_train_distill(env, tmp_path):  # noqa: F811

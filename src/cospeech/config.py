@@ -246,6 +246,9 @@ class DistillConfig:
     match_rollout: bool = False
     #: the weight ρ of the energy score's spread term (1 = the proper score; below 1 narrower samples win)
     match_repel: float = 1.0
+    #: weight μ of a second energy score on each window's per-frame arm speed (the quantity the
+    #: speech-motion coupling correlates with the speech energy); 0 = off
+    match_speed: float = 0.0
 
     def __post_init__(self) -> None:
         if self.match_steps < 0:
@@ -269,6 +272,8 @@ class DistillConfig:
             raise UserError(f"distill.match_space must be bones or window, got {self.match_space!r}")
         if not (math.isfinite(self.match_repel) and 0 < self.match_repel <= 1):
             raise UserError(f"distill.match_repel must be in (0, 1], got {self.match_repel}")
+        if not (math.isfinite(self.match_speed) and self.match_speed >= 0):
+            raise UserError(f"distill.match_speed must be a finite number >= 0, got {self.match_speed}")
         if not (math.isfinite(self.match_velocity) and self.match_velocity >= 0):
             raise UserError(f"distill.match_velocity must be a finite number >= 0, got {self.match_velocity}")
         for name in ("steps", "start_steps"):

@@ -59,7 +59,7 @@ from ...errors import UserError
 from ...models import PersonalizedDenoiser
 from ...models.denoiser import parameterization_of
 from ...models.student import GuidedStudent
-from ...skeleton import DIM, N_BONES
+from ...skeleton import ARM_COLUMNS, DIM, N_BONES
 from ...timebase import HOP, SEED_FRAMES, WINDOW
 from ..loop import LossFn, Recipe
 from .distill import (_teacher, _weight, distilled_extra, draw_conditions, frozen, reference_styles,
@@ -69,7 +69,7 @@ MATCH = "distill_match"
 #: the feature spaces of the energy score (:func:`match_features`)
 MATCH_SPACES = ("window", "bones")
 
-__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
+__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "arm_speed", "speed_score", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
            "build_pool", "match_loss", "match_batch_size", "match_recipe"]
 
 
@@ -237,6 +237,21 @@ def _score(y: torch.Tensor, z: torch.Tensor, b: int, m: int, weight, lam, space:
     return loss, attract, spread
 
 
+def arm_speed(x: torch.Tensor) -> torch.Tensor:
+    """Per-frame arm speed ‖Δx‖ over :data:`~cospeech.skeleton.ARM_COLUMNS` of windows ``x: (..., 34, 126)``
+    as ``(..., 33)``: the speed whose 1-s means the speech-motion coupling correlates with the speech energy."""
+    cols = torch.as_tensor(ARM_COLUMNS, device=x.device)
+    return _norm((x[..., 1:, :] - x[..., :-1, :]).index_select(-1, cols))
+
+
+def speed_score(y: torch.Tensor, z: torch.Tensor, b: int, m: int, repel: float) -> torch.Tensor:
+    """The energy score of the arm-speed profiles (:func:`arm_speed`) of ``y: (B·m, 34, 126)`` at those of
+    ``z: (B, 34, 126)``, both divided by the targets' rms speed (no gradient), so that it is unit-free."""
+    sz = arm_speed(z)
+    scale = sz.pow(2).mean().sqrt().clamp_min(1e-8).detach()
+    return energy_score(arm_speed(y).reshape(b, m, -1) / scale, sz / scale, repel)
+
+
 def _velocity_factor(dc, z: torch.Tensor) -> torch.Tensor:
     """λ = ``distill.match_velocity`` x rms(z) / rms(Δz) over the targets ``z (..., 34, 126)`` (no gradient)."""
     with torch.no_grad():
@@ -273,7 +288,7 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
                                  null=rep(batch["null"]))
         lam = _velocity_factor(dc, z)
         sd = rep(batch["seed"])
-        losses, attract, spread = [], [], []
+        losses, attract, spread, speed = [], [], [], []
         for j in range(k):
             af = student.encode_audio(rep(audio[:, j]))
             fn = as_eps_model(lambda x, t, af=af, sd=sd: student(x, t, audio_feat=af, seed=sd, cond=cond), schedule,
@@ -281,11 +296,17 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
             x_T = torch.randn((b * m, WINDOW, DIM), generator=generator, device=generator.device).to(dev)
             y = distilled_chain(fn, schedule, x_T, steps=n)
             loss, a, sp = _score(y, z[:, j], b, m, weight, lam, dc.match_space, dc.match_repel)
+            if dc.match_speed > 0:
+                speed.append(speed_score(y, z[:, j], b, m, dc.match_repel))
+                loss = loss + dc.match_speed * speed[-1]
             losses.append(loss)
             attract.append(a)
             spread.append(sp)
             sd = y[:, HOP:].detach()
-        return torch.stack(losses).mean(), {"attract": torch.stack(attract).mean(), "spread": torch.stack(spread).mean()}
+        scalars = {"attract": torch.stack(attract).mean(), "spread": torch.stack(spread).mean()}
+        if speed:
+            scalars["speed_score"] = torch.stack(speed).mean().detach()
+        return torch.stack(losses).mean(), scalars
 
     return loss_fn
 
