@@ -16,7 +16,7 @@ from cospeech.models import PersonalizedDenoiser
 from cospeech.models.denoiser import parameterization_of
 from cospeech.skeleton import ARM_COLUMNS
 from cospeech.training.recipes.distill_match import (arm_speed, build_pool, energy_score, match_features, match_recipe,
-                                                     speed_score, teacher_ddpm)
+                                                     speed_score, style_score, teacher_ddpm)
 from cospeech.training.runs import RunOptions, distill_stages, train_distill
 from test_distill import QUICK, env  # noqa: F401  (the module's teacher and corpus)
 
@@ -112,6 +112,33 @@ def test_the_speed_score_prefers_a_student_whose_speed_follows_the_condition():
     assert float(s_follow) < 0.5 * float(s_mixed), (float(s_follow), float(s_mixed))
     # unit-free: the same windows scaled by 10 score the same
     torch.testing.assert_close(speed_score(10 * follows, 10 * z, b, m, 1.0), s_follow, rtol=1e-4, atol=1e-5)
+
+
+class _MeanPoseEncoder(torch.nn.Module):
+    """A stand-in E_φ: μ = a window's mean pose (the posture is a person's most visible trait)."""
+
+    def encode(self, x):
+        from types import SimpleNamespace
+        return SimpleNamespace(mu=x.mean(dim=1))
+
+
+def test_the_style_score_prefers_streams_of_the_targets_own_people():
+    """distill.match_style: each target stream belongs to one of B people (a posture offset).  Student streams
+    of the right people score better than the same streams dealt to the wrong people, and the score is a
+    function of the mean over the stream's windows (the enrollment's style), so it has a gradient."""
+    g = torch.Generator().manual_seed(0)
+    b, m, k = 16, 4, 3
+    people = 0.5 * torch.randn(b, 126, generator=g)
+    zs = [people[:, None] + 0.3 * torch.randn(b, 34, 126, generator=g) for _ in range(k)]
+    right = [people.repeat_interleave(m, 0)[:, None] + 0.3 * torch.randn(b * m, 34, 126, generator=g)
+             for _ in range(k)]
+    wrong = [y.reshape(b, m, 34, 126).roll(1, dims=0).reshape(b * m, 34, 126) for y in right]
+    enc = _MeanPoseEncoder()
+    s_right, s_wrong = style_score(enc, right, zs, b, m, 1.0), style_score(enc, wrong, zs, b, m, 1.0)
+    assert float(s_right) < 0.7 * float(s_wrong), (float(s_right), float(s_wrong))
+    y = right[0].clone().requires_grad_(True)
+    style_score(enc, [y, *right[1:]], zs, b, m, 1.0).backward()
+    assert float(y.grad.abs().sum()) > 0
 
 
 def test_the_chain_is_the_distilled_sampler_and_carries_gradients():
@@ -267,7 +294,8 @@ def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):
                                            ("match_repel", 0.0, r"match_repel must be in \(0, 1\]"),
                                            ("match_repel", 1.2, r"match_repel must be in \(0, 1\]"),
                                            ("match_speed", -0.5, "match_speed must be a finite number >= 0"),
-                                           ("match_speed", float("inf"), "match_speed must be a finite number >= 0")])
+                                           ("match_speed", float("inf"), "match_speed must be a finite number >= 0"),
+                                           ("match_style", -1.0, "match_style must be a finite number >= 0")])
 def test_bad_match_settings_are_one_line_errors(key, value, msg):
     with pytest.raises(UserError, match=msg):
         DistillConfig(**{key: value})
@@ -340,6 +368,14 @@ def test_rollout_streams_each_student_sample_on_its_own_seeds(env, tmp_path, mon
         total, sc = with_speed.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
     assert "speed_score" not in scalars and float(sc["speed_score"]) > 0
     torch.testing.assert_close(total, base + 2.0 * sc["speed_score"], rtol=1e-5, atol=1e-6)
+    # distill.match_style = ν adds ν x the streams' style score (frozen E_φ) to it
+    styled = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3", "distill.match_style=3.0"])
+    with_style = match_recipe(styled, None, teacher=env / "teacher", parent=tmp_path / "g",
+                              pool_path=tmp_path / "pool.safetensors")
+    with torch.no_grad():
+        total, sc = with_style.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
+    assert "speed_score" not in sc and float(sc["style_score"]) > 0
+    torch.testing.assert_close(total, base + 3.0 * sc["style_score"], rtol=1e-5, atol=1e-6)
 
 
 def test_rollout_stage_runs_inside_train_distill(env, tmp_path):  # noqa: F811

@@ -143,8 +143,10 @@ def val_loss(net, bench: ValidationBench) -> float | None:
 
 def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
                  g_a: float | None = None, sampler: str | None = None, steps: int | None = None,
-                 smooth: float | None = None) -> dict:
-    """Every curve metric of one checkpoint (module doc); ``g_a``/``g_s`` None: the checkpoint's own;
+                 smooth: float | None = None, first_seed: int = 0) -> dict:
+    """Every curve metric of one checkpoint (module doc), at seeds ``first_seed .. first_seed + seeds − 1``
+    (a later call with the next seeds extends a row: rows of disjoint seeds pool by their ``per_seed``
+    lists); ``g_a``/``g_s`` None: the checkpoint's own;
     ``sampler``/``steps`` None: the package default (a ``distilled`` run: its own sampler and steps);
     ``smooth``: σ in frames of the generated windows' temporal smoothing (None: the package default)."""
     info = ckpt.read_info(path)
@@ -154,7 +156,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
         sampler = "distilled" if kind == "distilled" else DEFAULT_SAMPLER
     if steps is None and sampler != "ddpm":
         steps = int(info.extra["steps"]) if kind == "distilled" and sampler == "distilled" else DEFAULT_STEPS[sampler]
-    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=sampler, steps=steps, eta=DEFAULT_ETA[sampler],
+    cfg = EvalConfig(seeds=tuple(range(first_seed, first_seed + seeds)), sampler=sampler, steps=steps, eta=DEFAULT_ETA[sampler],
                      **({} if smooth is None else {"smooth": smooth}))
     diff = net.info.config.diffusion
     styled = kind in ("personalized", "distilled")

@@ -69,7 +69,7 @@ MATCH = "distill_match"
 #: the feature spaces of the energy score (:func:`match_features`)
 MATCH_SPACES = ("window", "bones")
 
-__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "arm_speed", "speed_score", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
+__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "arm_speed", "speed_score", "style_score", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
            "build_pool", "match_loss", "match_batch_size", "match_recipe"]
 
 
@@ -252,6 +252,18 @@ def speed_score(y: torch.Tensor, z: torch.Tensor, b: int, m: int, repel: float) 
     return energy_score(arm_speed(y).reshape(b, m, -1) / scale, sz / scale, repel)
 
 
+def style_score(encoder: nn.Module, ys: list[torch.Tensor], zs: list[torch.Tensor], b: int, m: int,
+                repel: float) -> torch.Tensor:
+    """The energy score of the streams' styles: ``ys``: the k windows ``(B·m, 34, 126)`` of the students'
+    streams, ``zs``: the teacher's ``(B, 34, 126)``; a stream's style is the mean over its windows of the
+    frozen ``encoder``'s μ (E_φ, as enrollment averages it), both divided by the targets' rms (no gradient)."""
+    ey = torch.stack([encoder.encode(y).mu for y in ys]).mean(dim=0)
+    with torch.no_grad():
+        ez = torch.stack([encoder.encode(z).mu for z in zs]).mean(dim=0)
+        scale = ez.pow(2).mean().sqrt().clamp_min(1e-8)
+    return energy_score(ey.reshape(b, m, -1) / scale, ez / scale, repel)
+
+
 def _velocity_factor(dc, z: torch.Tensor) -> torch.Tensor:
     """λ = ``distill.match_velocity`` x rms(z) / rms(Δz) over the targets ``z (..., 34, 126)`` (no gradient)."""
     with torch.no_grad():
@@ -288,7 +300,7 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
                                  null=rep(batch["null"]))
         lam = _velocity_factor(dc, z)
         sd = rep(batch["seed"])
-        losses, attract, spread, speed = [], [], [], []
+        losses, attract, spread, speed, ys = [], [], [], [], []
         for j in range(k):
             af = student.encode_audio(rep(audio[:, j]))
             fn = as_eps_model(lambda x, t, af=af, sd=sd: student(x, t, audio_feat=af, seed=sd, cond=cond), schedule,
@@ -302,11 +314,17 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
             losses.append(loss)
             attract.append(a)
             spread.append(sp)
+            ys.append(y)
             sd = y[:, HOP:].detach()
         scalars = {"attract": torch.stack(attract).mean(), "spread": torch.stack(spread).mean()}
         if speed:
             scalars["speed_score"] = torch.stack(speed).mean().detach()
-        return torch.stack(losses).mean(), scalars
+        loss = torch.stack(losses).mean()
+        if dc.match_style > 0:
+            st = style_score(model.encoder, ys, [z[:, j] for j in range(k)], b, m, dc.match_repel)
+            scalars["style_score"] = st.detach()
+            loss = loss + dc.match_style * st
+        return loss, scalars
 
     return loss_fn
 
