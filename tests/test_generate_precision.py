@@ -1,4 +1,5 @@
-"""``precision="bf16"``: the denoiser's forwards on a bfloat16 copy, the sampler in float32."""
+"""``precision="bf16"``: the denoiser's forwards on a bfloat16 copy, the sampler in float32; ``"int8"``: on a
+copy with dynamically quantized Linear layers."""
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from test_generate import FAST, STYLE, TWO_AND_HALF, make_personalized, make_pri
 
 
 def test_precision_choices_and_bad_value():
-    assert PRECISIONS == ("fp32", "bf16") and CLI_PRECISIONS == ("auto", *PRECISIONS)  # auto: resolve_precision
+    assert PRECISIONS == ("fp32", "bf16", "int8") and CLI_PRECISIONS == ("auto", *PRECISIONS)  # auto: resolve_precision
     from cospeech.eval.protocol import EvalConfig  # keeps its own copy of the names: it must agree
     assert all(EvalConfig(precision=p).precision == p for p in PRECISIONS)
     with pytest.raises(UserError, match="unknown precision"):
@@ -42,6 +43,32 @@ def test_bf16_follows_fp32_closely_and_is_deterministic():
     assert np.abs(a - ref).mean() < 0.01
     other_seed = generate(model, audio, style=STYLE, seed=4, **FAST)
     assert np.abs(other_seed - ref).mean() > 5 * np.abs(a - ref).mean()
+
+
+def test_int8_quantizes_a_copy_follows_fp32_and_is_deterministic():
+    """int8: the Linear layers of a copy are quantized (the model stays float32 and unchanged), the motion
+    stays the fp32 one up to the quantization (much closer than another seed), the same inputs give the
+    same output, and the copy is reused."""
+    model, audio = make_personalized(), speech(TWO_AND_HALF)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    ref = generate(model, audio, style=STYLE, seed=3, **FAST)
+    a, info = generate(model, audio, style=STYLE, seed=3, precision="int8", return_info=True, **FAST)
+    b = generate(model, audio, style=STYLE, seed=3, precision="int8", **FAST)
+    assert info["precision"] == "int8" and a.dtype == np.float32 and a.shape == ref.shape
+    np.testing.assert_array_equal(a, b)
+    assert 0 < np.abs(a - ref).mean()
+    other_seed = generate(model, audio, style=STYLE, seed=4, **FAST)
+    assert np.abs(other_seed - ref).mean() > 5 * np.abs(a - ref).mean()
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+    g = WindowGenerator(model, style=STYLE, precision="int8", **FAST)
+    assert g.net is not model.prior and g.net is WindowGenerator(model, style=STYLE, precision="int8", **FAST).net
+    quantized = [m for m in g.net.modules() if type(m).__name__ == "Linear" and "quantized" in type(m).__module__]
+    assert quantized and not any(type(m) is torch.nn.Linear for m in g.net.modules())
+
+
+def test_int8_refuses_compile():
+    with pytest.raises(UserError, match="int8 runs on the CPU and without --compile"):
+        WindowGenerator(make_prior(), precision="int8", compile=True, **FAST)
 
 
 def test_bf16_window_info_and_stream_record_the_precision():

@@ -29,8 +29,9 @@ SIZES = ("paper", "tiny")
 TEACHER_SAMPLERS = tuple(s for s in SAMPLERS if s != "distilled")
 #: Sampler steps measured for ddim / dpm_solver_pp by default.
 STEPS = (5, 10, 20, 50)
-#: Denoiser arithmetic measured (``bf16`` only where the CPU has bfloat16 units, unless asked for).
-PRECISIONS = ("fp32", "bf16")
+#: Denoiser arithmetic that can be measured (by default fp32, and ``bf16`` where the CPU has bfloat16
+#: units; ``int8``, dynamically quantized Linear layers, when asked for).
+PRECISIONS = ("fp32", "bf16", "int8")
 #: How the denoiser runs: eager PyTorch, or through ``torch.compile`` (compilation in the warm-up windows).
 BACKENDS = ("eager", "compile")
 #: Training recipes whose throughput is measured.
@@ -94,7 +95,7 @@ class BenchSettings:
             _check_names(self.recipes, RECIPES, "--recipes", "recipe")
         if self.precisions is None:
             from ..generation import bf16_supported
-            object.__setattr__(self, "precisions", PRECISIONS if bf16_supported() else ("fp32",))
+            object.__setattr__(self, "precisions", ("fp32", "bf16") if bf16_supported() else ("fp32",))
         _check_names(self.precisions, PRECISIONS, "--precisions", "precision")
         _check_names(self.backends, BACKENDS, "--backends", "backend")
         if "compile" in self.backends and self.warmup < 1:

@@ -34,7 +34,7 @@ from .common import (add_g_s_max_t_arg, add_sampling_args, add_smooth_arg, g_s_m
                      output_path, sampling_from_args, smooth_from_args)
 
 #: ``--precision`` choices (a torch-free copy of :data:`cospeech.generation.PRECISIONS`: the CLI starts without torch).
-PRECISIONS = ("auto", "fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16", "int8")
 #: Checkpoint kinds that generate: personalized (with a style), the prior and the per-user LoRA baseline.
 MODEL_KINDS = ("personalized", "prior", "lora", "distilled")
 #: Kinds that take a style (a distilled run: the personalized teacher's guidance in one forward per step).
@@ -65,7 +65,8 @@ def register(subparsers) -> None:
     add_smooth_arg(p)
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="auto (bf16 where the CPU has AVX512-BF16/AMX units, else fp32; the default), fp32, or "
-                        "bf16: the denoiser on a bfloat16 copy (about 2x faster with those units, 3x slower without)")
+                        "bf16: the denoiser on a bfloat16 copy (about 2x faster with those units, 3x slower without), "
+                        "or int8: its Linear layers dynamically quantized (CPU; pays most for a distilled student)")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the denoiser (the first window waits for the compiler; pays with bf16)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0; same inputs, same output)")

@@ -130,7 +130,8 @@ def _add_generation_args(p) -> None:
     add_sampling_args(p)
     add_smooth_arg(p)
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
-                   help="auto (bf16 where the CPU has AVX512-BF16/AMX units, else fp32), fp32 or bf16")
+                   help="auto (bf16 where the CPU has AVX512-BF16/AMX units, else fp32), fp32, bf16 or int8 "
+                        "(dynamically quantized Linear layers, CPU)")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the denoiser: the first window waits for the compiler, later ones are faster")
     p.add_argument("--seed", type=int, default=0)

@@ -77,7 +77,7 @@ class EvalConfig:
     stats, ablation and encoder-selection headline numbers.  ``tts_*``:
     the TTS condition's voices and text (``SentenceGenerator(tts_text_seed)
     .paragraph(tts_sentences)``, the same text for every voice).  ``precision``:
-    the denoiser's arithmetic (``fp32``, or ``bf16``: see
+    the denoiser's arithmetic (``fp32``, ``bf16`` or ``int8``: see
     :class:`~cospeech.generation.WindowGenerator`).  ``eta``: DDIM's η (0 =
     deterministic; 1 with every step = DDPM's ancestral noise).  ``smooth``: σ in frames of the
     temporal smoothing of every generated window (:class:`~cospeech.generation.WindowGenerator`;
@@ -114,8 +114,8 @@ class EvalConfig:
         object.__setattr__(self, "eta", eta)
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise UserError(f"seeds must be distinct and at least one, got {list(self.seeds)}")
-        if self.precision not in ("fp32", "bf16"):
-            raise UserError(f"unknown precision {self.precision!r} (fp32, bf16)")
+        if self.precision not in ("fp32", "bf16", "int8"):
+            raise UserError(f"unknown precision {self.precision!r} (fp32, bf16, int8)")
         if not (self.g_s_max_t is None or self.g_s_max_t == "model"
                 or (isinstance(self.g_s_max_t, int) and not isinstance(self.g_s_max_t, bool) and self.g_s_max_t >= 0)):
             raise UserError(f"g_s_max_t must be a timestep index, None or 'model', got {self.g_s_max_t!r}")

@@ -34,9 +34,11 @@ from ..timebase import HOP, SEED_FRAMES, WINDOW
 __all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported", "n_frames_for", "n_windows_for",
            "resolve_precision", "smooth_window"]
 
-#: arithmetic of the denoiser's forwards: ``fp32`` (the trained weights as they are) or ``bf16``
-#: (a bfloat16 copy of the prior's weights; the sampler's own arithmetic stays float32).
-PRECISIONS = ("fp32", "bf16")
+#: arithmetic of the denoiser's forwards: ``fp32`` (the trained weights as they are), ``bf16`` (a
+#: bfloat16 copy of the prior's weights) or ``int8`` (a copy whose Linear layers are dynamically
+#: quantized: int8 weights, activations quantized per call, CPU only); the sampler's own arithmetic
+#: stays float32.
+PRECISIONS = ("fp32", "bf16", "int8")
 
 
 
@@ -133,6 +135,27 @@ def _weights_version(module: torch.nn.Module) -> tuple:
     return tuple(p._version for p in module.parameters()) + tuple(b._version for b in module.buffers())
 
 
+def _int8_copy(net: torch.nn.Module) -> torch.nn.Module:
+    """A copy of ``net`` whose ``nn.Linear`` layers are dynamically quantized to int8 (``torch.ao``'s
+    ``quantize_dynamic``: per-tensor int8 weights, activations quantized per call; fbgemm on x86).  The
+    Transformer's matrix products are nearly all of a forward, and at one branch per step (a distilled
+    student) they read every weight for 34 rows: int8 weights made the paper-size student's window
+    1.8x faster on a 2-core AVX2 EPYC.  ``torch.ao.quantization`` is deprecated upstream: where it is
+    gone, a one-line error."""
+    import warnings
+    with warnings.catch_warnings():  # its deprecation notices (import and quantization), once per cached copy
+        warnings.simplefilter("ignore")
+        try:
+            from torch.ao.quantization import quantize_dynamic
+        except ImportError:  # pragma: no cover - torch without torch.ao.quantization
+            raise UserError("precision int8 needs torch.ao.quantization.quantize_dynamic, which this torch "
+                            f"({torch.__version__}) lacks: use fp32") from None
+        if torch.backends.quantized.engine == "none":  # pragma: no cover - a torch without fbgemm/qnnpack
+            raise UserError("precision int8 needs a quantized engine (fbgemm or qnnpack); this torch has none: "
+                            "use fp32")
+        return quantize_dynamic(copy.deepcopy(net).eval(), {torch.nn.Linear}, dtype=torch.qint8)
+
+
 def _inference_net(prior: Denoiser, precision: str, compiled: bool) -> torch.nn.Module:
     """The prior itself (fp32, eager), or its bfloat16 copy and/or ``torch.compile`` wrapper, reused
     while the prior's weights are unchanged."""
@@ -142,7 +165,12 @@ def _inference_net(prior: Denoiser, precision: str, compiled: bool) -> torch.nn.
     cached = _NETS.setdefault(prior, {}).get(key)
     if cached is not None and cached[0] == version:
         return cached[1]
-    net = copy.deepcopy(prior).to(dtype=torch.bfloat16).eval() if precision == "bf16" else prior
+    if precision == "bf16":
+        net = copy.deepcopy(prior).to(dtype=torch.bfloat16).eval()
+    elif precision == "int8":
+        net = _int8_copy(prior)
+    else:
+        net = prior
     if compiled:
         net = torch.compile(net, dynamic=False)  # fixed shapes per call (K branches x 34 frames): one graph
     _NETS[prior][key] = (version, net)
@@ -207,7 +235,11 @@ class WindowGenerator:
             combination and the sampler update stay float32.  About 2x
             faster matrix products on CPUs with AVX512-BF16/AMX
             (:func:`bf16_supported`); each forward differs from fp32 by
-            about 0.6 % (relative norm).
+            about 0.6 % (relative norm).  ``int8`` runs them on a copy with
+            dynamically quantized Linear layers (:func:`_int8_copy`; CPU, no
+            ``compile``): the paper-size distilled student's window 1.8x
+            faster on a 2-core AVX2 CPU; its quality is checked by the
+            distilled bar (``bench/distill_bar.py --precision int8``).
         smooth: σ (frames at 15 Hz) of the Gaussian temporal smoothing of
             every sampled window (:func:`smooth_window`), before the
             cross-fade; 0 = the sampler's output as it is.  The sampled
@@ -231,6 +263,8 @@ class WindowGenerator:
         self.smooth = check_smooth(smooth)
         if precision not in PRECISIONS:
             raise UserError(f"unknown precision {precision!r} (choose from {', '.join(PRECISIONS)})")
+        if precision == "int8" and (torch.device(device).type != "cpu" or compile):
+            raise UserError("precision int8 runs on the CPU and without --compile (dynamically quantized Linear layers)")
         #: a guidance-distilled student (issue #20): ONE forward per step, see :meth:`_student_model_fn`
         self.student = isinstance(model, GuidedStudent)
         if isinstance(model, (PersonalizedDenoiser, GuidedStudent)):
