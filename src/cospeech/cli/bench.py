@@ -35,7 +35,7 @@ def register(subparsers) -> None:
     p.add_argument("--steps", default=None, metavar="LIST",
                    help="steps of ddim / dpm_solver_pp (default 5,10,20,50)")
     p.add_argument("--precisions", default=None, metavar="LIST",
-                   help="denoiser arithmetic: fp32,bf16 (default: both where the CPU has bfloat16 units, else fp32)")
+                   help="denoiser arithmetic: fp32, bf16, int8 (default: fp32 and bf16 where the CPU has bfloat16 units, else fp32)")
     p.add_argument("--backends", default=None, metavar="LIST",
                    help="eager and/or compile (torch.compile; compiles in the warm-up) (default eager)")
     p.add_argument("--repeats", type=int, default=None, metavar="N", help="timed windows per setting (default 20)")
