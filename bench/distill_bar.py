@@ -2,7 +2,7 @@
 VALIDATION people only (split ``val``, mocap: :class:`cospeech.benchmark.curves.ValidationBench`).
 
     python bench/distill_bar.py --teacher RUN --distill RUN2 --data WORLD --fgd FGD --judge JUDGE \\
-        --out RUN2/bar.json [--seeds 6] [--rows teacher,students] [--steps 4]
+        --out RUN2/bar.json [--seeds 6] [--rows teacher,students] [--steps 4] [--precision int8]
 
 Rows: the teacher under ``ddpm`` (500 steps, the reference), its shipped default sampler and its own
 ``distilled``-4 (= DDIM-4 undistilled, the control), then every stage of the distilled run at its
@@ -83,6 +83,8 @@ def main(argv=None) -> int:
     p.add_argument("--smooth", type=float, default=0.0,
                    help="σ (frames) of the windows' temporal smoothing (default 0: none, as the first run's bar; "
                         "rows already in --out must have the same)")
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "int8"),
+                   help="the students' arithmetic (the teacher rows stay fp32); rows are named with it unless fp32")
     p.add_argument("--steps", default="", help="also score every stage at these distilled step counts "
                    "(comma-separated, e.g. 4), besides its own")
     a = p.parse_args(argv)
@@ -107,14 +109,17 @@ def main(argv=None) -> int:
         for stage in sorted((s for s in d.iterdir() if (s / ckpt.RUN_MODEL).is_file()),
                             key=lambda s: -int(ckpt.read_info(s).extra["steps"])):
             n = int(ckpt.read_info(stage).extra["steps"])
-            todo.append((f"student {stage.name} distilled-{n}", stage, "distilled", n))
-            todo += [(f"student {stage.name} distilled-{m}", stage, "distilled", m)
+            q = "" if a.precision == "fp32" else f" {a.precision}"
+            todo.append((f"student {stage.name} distilled-{n}{q}", stage, "distilled", n, a.precision))
+            todo += [(f"student {stage.name} distilled-{m}{q}", stage, "distilled", m, a.precision)
                      for m in map(int, filter(None, a.steps.split(","))) if m != n]
-    for name, run, sampler, steps in todo:
+    todo = [t if len(t) == 5 else (*t, "fp32") for t in todo]  # the teacher rows: fp32
+    for name, run, sampler, steps, precision in todo:
         if name in done:
             continue
         t0 = time.perf_counter()
-        row = snapshot_row(run, bench, seeds=a.seeds, sampler=sampler, steps=steps, smooth=a.smooth)
+        row = snapshot_row(run, bench, seeds=a.seeds, sampler=sampler, steps=steps, smooth=a.smooth,
+                           precision=precision)
         row.update(name=name, path=str(run), seconds=time.perf_counter() - t0, real=bench.real)
         rows.append(row)
         out.write_text(json.dumps(rows, indent=1))

@@ -143,12 +143,13 @@ def val_loss(net, bench: ValidationBench) -> float | None:
 
 def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
                  g_a: float | None = None, sampler: str | None = None, steps: int | None = None,
-                 smooth: float | None = None, first_seed: int = 0) -> dict:
+                 smooth: float | None = None, first_seed: int = 0, precision: str = "fp32") -> dict:
     """Every curve metric of one checkpoint (module doc), at seeds ``first_seed .. first_seed + seeds − 1``
     (a later call with the next seeds extends a row: rows of disjoint seeds pool by their ``per_seed``
     lists); ``g_a``/``g_s`` None: the checkpoint's own;
     ``sampler``/``steps`` None: the package default (a ``distilled`` run: its own sampler and steps);
-    ``smooth``: σ in frames of the generated windows' temporal smoothing (None: the package default)."""
+    ``smooth``: σ in frames of the generated windows' temporal smoothing (None: the package default);
+    ``precision``: the forwards' arithmetic (:data:`~cospeech.generation.PRECISIONS`)."""
     info = ckpt.read_info(path)
     kind = info.kind
     net = load_net(str(path), ("prior", "personalized", "distilled"), "snapshot")
@@ -157,14 +158,15 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
     if steps is None and sampler != "ddpm":
         steps = int(info.extra["steps"]) if kind == "distilled" and sampler == "distilled" else DEFAULT_STEPS[sampler]
     cfg = EvalConfig(seeds=tuple(range(first_seed, first_seed + seeds)), sampler=sampler, steps=steps, eta=DEFAULT_ETA[sampler],
-                     **({} if smooth is None else {"smooth": smooth}))
+                     precision=precision, **({} if smooth is None else {"smooth": smooth}))
     diff = net.info.config.diffusion
     styled = kind in ("personalized", "distilled")
     gs = (diff.g_s if g_s is None else g_s) if styled else 0.0
     ga = diff.g_a if g_a is None else float(g_a)
     styles = enroll_styles(net, bench.test_set) if styled else None
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
-                 "g_a": ga, "g_s": gs, "sampler": sampler, "steps": cfg.steps, "smooth": cfg.smooth}
+                 "g_a": ga, "g_s": gs, "sampler": sampler, "steps": cfg.steps, "smooth": cfg.smooth,
+                 "precision": precision}
     # the judge's prototypes of the validation people: once, not once per seed
     space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
     per_seed = []
