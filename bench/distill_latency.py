@@ -80,7 +80,9 @@ def main() -> int:
     for k, v in speedups.items():
         print(f"{k} is {v:.1f}x faster than fp32 DDIM-15 ({a.size}, {a.threads} thread(s))")
     speedup = speedups.get("student distilled-4 (1 branch)", next(iter(speedups.values())))
-    out = {"size": a.size, "threads": a.threads, "repeats": a.repeats, "machine": machine_info(),
+    from cospeech.generation.window import cpu_flags
+    simd = sorted(f for f in cpu_flags() if f.startswith(("avx", "amx", "fma")) or "vnni" in f or "bf16" in f)
+    out = {"size": a.size, "threads": a.threads, "repeats": a.repeats, "machine": {**machine_info(), "simd_flags": simd},
            "s_per_window": rows, "speedup_vs_ddim15": speedup, "speedups_vs_ddim15": speedups,
            "params": {"teacher": sum(q.numel() for q in teacher.parameters()),
                       "student": sum(q.numel() for q in student.parameters())}}
