@@ -1,4 +1,4 @@
-"""Write docs/shipped/distill/match/README.md from the JSON files beside it (issue #20, sessions 11-12).
+"""Write docs/shipped/distill/match/README.md from the JSON files beside it (issue #20, sessions 11-13).
 
     .venv/bin/python scripts/distill_match_report.py [docs/shipped/distill/match]
 """
@@ -60,6 +60,69 @@ def six_seed_lines(d: Path) -> list[str]:
             *bar_table(json.loads(f.read_text()), lambda r: f"{r['label']}, step {r['step']}, 6 seeds"), ""]
 
 
+def _se(v) -> float:
+    import statistics
+    return statistics.stdev(v) / len(v) ** 0.5 if len(v) > 1 else float("nan")
+
+
+def fresh_lines(d: Path) -> list[str]:
+    """Session 13: tries 11-16 and the fresh-seed check (``tries11_13_6seeds.json``, ``fresh18.json``,
+    ``teacher_seeds6_23.json``), if measured."""
+    f = d / "fresh18.json"
+    if not f.is_file():
+        return []
+    teacher = json.loads((d / "teacher_seeds6_23.json").read_text())
+    per = {k: sum((t["per_seed"][k] for t in teacher), []) for k in ("sra", "coupling_r")}
+    mean = {k: sum(v) / len(v) for k, v in per.items()}
+    fresh = json.loads(f.read_text())
+    six = json.loads((d / "tries11_13_6seeds.json").read_text())
+    label = lambda r: f"{r['label']}, step {r['step']}" if r.get("step") else r["label"]  # noqa: E731
+    r4 = next(r for r in fresh if r["label"].startswith("round_4"))
+    se = lambda r, k: _se(r["per_seed"][k])  # noqa: E731
+    return [
+        "## Session 13: a speed score, a style score, and 18 fresh seeds",
+        "",
+        "Two optional terms of the match stage (off by default), both energy scores beside the bones' one:",
+        "`distill.match_speed` μ on each window's per-frame arm speed (33 values, the speed whose 1-s means the",
+        "speech-motion coupling correlates with the speech energy), and `distill.match_style` ν on each",
+        "stream's style (the mean over its windows of the frozen E_φ's μ, as enrollment averages it).  All",
+        "start from `round_4` with try 7's settings (rollout, ρ 0.88, lr 1e-4, 300 steps) unless stated.",
+        "",
+        "At seeds 0-5 against the 6-seed teacher row (`tries11_13_6seeds.json`):",
+        "",
+        *bar_table(six, label),
+        "",
+        "Try 13 (ν 0.1) at step 200 passes every line there.  Picking it would pick noise, so every",
+        "candidate was scored again at 18 *fresh* seeds (6-23), against the teacher's DDPM-500 at the same",
+        f"seeds (`teacher_seeds6_23.json`: SRA {100 * mean['sra']:.1f} ± {100 * _se(per['sra']):.1f}, "
+        f"speech r {mean['coupling_r']:.3f} ± {_se(per['coupling_r']):.3f}; `fresh18.json`):",
+        "",
+        *bar_table(fresh, label),
+        "",
+        f"Standard errors over the 18 seeds: SRA {100 * min(se(r, 'sra') for r in fresh):.1f}-"
+        f"{100 * max(se(r, 'sra') for r in fresh):.1f} points; speech r {min(se(r, 'coupling_r') for r in fresh):.3f}-"
+        f"{max(se(r, 'coupling_r') for r in fresh):.3f}.",
+        "",
+        "What the fresh seeds show:",
+        "",
+        "* Try 13's passing snapshot fails three lines at fresh seeds (amplitude, r, SRA): at 6 seeds the",
+        "  teacher's and a student's r each carry a standard error of about 0.04-0.07, more than the ±10 %",
+        "  bar (±0.026).  The bar needs many more seeds than 6 to decide r; 18 seeds make it about 0.02.",
+        "* With raw weights the SRA of every try swings 5-27 points between snapshots 50 steps apart, far",
+        "  beyond its 1-1.7-point standard error: the stage itself is noisy, not only its measurement.",
+        "* An EMA (0.99) of the student's weights (try 14) smooths the trajectory and shows the trend: the",
+        "  speed score lifts speech r from `round_4`'s 0.45x to about 0.8x by step 250-300, amplitude, speed,",
+        "  FGD and jitter stay inside the bar, and the SRA stays about where `round_4` left it (−6 to −7",
+        "  points) before both fall off after step 300.  A smaller learning rate (5e-5) is worse on SRA.",
+        f"* The SRA and the coupling are lost in the progressive rounds (`round_4`: r {r4['bar']['coupling_r'][0]:.2f}x, "
+        f"SRA {r4['bar']['sra'][0]:+.1f} at",
+        "  fresh seeds) and the match stage only partly gives them back.",
+        "* int8 (`--precision int8`) leaves the bar where fp32 has it: try 14 at step 250 in int8 against",
+        "  fp32 on the same seeds.",
+        "",
+    ]
+
+
 def main() -> int:
     d = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/shipped/distill/match")
     teacher = json.loads((d / "teacher_samplers.json").read_text())
@@ -70,7 +133,7 @@ def main() -> int:
     names = ["round_4 (ODE student)", "try 3, step 100", "try 3, step 300", "try 4, step 300", "try 5, step 100",
              "try 5, step 300"]
     lines = [
-        "# The distributional stage of the distillation (issue #20, sessions 11-12)",
+        "# The distributional stage of the distillation (issue #20, sessions 11-13)",
         "",
         "Generated by `scripts/distill_match_report.py` from the JSON files here; do not edit by hand.  All",
         "numbers: the validation people (split val, mocap, 7 people, 12 s each, 2 seeds, no temporal smoothing),",
@@ -195,6 +258,7 @@ def main() -> int:
         "stage) tests that.",
         "",
         *g1600_lines(d),
+        *fresh_lines(d),
         "## Next",
         "",
         "* The speech coupling is lost in the progressive rounds (guidance student 0.87x -> round_4 0.52x at",
