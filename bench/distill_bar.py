@@ -2,7 +2,7 @@
 VALIDATION people only (split ``val``, mocap: :class:`cospeech.benchmark.curves.ValidationBench`).
 
     python bench/distill_bar.py --teacher RUN --distill RUN2 --data WORLD --fgd FGD --judge JUDGE \\
-        --out RUN2/bar.json [--seeds 6] [--rows teacher,students] [--steps 4] [--precision int8]
+        --out RUN2/bar.json [--seeds 18] [--first-seed 0] [--rows teacher,students] [--steps 4] [--precision int8]
 
 Rows: the teacher under ``ddpm`` (500 steps, the reference), its shipped default sampler and its own
 ``distilled``-4 (= DDIM-4 undistilled, the control), then every stage of the distilled run at its
@@ -13,7 +13,7 @@ keep their per-seed values (``per_seed``), and the SRA's standard error over see
 ``--timing``: ms per window (1 thread, median) of each sampler.  Rows are appended to ``--out`` as
 they finish (a JSON list), so a partial run keeps its rows; rows already there are not recomputed:
 copy the teacher rows of an earlier bar into a new ``--out`` to score new students against the
-same reference (the DDPM-500 row takes about 9 min on one thread).
+same reference (the DDPM-500 row takes about 35 min at 18 seeds on one thread).
 """
 
 from __future__ import annotations
@@ -74,9 +74,12 @@ def main(argv=None) -> int:
     p.add_argument("--fgd", required=True)
     p.add_argument("--judge", required=True)
     p.add_argument("--out", required=True)
-    # 6: at 2 seeds the teacher's own SRA moved 2.7 points and its speech r 26 % from its 6-seed value, and
-    # students' SRA swung up to 19 points between neighbouring snapshots (docs/shipped/distill/match/README.md)
-    p.add_argument("--seeds", type=int, default=6)
+    # 18: at 6 seeds the teacher's and a student's speech r each carry a standard error of 0.04-0.07, more than
+    # the ±10 % bar (±0.026), and a student that passed every line at seeds 0-5 failed three at seeds 6-23; at 18
+    # seeds the error is about 0.02 (docs/shipped/distill/match/README.md, session 13)
+    p.add_argument("--seeds", type=int, default=18)
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="seeds first..first+seeds-1 (e.g. to confirm on fresh noise a snapshot chosen at seeds 0-5)")
     p.add_argument("--seconds", type=float, default=12.0)
     p.add_argument("--rows", default="teacher,students")
     p.add_argument("--timing", action="store_true")
@@ -92,6 +95,11 @@ def main(argv=None) -> int:
     out = Path(a.out)
     rows = json.loads(out.read_text()) if out.is_file() else []
     done = {(r["name"]) for r in rows}
+    seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    mixed = [r["name"] for r in rows if "seeds" in r and r["seeds"] != seeds]
+    if mixed:
+        p.error(f"{out} holds rows of other seeds than {a.first_seed}..{a.first_seed + a.seeds - 1} "
+                f"({mixed[0]}, ...): not comparable")
     other = sorted({r.get("smooth", 0.0) for r in rows} - {a.smooth})  # rows of the first bar: no "smooth", none
     if other:
         p.error(f"{out} holds rows with smooth {other}, not --smooth {a.smooth}: not comparable")
@@ -119,7 +127,7 @@ def main(argv=None) -> int:
             continue
         t0 = time.perf_counter()
         row = snapshot_row(run, bench, seeds=a.seeds, sampler=sampler, steps=steps, smooth=a.smooth,
-                           precision=precision)
+                           precision=precision, first_seed=a.first_seed)
         row.update(name=name, path=str(run), seconds=time.perf_counter() - t0, real=bench.real)
         rows.append(row)
         out.write_text(json.dumps(rows, indent=1))

@@ -166,7 +166,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
     styles = enroll_styles(net, bench.test_set) if styled else None
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
                  "g_a": ga, "g_s": gs, "sampler": sampler, "steps": cfg.steps, "smooth": cfg.smooth,
-                 "precision": precision}
+                 "precision": precision, "seeds": list(cfg.seeds)}
     # the judge's prototypes of the validation people: once, not once per seed
     space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
     per_seed = []
