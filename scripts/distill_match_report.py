@@ -78,6 +78,40 @@ def fresh_lines(d: Path) -> list[str]:
     six = json.loads((d / "tries11_13_6seeds.json").read_text())
     label = lambda r: f"{r['label']}, step {r['step']}" if r.get("step") else r["label"]  # noqa: E731
     r4 = next(r for r in fresh if r["label"].startswith("round_4"))
+    again = [r for r in fresh if r["label"].startswith("14, again")]
+    first = {r["step"]: r for r in fresh if r["label"].startswith("14: ")}
+    seed_note = ""
+    if again:
+        seed_note = ("  The same try 14 again with another training seed (train.seed 1) gives, at the same steps, "
+                     + "; ".join(f"step {r['step']}: r {r['bar']['coupling_r'][0]:.2f}x against "
+                                 f"{first[r['step']]['bar']['coupling_r'][0]:.2f}x, SRA {r['bar']['sra'][0]:+.1f} against "
+                                 f"{first[r['step']]['bar']['sra'][0]:+.1f}" for r in again if r["step"] in first)
+                     + ": the spread between runs is part of every comparison above.")
+    posture = []
+    pf = d / "posture_spread.json"
+    if pf.is_file():
+        ps = json.loads(pf.read_text())
+        t = ps.pop("teacher ddpm-500")
+        ctl = ps.get("control: teacher ddpm-500, next seeds")
+        posture = ["`posture_spread.json` (`scripts/distill_posture.py`, 3 seeds from seed 6): per person, the mean arm",
+                   "pose and the arm s.d. of each model's motion, against the teacher's DDPM-500 (between-person posture",
+                   f"spread {t['spread']:.3f}, the mean distance of a person's mean pose from the people's mean); the",
+                   "control is the teacher's DDPM-500 again at the next 3 seeds (sampling noise alone):", "",
+                   "| student | between-person spread | posture error to the teacher | slope on the teacher | amplitude corr. |",
+                   "|---|---|---|---|---|"]
+        posture += [f"| `{'/'.join(k.split('/')[-3:])}` | {v['spread']:.3f} | {v['err_to_teacher']:.3f} | "
+                    f"{v['posture_slope']:.2f} | {v['amp_corr']:.2f} |" for k, v in ps.items()]
+        studs = {k: v for k, v in ps.items() if not k.startswith("control")}
+        worst = max(v["err_to_teacher"] for v in studs.values())
+        best = min(v["err_to_teacher"] for v in studs.values())
+        posture += ["", "The students keep the spread of the postures between people (no collapse to one pose)."]
+        if ctl is not None:
+            posture[-1] += (f"  Each person's posture lands {best:.2f}-{worst:.2f} from the teacher's, against "
+                            f"{ctl['err_to_teacher']:.2f} for the teacher itself at other seeds: "
+                            + ("an excess that is a likely part of the SRA they lose (the robot judge of #18 lost 20-31 "
+                               "points to posture)." if best > 1.3 * ctl["err_to_teacher"] else
+                               "little more than sampling noise, so posture is not what costs the SRA."))
+        posture.append("")
     se = lambda r, k: _se(r["per_seed"][k])  # noqa: E731
     return [
         "## Session 13: a speed score, a style score, and 18 fresh seeds",
@@ -117,9 +151,13 @@ def fresh_lines(d: Path) -> list[str]:
         f"* The SRA and the coupling are lost in the progressive rounds (`round_4`: r {r4['bar']['coupling_r'][0]:.2f}x, "
         f"SRA {r4['bar']['sra'][0]:+.1f} at",
         "  fresh seeds) and the match stage only partly gives them back.",
+        "* Neither a style score with the EMA (try 16), nor starting from the guidance student without",
+        "  rounds (try 15), nor twice the batch (try 17) gets the SRA back; try 17 also keeps less of the",
+        "  coupling than try 14." + (seed_note if seed_note else ""),
         "* int8 (`--precision int8`) leaves the bar where fp32 has it: try 14 at step 250 in int8 against",
         "  fp32 on the same seeds.",
         "",
+        *posture,
     ]
 
 
@@ -261,14 +299,17 @@ def main() -> int:
         *fresh_lines(d),
         "## Next",
         "",
-        "* The speech coupling is lost in the progressive rounds (guidance student 0.87x -> round_4 0.52x at",
-        "  1,600 guidance steps): rounds that also match the audio-guidance direction (the Δa head's own",
-        "  target, not only the composite), or a match stage whose features include the speech (e.g. the",
-        "  per-window speed against the speech energy), are the next things to try.",
-        "* The SRA of students trained straight from the guidance student falls 6-14 points: the style head",
-        "  needs the same care (its relative error is 0.26 after 1,600 steps).",
-        "* Judge the bar at 6 or more seeds (and more people for SRA and r): at 2 seeds the SRA swings by",
-        "  up to 19 points between neighbouring snapshots.",
+        "* Judge every candidate at 18 or more fresh seeds (`bench/distill_bar.py` now defaults to 18 and takes",
+        "  `--first-seed`): at 6 seeds the speech r's standard error exceeds the ±10 % bar.",
+        "* Train the match stage with an EMA of the weights and compare runs by replicates (another",
+        "  `train.seed`), not single runs: raw snapshots swing by up to 27 SRA points, and two runs of one",
+        "  setting differ by more than the bar.",
+        "* The SRA and the coupling are lost in the progressive rounds, and no match-stage term tried here",
+        "  (bones, speed, style) gives the SRA back.  Next: rounds that keep the distribution (e.g. each",
+        "  round trained with the match stage's score against the previous student's own samples, not a",
+        "  regression on its two DDIM steps), or a consistency-style stage straight from the teacher.",
+        "* At the paper size the latency line holds with `--precision int8` (`../latency/README.md`); the",
+        "  quality line is the open one.",
     ]
     (d / "README.md").write_text("\n".join(lines) + "\n")
     return 0
