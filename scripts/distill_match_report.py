@@ -86,7 +86,8 @@ def fresh_lines(d: Path) -> list[str]:
                      + "; ".join(f"step {r['step']}: r {r['bar']['coupling_r'][0]:.2f}x against "
                                  f"{first[r['step']]['bar']['coupling_r'][0]:.2f}x, SRA {r['bar']['sra'][0]:+.1f} against "
                                  f"{first[r['step']]['bar']['sra'][0]:+.1f}" for r in again if r["step"] in first)
-                     + ": the spread between runs is part of every comparison above.")
+                     + ": the spread between runs is part of every comparison above, and the run that follows the "
+                       "speech more keeps the person less (as μ 1-4 did in try 11).")
     posture = []
     pf = d / "posture_spread.json"
     if pf.is_file():
