@@ -16,7 +16,7 @@ from cospeech.models import PersonalizedDenoiser
 from cospeech.models.denoiser import parameterization_of
 from cospeech.skeleton import ARM_COLUMNS
 from cospeech.training.recipes.distill_match import (arm_speed, build_pool, energy_score, match_features, match_recipe,
-                                                     speed_score, style_score, teacher_ddpm)
+                                                     posture_score, speed_score, style_score, teacher_ddpm)
 from cospeech.training.runs import RunOptions, distill_stages, train_distill
 from test_distill import QUICK, env  # noqa: F401  (the module's teacher and corpus)
 
@@ -139,6 +139,24 @@ def test_the_style_score_prefers_streams_of_the_targets_own_people():
     y = right[0].clone().requires_grad_(True)
     style_score(enc, [y, *right[1:]], zs, b, m, 1.0).backward()
     assert float(y.grad.abs().sum()) > 0
+
+
+def test_the_posture_score_prefers_streams_with_the_targets_own_postures():
+    """distill.match_posture: a stream's mean ARM pose over its windows.  Streams with each target's arm
+    posture score better than the same streams dealt to the wrong targets; non-arm columns do not count."""
+    g = torch.Generator().manual_seed(1)
+    b, m, k = 16, 4, 2
+    arm = torch.as_tensor(ARM_COLUMNS)
+    pose = torch.zeros(b, 126)
+    pose[:, arm] = torch.randn(b, len(arm), generator=g)
+    zs = [pose[:, None] + 0.3 * torch.randn(b, 34, 126, generator=g) for _ in range(k)]
+    right = [pose.repeat_interleave(m, 0)[:, None] + 0.3 * torch.randn(b * m, 34, 126, generator=g) for _ in range(k)]
+    wrong = [y.reshape(b, m, 34, 126).roll(1, dims=0).reshape(b * m, 34, 126) for y in right]
+    s_right, s_wrong = posture_score(right, zs, b, m, 1.0), posture_score(wrong, zs, b, m, 1.0)
+    assert float(s_right) < 0.5 * float(s_wrong), (float(s_right), float(s_wrong))
+    other = torch.ones(126)
+    other[arm] = 0.0  # moving every non-arm column changes nothing
+    torch.testing.assert_close(posture_score([y + 5 * other for y in right], zs, b, m, 1.0), s_right)
 
 
 def test_the_chain_is_the_distilled_sampler_and_carries_gradients():
@@ -295,7 +313,8 @@ def test_match_stage_teacher_stays_frozen_and_the_student_learns(env, tmp_path):
                                            ("match_repel", 1.2, r"match_repel must be in \(0, 1\]"),
                                            ("match_speed", -0.5, "match_speed must be a finite number >= 0"),
                                            ("match_speed", float("inf"), "match_speed must be a finite number >= 0"),
-                                           ("match_style", -1.0, "match_style must be a finite number >= 0")])
+                                           ("match_style", -1.0, "match_style must be a finite number >= 0"),
+                                           ("match_posture", float("nan"), "match_posture must be a finite number")])
 def test_bad_match_settings_are_one_line_errors(key, value, msg):
     with pytest.raises(UserError, match=msg):
         DistillConfig(**{key: value})
@@ -376,6 +395,14 @@ def test_rollout_streams_each_student_sample_on_its_own_seeds(env, tmp_path, mon
         total, sc = with_style.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
     assert "speed_score" not in sc and float(sc["style_score"]) > 0
     torch.testing.assert_close(total, base + 3.0 * sc["style_score"], rtol=1e-5, atol=1e-6)
+    # distill.match_posture adds its weight x the streams' posture score
+    posed = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3", "distill.match_posture=0.5"])
+    with_posture = match_recipe(posed, None, teacher=env / "teacher", parent=tmp_path / "g",
+                                pool_path=tmp_path / "pool.safetensors")
+    with torch.no_grad():
+        total, sc = with_posture.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
+    assert float(sc["posture_score"]) > 0
+    torch.testing.assert_close(total, base + 0.5 * sc["posture_score"], rtol=1e-5, atol=1e-6)
 
 
 def test_rollout_stage_runs_inside_train_distill(env, tmp_path):  # noqa: F811

@@ -252,6 +252,8 @@ class DistillConfig:
     #: weight ν of a third energy score on each stream's style: the mean over its windows of the frozen
     #: E_φ's μ (the person's identity as the method's own encoder sees it); 0 = off
     match_style: float = 0.0
+    #: weight of a fourth energy score on each stream's posture: its mean arm pose over all its frames; 0 = off
+    match_posture: float = 0.0
 
     def __post_init__(self) -> None:
         if self.match_steps < 0:
@@ -275,6 +277,8 @@ class DistillConfig:
             raise UserError(f"distill.match_space must be bones or window, got {self.match_space!r}")
         if not (math.isfinite(self.match_repel) and 0 < self.match_repel <= 1):
             raise UserError(f"distill.match_repel must be in (0, 1], got {self.match_repel}")
+        if not (math.isfinite(self.match_posture) and self.match_posture >= 0):
+            raise UserError(f"distill.match_posture must be a finite number >= 0, got {self.match_posture}")
         if not (math.isfinite(self.match_style) and self.match_style >= 0):
             raise UserError(f"distill.match_style must be a finite number >= 0, got {self.match_style}")
         if not (math.isfinite(self.match_speed) and self.match_speed >= 0):

@@ -69,7 +69,7 @@ MATCH = "distill_match"
 #: the feature spaces of the energy score (:func:`match_features`)
 MATCH_SPACES = ("window", "bones")
 
-__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "arm_speed", "speed_score", "style_score", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
+__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "arm_speed", "speed_score", "style_score", "posture_score", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
            "build_pool", "match_loss", "match_batch_size", "match_recipe"]
 
 
@@ -264,6 +264,20 @@ def style_score(encoder: nn.Module, ys: list[torch.Tensor], zs: list[torch.Tenso
     return energy_score(ey.reshape(b, m, -1) / scale, ez / scale, repel)
 
 
+def posture_score(ys: list[torch.Tensor], zs: list[torch.Tensor], b: int, m: int, repel: float) -> torch.Tensor:
+    """The energy score of the streams' postures: a stream's mean arm pose over all the frames of its windows
+    (``ys``: k windows ``(B·m, 34, 126)``; ``zs``: the teacher's ``(B, 34, 126)``), divided by the rms of
+    the targets' postures about their batch mean (no gradient).  Why: the students put each validation
+    person's posture 5-7x the teacher's own seed-to-seed error away from the teacher's
+    (docs/shipped/distill/match/README.md, session 13)."""
+    cols = torch.as_tensor(ARM_COLUMNS, device=ys[0].device)
+    py = torch.stack([y.index_select(-1, cols).mean(dim=1) for y in ys]).mean(dim=0)
+    with torch.no_grad():
+        pz = torch.stack([z.index_select(-1, cols).mean(dim=1) for z in zs]).mean(dim=0)
+        scale = (pz - pz.mean(dim=0)).pow(2).mean().sqrt().clamp_min(1e-8)
+    return energy_score(py.reshape(b, m, -1) / scale, pz / scale, repel)
+
+
 def _velocity_factor(dc, z: torch.Tensor) -> torch.Tensor:
     """λ = ``distill.match_velocity`` x rms(z) / rms(Δz) over the targets ``z (..., 34, 126)`` (no gradient)."""
     with torch.no_grad():
@@ -320,6 +334,10 @@ def match_loss(student_schedule, n: int, dc, *, param, weight: torch.Tensor | No
         if speed:
             scalars["speed_score"] = torch.stack(speed).mean().detach()
         loss = torch.stack(losses).mean()
+        if dc.match_posture > 0:
+            po = posture_score(ys, [z[:, j] for j in range(k)], b, m, dc.match_repel)
+            scalars["posture_score"] = po.detach()
+            loss = loss + dc.match_posture * po
         if dc.match_style > 0:
             st = style_score(model.encoder, ys, [z[:, j] for j in range(k)], b, m, dc.match_repel)
             scalars["style_score"] = st.detach()
