@@ -78,7 +78,7 @@ def fresh_lines(d: Path) -> list[str]:
     six = json.loads((d / "tries11_13_6seeds.json").read_text())
     label = lambda r: f"{r['label']}, step {r['step']}" if r.get("step") else r["label"]  # noqa: E731
     r4 = next(r for r in fresh if r["label"].startswith("round_4"))
-    again = [r for r in fresh if r["label"].startswith("14, again")]
+    again = [r for r in fresh if r["label"].startswith("14, again")]  # try 14's replicate (train.seed 1)
     first = {r["step"]: r for r in fresh if r["label"].startswith("14: ")}
     seed_note = ""
     if again:
@@ -115,9 +115,10 @@ def fresh_lines(d: Path) -> list[str]:
         posture.append("")
     se = lambda r, k: _se(r["per_seed"][k])  # noqa: E731
     return [
-        "## Session 13: a speed score, a style score, and 18 fresh seeds",
+        "## Session 13: speed, style and posture scores, and 18 fresh seeds",
         "",
-        "Two optional terms of the match stage (off by default), both energy scores beside the bones' one:",
+        "Three optional terms of the match stage (off by default; the third, `distill.match_posture`, after the",
+        "posture check below), all energy scores beside the bones' one:",
         "`distill.match_speed` μ on each window's per-frame arm speed (33 values, the speed whose 1-s means the",
         "speech-motion coupling correlates with the speech energy), and `distill.match_style` ν on each",
         "stream's style (the mean over its windows of the frozen E_φ's μ, as enrollment averages it).  All",
@@ -153,8 +154,9 @@ def fresh_lines(d: Path) -> list[str]:
         f"SRA {r4['bar']['sra'][0]:+.1f} at",
         "  fresh seeds) and the match stage only partly gives them back.",
         "* Neither a style score with the EMA (try 16), nor starting from the guidance student without",
-        "  rounds (try 15), nor twice the batch (try 17) gets the SRA back; try 17 also keeps less of the",
-        "  coupling than try 14." + (seed_note if seed_note else ""),
+        "  rounds (try 15), nor twice the batch (try 17), nor a posture score (try 18: the energy score of",
+        "  each stream's mean arm pose, `distill.match_posture`, both training seeds) gets the SRA back; try 17",
+        "  keeps less of the coupling than try 14 and try 18 loses more SRA." + (seed_note if seed_note else ""),
         "* int8 (`--precision int8`) leaves the bar where fp32 has it: try 14 at step 250 in int8 against",
         "  fp32 on the same seeds.",
         "",
