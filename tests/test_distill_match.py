@@ -378,31 +378,20 @@ def test_rollout_streams_each_student_sample_on_its_own_seeds(env, tmp_path, mon
     grads = [p.grad for p in recipe.model.denoiser.parameters() if p.requires_grad and p.grad is not None]
     assert grads and sum(float(g.abs().sum()) for g in grads) > 0  # the chains are trained, seeds aside
 
-    # distill.match_speed = μ adds μ x the arm-speed score of every window to the same loss (same noises)
-    sped = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3", "distill.match_speed=2.0"])
-    with_speed = match_recipe(sped, None, teacher=env / "teacher", parent=tmp_path / "g",
-                              pool_path=tmp_path / "pool.safetensors")
+    # each extra term (distill.match_speed / _style / _posture = w) adds w x its own score to the same loss
+    # (same noises), and only its own score is reported
     with torch.no_grad():
         base, _ = recipe.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
-        total, sc = with_speed.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
-    assert "speed_score" not in scalars and float(sc["speed_score"]) > 0
-    torch.testing.assert_close(total, base + 2.0 * sc["speed_score"], rtol=1e-5, atol=1e-6)
-    # distill.match_style = ν adds ν x the streams' style score (frozen E_φ) to it
-    styled = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3", "distill.match_style=3.0"])
-    with_style = match_recipe(styled, None, teacher=env / "teacher", parent=tmp_path / "g",
+    for key, w, name in (("match_speed", 2.0, "speed_score"), ("match_style", 3.0, "style_score"),
+                         ("match_posture", 0.5, "posture_score")):
+        cfg_w = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3", f"distill.{key}={w}"])
+        with_w = match_recipe(cfg_w, None, teacher=env / "teacher", parent=tmp_path / "g",
                               pool_path=tmp_path / "pool.safetensors")
-    with torch.no_grad():
-        total, sc = with_style.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
-    assert "speed_score" not in sc and float(sc["style_score"]) > 0
-    torch.testing.assert_close(total, base + 3.0 * sc["style_score"], rtol=1e-5, atol=1e-6)
-    # distill.match_posture adds its weight x the streams' posture score
-    posed = build_config(preset_name="tiny", overrides=[*ROLL, "train.batch_size=3", "distill.match_posture=0.5"])
-    with_posture = match_recipe(posed, None, teacher=env / "teacher", parent=tmp_path / "g",
-                                pool_path=tmp_path / "pool.safetensors")
-    with torch.no_grad():
-        total, sc = with_posture.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
-    assert float(sc["posture_score"]) > 0
-    torch.testing.assert_close(total, base + 0.5 * sc["posture_score"], rtol=1e-5, atol=1e-6)
+        with torch.no_grad():
+            total, sc = with_w.loss_fn(recipe.model, batch, torch.Generator().manual_seed(5))
+        assert name not in scalars and float(sc[name]) > 0, key
+        assert not {"speed_score", "style_score", "posture_score"} - {name} & set(sc), key
+        torch.testing.assert_close(total, base + w * sc[name], rtol=1e-5, atol=1e-6)
 
 
 def test_rollout_stage_runs_inside_train_distill(env, tmp_path):  # noqa: F811

@@ -277,14 +277,10 @@ class DistillConfig:
             raise UserError(f"distill.match_space must be bones or window, got {self.match_space!r}")
         if not (math.isfinite(self.match_repel) and 0 < self.match_repel <= 1):
             raise UserError(f"distill.match_repel must be in (0, 1], got {self.match_repel}")
-        if not (math.isfinite(self.match_posture) and self.match_posture >= 0):
-            raise UserError(f"distill.match_posture must be a finite number >= 0, got {self.match_posture}")
-        if not (math.isfinite(self.match_style) and self.match_style >= 0):
-            raise UserError(f"distill.match_style must be a finite number >= 0, got {self.match_style}")
-        if not (math.isfinite(self.match_speed) and self.match_speed >= 0):
-            raise UserError(f"distill.match_speed must be a finite number >= 0, got {self.match_speed}")
-        if not (math.isfinite(self.match_velocity) and self.match_velocity >= 0):
-            raise UserError(f"distill.match_velocity must be a finite number >= 0, got {self.match_velocity}")
+        for name in ("match_posture", "match_style", "match_speed", "match_velocity"):  # weights of the score's terms
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise UserError(f"distill.{name} must be a finite number >= 0, got {v}")
         for name in ("steps", "start_steps"):
             if getattr(self, name) < 1:
                 raise UserError(f"distill.{name} must be >= 1, got {getattr(self, name)}")

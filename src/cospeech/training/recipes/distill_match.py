@@ -39,6 +39,10 @@ chains, each student sample's window j + 1 seeded with its own window j.  On the
 removed the excess drift of the posture between windows (1.04x the teacher's, against 1.42x without)
 but not the excess movement within them (1.26x): docs/shipped/distill/match/README.md, try 6.
 ``distill.match_repel`` (ρ < 1) weighs the spread term down, a knob against that over-dispersion (try 7).
+Optional extra terms, each an energy score with the same ρ and added with its weight (0 = off):
+``distill.match_speed`` on each window's per-frame arm speed (:func:`speed_score`), ``distill.match_style``
+on each stream's frozen-E_φ style (:func:`style_score`) and ``distill.match_posture`` on each stream's mean
+arm pose (:func:`posture_score`).  None gave back the SRA the rounds lose (README, session 13).
 """
 
 from __future__ import annotations
@@ -69,7 +73,8 @@ MATCH = "distill_match"
 #: the feature spaces of the energy score (:func:`match_features`)
 MATCH_SPACES = ("window", "bones")
 
-__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "arm_speed", "speed_score", "style_score", "posture_score", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
+__all__ = ["MATCH", "MATCH_SPACES", "energy_score", "match_features", "arm_speed", "speed_score", "style_score",
+           "posture_score", "teacher_ddpm", "PoolDataset", "ChainPoolDataset",
            "build_pool", "match_loss", "match_batch_size", "match_recipe"]
 
 
