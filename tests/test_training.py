@@ -257,6 +257,32 @@ def test_loop_saves_ema_weights(toy_kind, tmp_path):
     assert not torch.equal(model.weight, recipe.model.weight)  # raw weights differ from their average
 
 
+def test_an_ema_run_keeps_raw_snapshots_beside_its_averaged_ones(toy_kind, tmp_path):
+    from cospeech.benchmark.curves import snapshots
+
+    cfg = build_config(preset_name="tiny", overrides=["train.batch_size=4", "train.epochs=2", "train.ema=0.5"])
+    recipe = _toy_recipe()
+    train(recipe, cfg=cfg, run_dir=tmp_path / "run", progress=False, device="cpu", snapshot_every=3)
+    state = torch.load(tmp_path / "run" / "state.pt", weights_only=True)
+    (s_ema, ema6), = [(s, p) for s, p in snapshots(tmp_path / "run") if s == 6 and "snapshots" in str(p)]
+    raw = snapshots(tmp_path / "run", "raw")
+    assert [s for s, _ in raw] == [3, 6]
+    raw6, info = checkpoint.load(raw[-1][1])
+    assert info.extra["weights"] == "raw" and info.state["step"] == 6
+    assert torch.equal(raw6.weight, state["model"]["weight"])  # the raw weights of step 6, not their average
+    avg6, info = checkpoint.load(ema6)
+    assert info.extra["weights"] == "ema" and torch.equal(avg6.weight, state["ema"]["shadow"]["weight"])
+    assert not torch.equal(raw6.weight, avg6.weight)
+    # a run without EMA has no raw copies (its snapshots are raw); a bad name is a one-line error
+    cfg = build_config(preset_name="tiny", overrides=["train.batch_size=4", "train.epochs=1"])
+    train(_toy_recipe(), cfg=cfg, run_dir=tmp_path / "plain", progress=False, device="cpu", snapshot_every=3)
+    assert not (tmp_path / "plain" / "snapshots" / "raw").exists()
+    with pytest.raises(UserError, match="no raw snapshots"):
+        snapshots(tmp_path / "plain", "raw")
+    with pytest.raises(UserError, match="'run' or 'raw'"):
+        snapshots(tmp_path / "run", "ema")
+
+
 def test_loop_stops_on_non_finite_loss(toy_kind, tmp_path):
     cfg = build_config(preset_name="tiny", overrides=["train.batch_size=4", "train.epochs=1"])
     with pytest.raises(FloatingPointError, match="non-finite"):

@@ -43,19 +43,29 @@ from ..eval.operating_point import VAL_DOMAIN, VAL_SPLIT
 from ..eval.protocol import EvalConfig, build_test_set, windows_of
 from ..eval.scorers import FGDScorer, Judge
 from ..skeleton import ARM_COLUMNS
+from ..training.loop import RAW_SNAPSHOT_DIR, SNAPSHOT_DIR
 
 _STEP = re.compile(r"step_(\d+)\.safetensors$")
 #: validation windows for the loss
 LOSS_WINDOWS = 256
 
 
-def snapshots(run: str | Path) -> list[tuple[int, Path]]:
-    """``[(step, checkpoint)]`` of a run, by step: its snapshots, then its final model unless a snapshot
-    of the same step holds the same weights (a final model whose weights were replaced, e.g. by the
-    raw weights of an EMA run, is listed after that snapshot)."""
+def snapshots(run: str | Path, weights: str = "run") -> list[tuple[int, Path]]:
+    """``[(step, checkpoint)]`` of a run, by step.
+
+    ``weights="run"``: its snapshots as saved (EMA weights for a run with EMA), then its final model
+    unless a snapshot of the same step holds the same weights (a final model whose weights were
+    replaced, e.g. by the raw weights of an EMA run, is listed after that snapshot).
+    ``weights="raw"``: the raw weights an EMA run keeps beside its snapshots (``snapshots/raw``)."""
     run = Path(run)
-    out = [(int(m.group(1)), p) for p in sorted((run / "snapshots").glob("step_*.safetensors"))
-           if (m := _STEP.search(p.name))]
+    if weights not in ("run", "raw"):
+        raise UserError(f"snapshot weights must be 'run' or 'raw', got {weights!r}")
+    folder = run / SNAPSHOT_DIR / (RAW_SNAPSHOT_DIR if weights == "raw" else "")
+    out = [(int(m.group(1)), p) for p in sorted(folder.glob("step_*.safetensors")) if (m := _STEP.search(p.name))]
+    if weights == "raw":
+        if not out:
+            raise UserError(f"{run}: no raw snapshots ({folder}); only a run with train.ema > 0 keeps them")
+        return out
     final = run / ckpt.RUN_MODEL
     if final.is_file():
         info = ckpt.read_info(final)
@@ -194,12 +204,13 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
 
 
 def learning_curve(run: str | Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
-                   g_a: float | None = None,
+                   g_a: float | None = None, weights: str = "run",
                    say: Callable[[str], None] = lambda m: None) -> list[dict]:
-    """One :func:`snapshot_row` per snapshot of ``run``, with ``step`` and ``hours``."""
+    """One :func:`snapshot_row` per snapshot of ``run`` (``weights``: see :func:`snapshots`), with
+    ``step`` and ``hours``."""
     hours = step_hours(run)
     rows = []
-    for step, path in snapshots(run):
+    for step, path in snapshots(run, weights):
         row = {"step": step, "hours": hours.get(step), **snapshot_row(path, bench, seeds=seeds, g_s=g_s, g_a=g_a)}
         rows.append(row)
         say(f"{Path(run).name} step {step}: " + ", ".join(

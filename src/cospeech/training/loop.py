@@ -22,6 +22,9 @@ checkpoint kind of the result.  :func:`train` does the rest:
       RUN/scalars.jsonl      one JSON line per log step
       RUN/snapshots/step_NNNNNNN.safetensors
                              the model at every ``snapshot_every`` steps (learning curves), if asked
+      RUN/snapshots/raw/step_NNNNNNN.safetensors
+                             with EMA on, the raw weights of the same steps too: the averaged
+                             weights lag the raw ones, and either may be the one to ship
       RUN/tensorboard/       event files, only if the tensorboard package is importable
 
 * checkpoints after every ``checkpoint_every`` steps, at each epoch end and
@@ -64,6 +67,8 @@ from .state import EMA, ScalarLog, capture_rng, restore_rng, seed_everything
 STATE_FILE = "state.pt"
 CONFIG_FILE = "config.json"
 SNAPSHOT_DIR = "snapshots"
+#: under SNAPSHOT_DIR: the raw weights of an EMA run's snapshots
+RAW_SNAPSHOT_DIR = "raw"
 STATE_VERSION = 1
 #: Config fields that may differ between a run and its resumption (how long it trains, not what).
 RESUMABLE_CHANGES = ("train.epochs", "train.num_workers", "distill.guidance_steps", "distill.round_steps")
@@ -230,7 +235,8 @@ def train(recipe: Recipe, *, cfg: Config, run_dir: str | Path, resume: bool = Fa
     callbacks); an exception from it aborts the run, like a kill.
     ``snapshot_every``: also keep the model of every N-th step as
     ``RUN/snapshots/step_NNNNNNN.safetensors`` (a checkpoint is taken there
-    too; 0 = none), for learning curves over training length.
+    too; 0 = none), for learning curves over training length; with EMA on,
+    also the raw weights as ``RUN/snapshots/raw/step_NNNNNNN.safetensors``.
     """
     tc = cfg.train
     if tc.epochs < 0 or tc.batch_size <= 0 or log_every <= 0 or checkpoint_every < 0 or snapshot_every < 0:
@@ -335,6 +341,10 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
         if snapshot_every and step % snapshot_every == 0 and step > 0:
             (run_dir / SNAPSHOT_DIR).mkdir(exist_ok=True)
             ckpt.save(run_dir / SNAPSHOT_DIR / f"step_{step:07d}.safetensors", weights, **meta)
+            if ema is not None:
+                (run_dir / SNAPSHOT_DIR / RAW_SNAPSHOT_DIR).mkdir(exist_ok=True)
+                ckpt.save(run_dir / SNAPSHOT_DIR / RAW_SNAPSHOT_DIR / f"step_{step:07d}.safetensors",
+                          model.state_dict(), **{**meta, "extra": {**meta["extra"], "weights": "raw"}})
 
     sums: dict[str, torch.Tensor] = {}
     n_acc, n_items, last, t_start, step0 = 0, 0, {}, time.perf_counter(), step
