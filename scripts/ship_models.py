@@ -2,8 +2,9 @@
 
     .venv/bin/python scripts/ship_models.py RUNS_DIR
 
-RUNS/{model,prior,fgd,judge,judge_robot}/model.safetensors -> src/cospeech/assets/models/<name>.safetensors
-(bit for bit) and src/cospeech/assets/models/models.json (cospeech.pretrained: SHA-256, kind,
+RUNS/{model,fgd,judge,judge_robot}/model.safetensors -> src/cospeech/assets/models/<name>.safetensors
+(bit for bit), and as prior.safetensors the very checkpoint the refinement froze (the refined run
+records its path and fingerprint: for an EMA prior run, a raw snapshot, RUN/snapshots/raw/step_N) and src/cospeech/assets/models/models.json (cospeech.pretrained: SHA-256, kind,
 parameters, fingerprint, what each is, how it was trained: steps and wall time from the run).
 """
 import json
@@ -25,8 +26,9 @@ DESCRIPTIONS = {
 SOURCE = {"model": "model", "prior": "prior", "fgd": "fgd", "judge": "judge", "judge_robot": "judge_robot"}
 
 
-def training_record(run: Path) -> dict:
-    info = checkpoint.read_info(run)
+def training_record(run: Path, weights: Path | None = None) -> dict:
+    """Steps, epochs, recipe and wall hours of the checkpoint ``weights`` (default: the run's own) of ``run``."""
+    info = checkpoint.read_info(weights or run)
     rec = {"steps": info.state.get("step"), "epochs": info.state.get("epoch"), "recipe": info.extra.get("recipe")}
     scal = run / "scalars.jsonl"
     if scal.is_file():  # the wall time at the shipped checkpoint's step (a run may have gone on past it)
@@ -39,6 +41,18 @@ def training_record(run: Path) -> dict:
     return rec
 
 
+def frozen_prior(model: Path, prior_run: Path) -> Path:
+    """The prior checkpoint the personalized ``model`` froze; it must lie in ``prior_run`` and match the
+    fingerprint the refinement recorded."""
+    extra = checkpoint.read_info(model).extra
+    path = Path(extra["prior"]).resolve()
+    if prior_run.resolve() not in path.parents:
+        sys.exit(f"ship_models: {model} froze {path}, which is not in {prior_run}")
+    if checkpoint.read_info(path).fingerprint != extra["prior_fingerprint"]:
+        sys.exit(f"ship_models: {path} no longer has the fingerprint {model} recorded")
+    return path
+
+
 def main() -> int:
     runs = Path(sys.argv[1])
     dest = pretrained.ROOT
@@ -46,11 +60,13 @@ def main() -> int:
     entries = {}
     for name, src in SOURCE.items():
         f = checkpoint.read_info(runs / src).path
+        if name == "prior":
+            f = frozen_prior(runs / "model", runs / src)
         shutil.copyfile(f, dest / f"{name}.safetensors")
         # the tuned run is a copy of the refined one: its training is the refinement's
         trained = runs / ("refined" if name == "model" else src)
         entries[name] = {"file": f"{name}.safetensors", "description": DESCRIPTIONS[name],
-                         "training": training_record(trained)}
+                         "training": training_record(trained, f if name == "prior" else None)}
     world = json.loads((runs / "world" / "corpus.json").read_text()).get("meta", {}).get("world", {})
     pretrained.write_manifest(dest, entries, world={"preset": world.get("preset", {}).get("name", "demo"),
                                                     "seed": world.get("seed", 0), "version": WORLD_VERSION},
