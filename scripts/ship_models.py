@@ -1,12 +1,15 @@
 """Copy the final runs of scripts/train_shipped.sh into the package and write its manifest.
 
-    .venv/bin/python scripts/ship_models.py RUNS_DIR
+    .venv/bin/python scripts/ship_models.py RUNS_DIR [--keep fgd,judge,judge_robot]
 
 RUNS/{model,fgd,judge,judge_robot}/model.safetensors -> src/cospeech/assets/models/<name>.safetensors
 (bit for bit), and as prior.safetensors the very checkpoint the refinement froze (the refined run
 records its path and fingerprint: for an EMA prior run, a raw snapshot, RUN/snapshots/raw/step_N) and src/cospeech/assets/models/models.json (cospeech.pretrained: SHA-256, kind,
 parameters, fingerprint, what each is, how it was trained: steps and wall time from the run).
+``--keep``: models that were not retrained keep their shipped file and training record (RUNS needs no
+run for them); the evaluators are kept this way when only the generators are retrained.
 """
+import argparse
 import json
 import shutil
 import sys
@@ -54,11 +57,20 @@ def frozen_prior(model: Path, prior_run: Path) -> Path:
 
 
 def main() -> int:
-    runs = Path(sys.argv[1])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", type=Path)
+    p.add_argument("--keep", default="", help="comma-separated names whose shipped file and record stay")
+    a = p.parse_args()
+    runs, keep = a.runs, [k for k in a.keep.split(",") if k]
     dest = pretrained.ROOT
     dest.mkdir(parents=True, exist_ok=True)
-    entries = {}
+    old = json.loads((dest / pretrained.MANIFEST).read_text())["models"] if keep else {}
+    if set(keep) - set(old):
+        sys.exit(f"ship_models: --keep {','.join(sorted(set(keep) - set(old)))}: not shipped now")
+    entries = {k: {f: old[k][f] for f in ("file", "description", "training")} for k in keep}
     for name, src in SOURCE.items():
+        if name in keep:
+            continue
         f = checkpoint.read_info(runs / src).path
         if name == "prior":
             f = frozen_prior(runs / "model", runs / src)
@@ -67,6 +79,7 @@ def main() -> int:
         trained = runs / ("refined" if name == "model" else src)
         entries[name] = {"file": f"{name}.safetensors", "description": DESCRIPTIONS[name],
                          "training": training_record(trained, f if name == "prior" else None)}
+    entries = {n: entries[n] for n in SOURCE}  # the manifest's order
     world = json.loads((runs / "world" / "corpus.json").read_text()).get("meta", {}).get("world", {})
     pretrained.write_manifest(dest, entries, world={"preset": world.get("preset", {}).get("name", "demo"),
                                                     "seed": world.get("seed", 0), "version": WORLD_VERSION},
