@@ -75,10 +75,11 @@ def main() -> int:
         if name == "prior":
             f = frozen_prior(runs / "model", runs / src)
         shutil.copyfile(f, dest / f"{name}.safetensors")
-        # the tuned run is a copy of the refined one: its training is the refinement's
+        # the tuned run is a copy of the refined one (of its final model or of a snapshot): its training is
+        # the refinement's up to the step of the copied weights
         trained = runs / ("refined" if name == "model" else src)
         entries[name] = {"file": f"{name}.safetensors", "description": DESCRIPTIONS[name],
-                         "training": training_record(trained, f if name == "prior" else None)}
+                         "training": training_record(trained, f if name in ("prior", "model") else None)}
     entries = {n: entries[n] for n in SOURCE}  # the manifest's order
     world = json.loads((runs / "world" / "corpus.json").read_text()).get("meta", {}).get("world", {})
     pretrained.write_manifest(dest, entries, world={"preset": world.get("preset", {}).get("name", "demo"),

@@ -9,7 +9,7 @@
 # then the joint refinement (prior frozen) and the choice of g_s on the validation people.
 # The run of the shipped models: lane B finished after 25 min, then lane A was restarted (exact resume
 # from its last checkpoint) with PRIOR_THREADS=2.  The shipped prior is the run's raw weights at step
-# 4500 (state.pt), not its EMA copy (model_ema.safetensors): on the validation people the EMA weights
+# 4500 (snapshots/raw/step_0004500), not its EMA copy (the run's model.safetensors): on the validation people the EMA weights
 # moved half as much at the same validation loss (RUNS/manifest.log), so refinement used the raw weights
 # (what a run without EMA trains: SHIPPED_RECIPE in cospeech.pipeline.settings).
 # Refinement ran 700 steps, then was resumed (exact) to 1,000 and beyond (session 8). On the validation
@@ -65,7 +65,9 @@ lane_b=$!
 wait $lane_a; wait $lane_b
 
 export OMP_NUM_THREADS=2 MKL_NUM_THREADS=2
-run refined "$CS" train refine --prior "$RUNS/prior" --encoder "$RUNS/encoder" --data "$W" --out "$RUNS/refined" \
+# the prior's raw weights at its last step: the run keeps an EMA (its model.safetensors holds the EMA copy)
+PRIOR_RAW="$RUNS/prior/snapshots/raw/step_$(printf %07d "$PRIOR_STEPS").safetensors"
+run refined "$CS" train refine --prior "$PRIOR_RAW" --encoder "$RUNS/encoder" --data "$W" --out "$RUNS/refined" \
     --epochs 100000 --max-steps "$REFINE_STEPS" --snapshot-every 250 "${COMMON[@]}"
 run model "$CS" tune-guidance --model "$RUNS/refined" --data "$W" --fgd "$RUNS/fgd" --judge "$RUNS/judge" \
     --robot-judge "$RUNS/judge_robot" --out "$RUNS/model" --grid 1,2,3,4,5,6,7 --g-a-grid 2,2.5,3,3.5,4 \

@@ -272,3 +272,14 @@ def test_tune_guidance_uses_the_val_people_and_never_reads_the_test_split(runs, 
     assert rc == 0
     assert json.loads((out / "guidance.json").read_text())["speakers"] == ["val0", "val1", "val2"]
     assert "val" in splits_read and "test" not in splits_read and None not in splits_read
+
+
+def test_tune_guidance_takes_the_shipped_evaluators_by_name(tmp_path, capsys):
+    """--fgd/--judge/--robot-judge accept a shipped model's name; anything else that is not a path is refused."""
+    argv = ["tune-guidance", "--model", "model", "--data", str(tmp_path / "no_corpus"), "--out", str(tmp_path / "t")]
+    assert cospeech.cli.main([*argv, "--fgd", "fgd", "--judge", "judge", "--robot-judge", "judge_robot"]) == 2
+    assert "--data: no such corpus directory" in capsys.readouterr().err  # every name resolved
+    assert cospeech.cli.main([*argv, "--fgd", "fgd", "--judge", "no_such_judge"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--judge: no such run or checkpoint: no_such_judge" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "t").exists()

@@ -17,6 +17,11 @@ def test_retrain_matches_the_manifest_script():
     # the shipped prior is the run's raw weights (the EMA copy kept aside): a run without EMA
     assert SHIPPED_RECIPE["prior"] == {"max_steps": int(d["PRIOR_STEPS"])}
     assert "raw weights" in SCRIPT.read_text()
+    # ... and the refinement freezes those raw weights, not the EMA copy the prior run's model.safetensors holds
+    text = SCRIPT.read_text()
+    assert "--set train.ema=" in text.split("train prior", 1)[1].split("\n\n", 1)[0]
+    assert 'PRIOR_RAW="$RUNS/prior/snapshots/raw/step_$(printf %07d "$PRIOR_STEPS").safetensors"' in text
+    assert 'train refine --prior "$PRIOR_RAW"' in text
     assert SHIPPED_RECIPE["refine"] == {"max_steps": int(d["REFINE_STEPS"])}
     for name, key in (("encoder", "ENCODER_EPOCHS"), ("fgd", "FGD_EPOCHS"), ("judge", "JUDGE_EPOCHS"),
                       ("judge_robot", "JUDGE_EPOCHS")):

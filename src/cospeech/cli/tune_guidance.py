@@ -22,6 +22,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from .. import pretrained
 from ..errors import UserError
 from .common import add_sampling_args, model_sampling, output_dir, sampling_from_args
 
@@ -35,9 +36,11 @@ def register(subparsers) -> None:
                               description=DESCRIPTION)
     p.add_argument("--model", required=True, metavar="RUN", help="personalized run (refined with val_speakers)")
     p.add_argument("--data", required=True, metavar="CORPUS", help="the corpus the run was refined on")
-    p.add_argument("--fgd", required=True, metavar="FGD_RUN", help="FGD motion-autoencoder run")
-    p.add_argument("--judge", required=True, metavar="JUDGE_RUN", help="human-space SRA judge run")
-    p.add_argument("--robot-judge", metavar="RJUDGE_RUN", help="robot-space SRA judge run (recommended)")
+    p.add_argument("--fgd", required=True, metavar="FGD_RUN",
+                   help="FGD motion-autoencoder run (or a shipped model's name: fgd)")
+    p.add_argument("--judge", required=True, metavar="JUDGE_RUN", help="human-space SRA judge run (or: judge)")
+    p.add_argument("--robot-judge", metavar="RJUDGE_RUN",
+                   help="robot-space SRA judge run, recommended (or: judge_robot)")
     p.add_argument("--out", required=True, metavar="RUN", help="tuned run directory to write (replaced if present)")
     p.add_argument("--grid", default="1,2,3,4,5,6,7", metavar="G,G,...", help="g_s values (default 1..7)")
     p.add_argument("--g-a-grid", default=None, metavar="A,A,...",
@@ -69,10 +72,12 @@ def run(args) -> int:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     sampler, steps, eta = sampling_from_args(args)
     sampler, steps = model_sampling(None, sampler, steps)  # tune-guidance takes personalized runs only
-    for flag in ("model", "fgd", "judge", "robot_judge"):
+    for flag in ("model", "fgd", "judge", "robot_judge"):  # a run, a checkpoint, or a shipped model's name
         v = getattr(args, flag)
         if v is not None and not Path(v).exists():
-            raise UserError(f"--{flag.replace('_', '-')}: no such run or checkpoint: {v}")
+            if not pretrained.is_name(v):
+                raise UserError(f"--{flag.replace('_', '-')}: no such run or checkpoint: {v}")
+            setattr(args, flag, pretrained.resolve(v, f"--{flag.replace('_', '-')}"))
     if not Path(args.data).is_dir():
         raise UserError(f"--data: no such corpus directory: {args.data}")
     out = output_dir(args.out)
