@@ -115,18 +115,22 @@ def operating_point_section(op):
             chosen = a == op.get("g_a", a) and g == f"{op['g_s']:g}"
             amp = num(mean(r["arm_amplitude"]) / real["arm_amplitude"], ".2f") if real and "arm_amplitude" in r else "—"
             spd = num(mean(r["speed"]) / real["speed"], ".2f") if real and "speed" in r else "—"
+            cpl = num(mean(r["speech_r"]) / real["speech_r"], ".2f") if "speech_r" in real and "speech_r" in r else "—"
             rows.append([f"{a:g}", g, pct(mean(r["sra"])), pct(mean(r.get("robot_sra"))), num(mean(r["fgd"])),
-                         amp, spd, "**chosen**" if chosen else ""])
+                         amp, spd, cpl, "**chosen**" if chosen else ""])
     st = op["settings"]
     rule = ("the highest mean of human and robot SRA among the points whose FGD is at most their prior's"
             + (f" and whose arm amplitude and speed are within ±{100 * st['scale_tolerance']:.0f} % of the real "
-               "motion's" if st.get("scale_tolerance") else "") + ".")
+               "motion's" if st.get("scale_tolerance") else "")
+            + (f" and whose speech-motion r is at least {st['coupling_floor']:g} x the real motion's"
+               if st.get("coupling_floor") else "") + ".")
     return ["## Operating point (validation people)", "",
             f"`cospeech tune-guidance` on the {len(op['speakers'])} `val` mocap people ({st['seeds']} seeds, "
             f"{st['sampler']}-{st['steps']}): g_a = {op.get('g_a', st.get('g_a')):g} (was "
             f"{op.get('previous_g_a', st.get('g_a')):g}), g_s = {op['g_s']:g} (was {op['previous_g_s']:g}). Rule: "
             + rule, "",
-            *table(["g_a", "g_s", "SRA %", "robot SRA %", "FGD", "arm amp. / real", "speed / real", ""], rows), ""]
+            *table(["g_a", "g_s", "SRA %", "robot SRA %", "FGD", "arm amp. / real", "speed / real", "speech r / real",
+                    ""], rows), ""]
 
 
 def smoothing_section(sm):

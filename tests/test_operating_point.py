@@ -10,8 +10,10 @@ from cospeech import checkpoint, skeleton
 from cospeech.data import Corpus, CorpusWriter
 from cospeech.data.holdout import validation_speakers
 from cospeech.errors import UserError
-from cospeech.eval.operating_point import (at_human_scale, choose, choose_pair, score_of, validation_people,
-                                          validation_set)
+from cospeech.eval.metrics import speech_motion_coupling
+from cospeech.eval.operating_point import (at_human_scale, choose, choose_pair, follows_speech, score_of,
+                                          validation_people, validation_set)
+from cospeech.skeleton import ARM_COLUMNS
 
 TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2", "audio.channels=8",
         "audio.out_dim=8", "style.hidden=16", "style.mid=16", "style.heads=2", "style.embed_dim=16",
@@ -94,6 +96,26 @@ def test_the_human_scale_bound_excludes_shrunken_points():
     assert choose(_scaled(_curve(pts), {"2": (0.1, 1), "4": (0.2, 1)}), scale_tolerance=0.25) == 4.0
     with pytest.raises(UserError, match="tolerance"):
         choose(_scaled(_curve(pts), scale), scale_tolerance=0.0)
+
+
+def test_the_coupling_floor_excludes_points_that_lose_the_speech():
+    pts = {"3": (0.6, 0.4, 9.0), "5": (0.7, 0.5, 9.2)}
+    c = _scaled(_curve(pts), {"3": (1.0, 1.0), "5": (0.9, 1.1)})
+    c["real"]["speech_r"] = 0.4
+    c["points"]["3"]["speech_r"], c["points"]["5"]["speech_r"] = [0.3, 0.32], [0.18, 0.22]  # 0.78x, 0.5x real
+    assert choose(c, scale_tolerance=0.25) == 5.0  # g_s = 5 wins on SRA, at human scale
+    assert choose(c, scale_tolerance=0.25, coupling_floor=0.7) == 3.0  # ... but it keeps half the coupling
+    assert choose(c, coupling_floor=0.5) == 5.0  # 0.5x is at the floor
+    assert follows_speech({"speech_r": [0.27, 0.29]}, {"speech_r": 0.4}, 0.7) and \
+        not follows_speech({"speech_r": [0.27, 0.28]}, {"speech_r": 0.4}, 0.7)
+    # no point follows the speech well enough: the rule without the floor
+    assert choose(c, scale_tolerance=0.25, coupling_floor=0.9) == 5.0
+    # the floor comes after the human-scale bound: a coupled point out of scale is not chosen
+    c["points"]["3"]["arm_amplitude"] = [0.05, 0.05]
+    assert choose(c, scale_tolerance=0.25, coupling_floor=0.7) == 5.0
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(UserError, match="coupling floor"):
+            choose(c, coupling_floor=bad)
 
 
 def test_choose_pair_picks_audio_and_style_guidance_together():
@@ -187,9 +209,12 @@ def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
     n = sum(len(p.eval_windows()) for p in people)
     assert [p.name for p in people] == rec["speakers"] and rec["curve"]["chance"] == 1 / len(people)
     for row in (rec["curve"]["prior"], *rec["curve"]["points"].values()):
-        assert set(row) == {"sra", "robot_sra", "fgd", "arm_amplitude", "speed"}
+        assert set(row) == {"sra", "robot_sra", "fgd", "arm_amplitude", "speed", "speech_r"}
         hits = np.array(row["sra"] + row["robot_sra"]) * n
         assert np.allclose(hits, np.round(hits), atol=1e-6) and hits.max() <= n, (row, n)
+    real = speech_motion_coupling([m for p in people for m in p.eval_motion], [a for p in people for a in p.eval_audio],
+                                  ARM_COLUMNS)["r"]
+    assert rec["curve"]["real"]["speech_r"] == pytest.approx(real)  # the real motion's coupling, as measured
     assert info.fingerprint == src.fingerprint and info.extra["operating_point"]["speakers"] == rec["speakers"]
     assert json.loads((out / "config.json").read_text())["diffusion"]["g_s"] == rec["g_s"]
     assert (out / "guidance.png").stat().st_size > 5000
@@ -225,6 +250,7 @@ def test_tune_guidance_chooses_g_a_with_g_s(runs, capsys):
     (["--grid", "2,2"], "distinct and > 0"),
     (["--grid", "x"], "--grid"),
     (["--seeds", "0"], ">= 1"),
+    (["--coupling-floor", "0"], "--coupling-floor must be > 0"),
     (["--sampler", "ddim", "--eta", "-1"], ">= 0"),
     (["--eta", "1"], "--eta goes with --sampler ddim"),
     (["--sampler", "ddpm", "--eta", "1"], "goes with the ddim sampler"),

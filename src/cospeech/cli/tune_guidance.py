@@ -14,7 +14,8 @@ becomes a copy of the run with that g_s as its default
 (:mod:`cospeech.eval.tuned_run`), plus ``guidance.json`` and ``guidance.png``.
 ``--g-a-grid`` chooses the audio guidance g_a with g_s (every pair is tried);
 ``--scale-tolerance τ`` admits only points whose arm amplitude and speed lie
-within ±τ of the validation people's real motion.
+within ±τ of the validation people's real motion, and ``--coupling-floor κ``
+only points whose speech-motion correlation is at least κ × theirs.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def register(subparsers) -> None:
                    help="also choose the audio guidance g_a from these values (default: keep the run's g_a)")
     p.add_argument("--scale-tolerance", type=float, default=None, metavar="TAU",
                    help="only points whose arm amplitude and speed are within +-TAU x real's (e.g. 0.25)")
+    p.add_argument("--coupling-floor", type=float, default=None, metavar="KAPPA",
+                   help="only points whose speech-motion correlation is >= KAPPA x real's (e.g. 0.7)")
     p.add_argument("--seeds", type=int, default=2, metavar="N", help="generation seeds 0..N-1 (default 2)")
     add_sampling_args(p)
     p.add_argument("--max-eval-seconds", type=float, default=None, metavar="S",
@@ -68,6 +71,8 @@ def run(args) -> int:
         raise UserError(f"--g-a-grid: g_a values must be distinct and >= 0, got {args.g_a_grid}")
     if args.scale_tolerance is not None and not args.scale_tolerance > 0:
         raise UserError(f"--scale-tolerance must be > 0, got {args.scale_tolerance}")
+    if args.coupling_floor is not None and not args.coupling_floor > 0:
+        raise UserError(f"--coupling-floor must be > 0, got {args.coupling_floor}")
     if args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     sampler, steps, eta = sampling_from_args(args)
@@ -85,7 +90,7 @@ def run(args) -> int:
     res = tune_guidance(args.model, args.data, out, fgd=args.fgd, judge=args.judge, robot_judge=args.robot_judge,
                         grid=grid, seeds=args.seeds, sampler=sampler, steps=steps, eta=eta,
                         max_eval_seconds=args.max_eval_seconds, g_a_grid=g_a_grid,
-                        scale_tolerance=args.scale_tolerance, say=say)
+                        scale_tolerance=args.scale_tolerance, coupling_floor=args.coupling_floor, say=say)
     if not args.quiet:
         chose_a = f"g_a = {res['g_a']:g} (previous {res['previous_g_a']:g}), " if g_a_grid is not None else ""
         print(f"{out}: {chose_a}g_s = {res['g_s']:g} (rule score {100 * score_of(res['row']):.1f} %; previous g_s "

@@ -32,6 +32,14 @@ amplitude and mean speed both lie within ``[1 − τ, 1 + τ]`` × the
 validation people's real motion; if no point is, the rule above applies
 unchanged.
 
+**Speech coupling** (``coupling_floor`` κ, optional): style guidance can
+wash out how the motion follows the speech (on a prior that does follow it,
+the best-SRA point kept half its per-window speed-energy correlation).  With
+κ, a point is eligible only if its speech-motion r
+(:func:`~.metrics.speech_motion_coupling` of the arm coordinates, pooled over
+the people) is at least κ × the real motion's; applied after the human-scale
+bound, and again skipped if no point passes.
+
 **Audio guidance** (:func:`choose_pair`): g_a can be chosen with g_s, over a
 grid of both (one :func:`guidance_curve` per g_a, each with its own prior
 point at that g_a): the same rule over every (g_a, g_s) pair, ties to the
@@ -51,7 +59,7 @@ from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, WINDOW
 from ..skeleton import ARM_COLUMNS
 from .conditions import Net, Space, enroll_styles, fgd_of, generate_for
-from .metrics import gesture_amplitude, mean_speed
+from .metrics import gesture_amplitude, mean_speed, speech_motion_coupling
 from .protocol import EvalConfig, Span, TestSet, build_test_set, person_from_spans, windows_of
 from .scorers import FGDScorer, Judge
 
@@ -105,12 +113,13 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
                    tick: Callable[[str], None] | None = None) -> dict:
     """Per-seed SRA (human, robot) and FGD of the prior (g_s = 0) and of every g_s of ``grid``.
 
-    Returns ``{"prior": {"sra", "robot_sra", "fgd", "arm_amplitude", "speed"}, "points": {"<g>": {...}},
-    "chance": 1/|C|, "real": {"arm_amplitude", "speed"}, "g_a": g_a}``, each row value a list over
-    ``cfg.seeds`` (``robot_sra`` absent without a robot judge); ``arm_amplitude`` (dirvec units,
-    :func:`~.metrics.gesture_amplitude` of the arm coordinates) and ``speed`` (dirvec units per frame,
-    :func:`~.metrics.mean_speed`) are means over the generated sequences, ``real`` the same of the
-    validation people's real evaluation motion.
+    Returns ``{"prior": {"sra", "robot_sra", "fgd", "arm_amplitude", "speed", "speech_r"}, "points":
+    {"<g>": {...}}, "chance": 1/|C|, "real": {"arm_amplitude", "speed", "speech_r"}, "g_a": g_a}``, each
+    row value a list over ``cfg.seeds`` (``robot_sra`` absent without a robot judge); ``arm_amplitude``
+    (dirvec units, :func:`~.metrics.gesture_amplitude` of the arm coordinates) and ``speed`` (dirvec
+    units per frame, :func:`~.metrics.mean_speed`) are means over the generated sequences, ``speech_r``
+    the pooled per-window speed-energy correlation of the arms (:func:`~.metrics.speech_motion_coupling`),
+    ``real`` the same of the validation people's real evaluation motion.
     """
     stride = cfg.stride
     spaces = {"sra": Space(judge, ts, stride=stride)}
@@ -119,16 +128,18 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     real = fgd.latents(np.concatenate([p.eval_windows(stride) for p in ts.people]))
     styles = enroll_styles(net, ts)
     real_seqs = [m for p in ts.people for m in p.eval_motion]
-    out = {"chance": ts.chance, "g_a": float(g_a), "real": _scale_of(real_seqs), "prior": None, "points": {}}
+    audios = [a for p in ts.people for a in p.eval_audio]
+    out = {"chance": ts.chance, "g_a": float(g_a), "real": _scale_of(real_seqs, audios), "prior": None,
+           "points": {}}
     for g in (0.0, *grid):
-        row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd", "arm_amplitude", "speed")}
+        row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd", "arm_amplitude", "speed", "speech_r")}
         for seed in cfg.seeds:
             seqs = [generate_for(net, p.eval_audio, style=styles[i] if g else None, g_a=g_a, g_s=g, cfg=cfg,
                                  seed=seed)[0] for i, p in enumerate(ts.people)]
             for k, sp in spaces.items():
                 row[k].append(sp.score(sp.embed_sequences(seqs))["sra"])
             row["fgd"].append(fgd_of(fgd, real, [windows_of(s, stride) for s in seqs]))
-            for k, v in _scale_of([x for s in seqs for x in s]).items():
+            for k, v in _scale_of([x for s in seqs for x in s], audios).items():
                 row[k].append(v)
         if g:
             out["points"][f"{g:g}"] = row
@@ -139,10 +150,11 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     return out
 
 
-def _scale_of(seqs: list[np.ndarray]) -> dict[str, float]:
-    """Mean arm amplitude and mean speed of (T, 126) dirvec sequences."""
+def _scale_of(seqs: list[np.ndarray], audios: list[np.ndarray]) -> dict[str, float]:
+    """Mean arm amplitude, mean speed and speech-motion r of (T, 126) dirvec sequences and their speech."""
     return {"arm_amplitude": float(np.mean([gesture_amplitude(x, ARM_COLUMNS) for x in seqs])),
-            "speed": float(np.mean([mean_speed(x) for x in seqs]))}
+            "speed": float(np.mean([mean_speed(x) for x in seqs])),
+            "speech_r": float(speech_motion_coupling(seqs, audios, ARM_COLUMNS)["r"])}
 
 
 def at_human_scale(row: dict, real: dict, tolerance: float) -> bool:
@@ -156,15 +168,24 @@ def score_of(row: dict) -> float:
     return float(np.mean([np.mean(row[k]) for k in keys]))
 
 
-def choose(curve: dict, *, scale_tolerance: float | None = None) -> float:
+def follows_speech(row: dict, real: dict, floor: float) -> bool:
+    """Whether a point's mean speech-motion r is at least κ × real's."""
+    return float(np.mean(row["speech_r"])) >= floor * real["speech_r"]
+
+
+def choose(curve: dict, *, scale_tolerance: float | None = None, coupling_floor: float | None = None) -> float:
     """The operating point g_s of a :func:`guidance_curve` result (see the module doc's rule)."""
-    return choose_pair({curve.get("g_a", 0.0): curve}, scale_tolerance=scale_tolerance)[1]
+    return choose_pair({curve.get("g_a", 0.0): curve}, scale_tolerance=scale_tolerance,
+                       coupling_floor=coupling_floor)[1]
 
 
-def choose_pair(curves: dict, *, scale_tolerance: float | None = None) -> tuple[float, float]:
+def choose_pair(curves: dict, *, scale_tolerance: float | None = None,
+                coupling_floor: float | None = None) -> tuple[float, float]:
     """The operating point (g_a, g_s) of ``{g_a: guidance_curve(..., g_a=g_a)}`` (module doc's rule)."""
     if scale_tolerance is not None and not (math.isfinite(scale_tolerance) and scale_tolerance > 0):
         raise UserError(f"scale tolerance must be a number > 0, got {scale_tolerance}")
+    if coupling_floor is not None and not (math.isfinite(coupling_floor) and coupling_floor > 0):
+        raise UserError(f"coupling floor must be a number > 0, got {coupling_floor}")
     points = {(float(a), float(g)): (row, c) for a, c in curves.items() for g, row in c["points"].items()}
     if not points:
         raise UserError("no g_s to choose from")
@@ -172,6 +193,9 @@ def choose_pair(curves: dict, *, scale_tolerance: float | None = None) -> tuple[
     if scale_tolerance is not None:
         scaled = [k for k in keep if at_human_scale(points[k][0], points[k][1]["real"], scale_tolerance)]
         keep = scaled or keep
+    if coupling_floor is not None:
+        coupled = [k for k in keep if follows_speech(points[k][0], points[k][1]["real"], coupling_floor)]
+        keep = coupled or keep
     if not keep:
         return min(points, key=lambda k: (np.mean(points[k][0]["fgd"]), k[1], k[0]))
     return min(keep, key=lambda k: (-score_of(points[k][0]), k[1], k[0]))

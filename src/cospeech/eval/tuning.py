@@ -21,7 +21,7 @@ from ..errors import UserError
 
 def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds: int = 2,
                   sampler: str, steps: int | None, eta: float, max_eval_seconds: float | None = None,
-                  g_a_grid=None, scale_tolerance: float | None = None,
+                  g_a_grid=None, scale_tolerance: float | None = None, coupling_floor: float | None = None,
                   say: Callable[[str], None] = lambda m: None) -> dict:
     """Tune g_s of the personalized run ``model`` on the corpus ``data``; write the tuned run to ``out``.
 
@@ -30,7 +30,8 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
     g_s values (distinct, > 0); ``seeds``: generation seeds 0..seeds-1;
     ``max_eval_seconds``: cap on each person's speech (None: the whole last
     clip).  ``g_a_grid``: g_a values to choose from with g_s (None: keep
-    the run's); ``scale_tolerance``: the human-scale bound τ of the rule.
+    the run's); ``scale_tolerance``: the human-scale bound τ of the rule; ``coupling_floor``: its
+    speech-coupling bound κ.
     ``say``: progress lines.  Returns ``{"g_a", "g_s", "row" (the chosen
     point of the curve), "previous_g_a", "previous_g_s", "seconds"}``.
     """
@@ -63,9 +64,10 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
         tick = say if g_a_grid is None else (lambda m, a=a: say(f"g_a={a:g} {m}"))
         curves[a] = guidance_curve(net, ts, fgd=scorer, judge=human, robot_judge=robot, grid=grid, cfg=cfg, g_a=a,
                                    tick=tick)
-    g_a, g_s = choose_pair(curves, scale_tolerance=scale_tolerance)
+    g_a, g_s = choose_pair(curves, scale_tolerance=scale_tolerance, coupling_floor=coupling_floor)
     settings = {"grid": list(grid), "seeds": seeds, "sampler": sampler, "steps": steps, "eta": eta,
                 "g_a": g_a, "g_a_grid": None if g_a_grid is None else g_as, "scale_tolerance": scale_tolerance,
+                "coupling_floor": coupling_floor,
                 "max_eval_seconds": max_eval_seconds, "seconds": round(time.time() - t0, 1)}
     others = None if g_a_grid is None else {f"{a:g}": c for a, c in curves.items() if a != g_a}
     write_tuned_run(model, Path(out), g_s=g_s, g_a=None if g_a_grid is None else g_a, curve=curves[g_a],

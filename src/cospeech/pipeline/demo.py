@@ -192,6 +192,8 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
         tune_args += ["--g-a-grid", ",".join(f"{a:g}" for a in s.tune_g_a_grid)]
     if s.tune_scale_tolerance is not None:
         tune_args += ["--scale-tolerance", f"{s.tune_scale_tolerance:g}"]
+    if s.tune_coupling_floor is not None:
+        tune_args += ["--coupling-floor", f"{s.tune_coupling_floor:g}"]
     k_tune = _key(k_refined, *(json.loads((runs[n] / KEY_FILE).read_text())["key"]
                                for n in ("fgd", "judge", "judge_robot")), "tune", tune_args)
     tick = (lambda m: None) if quiet else (lambda m: say(f"  {m}"))
@@ -200,7 +202,8 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
         res = tune_guidance(str(runs["refined"]), data, str(run), fgd=str(runs["fgd"]), judge=str(runs["judge"]),
                             robot_judge=str(runs["judge_robot"]), grid=s.tune_grid, seeds=s.tune_seeds,
                             sampler=s.sampler, steps=steps, eta=eta, g_a_grid=s.tune_g_a_grid,
-                            scale_tolerance=s.tune_scale_tolerance, say=tick)
+                            scale_tolerance=s.tune_scale_tolerance, coupling_floor=s.tune_coupling_floor,
+                            say=tick)
         tick(f"{run}: g_a = {res['g_a']:g}, g_s = {res['g_s']:g} (previous {res['previous_g_a']:g}, "
              f"{res['previous_g_s']:g})")
 

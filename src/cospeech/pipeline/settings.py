@@ -50,6 +50,8 @@ class DemoSettings:
     #: human-scale bound of the choice (``--scale-tolerance``; None: the paper's rule alone)
     tune_g_a_grid: tuple[float, ...] | None = None
     tune_scale_tolerance: float | None = None
+    #: the speech-coupling bound of the choice (``--coupling-floor``; None: none)
+    tune_coupling_floor: float | None = None
     video_seconds: float = 10.0
 
 
