@@ -9,8 +9,8 @@
 # then the joint refinement (prior frozen) and the choice of g_s on the validation people.
 # The run of the shipped models: lane B finished after 25 min, then lane A was restarted (exact resume
 # from its last checkpoint) with PRIOR_THREADS=2.  The shipped prior is the run's raw weights at step
-# 4500 (snapshots/raw/step_0004500), not its EMA copy (the run's model.safetensors): on the validation people the EMA weights
-# moved half as much at the same validation loss (RUNS/manifest.log), so refinement used the raw weights
+# 4500 (snapshots/raw/step_0004500), not its EMA copy (the run's model.safetensors): on the validation
+# people the EMA weights moved half as much at the same validation loss (RUNS/manifest.log), so refinement used the raw weights
 # (what a run without EMA trains: SHIPPED_RECIPE in cospeech.pipeline.settings).
 # Refinement ran 700 steps, then was resumed (exact) to 1,000 and beyond (session 8). On the validation
 # people (g_a 3, g_s 3, 2 seeds) SRA peaked at step 1,000 (69 %, against 57 % at 750, 43 % at 1,250 and

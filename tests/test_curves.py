@@ -57,6 +57,10 @@ def test_coupling_golden_cases():
     rng = np.random.default_rng(3)
     noisy = [x + np.cumsum(rng.normal(0, s, x.shape), axis=0) for s in (0.2, 0.6, 1.0, 1.4)]
     c = speech_motion_coupling(noisy, [audio] * 4)
+    # without the intervals: the same point estimates, no bootstrap
+    bare = speech_motion_coupling(noisy, [audio] * 4, intervals=False)
+    assert {k: bare[k] for k in ("r", "r_within", "pause_ratio")} == {k: c[k] for k in ("r", "r_within", "pause_ratio")}
+    assert np.isnan(bare["r_ci95"]).all() and np.isnan(bare["r_within_ci95"]).all()
     lo, hi = c["r_ci95"]
     assert lo <= c["r"] <= hi and hi - lo > 0.05
     assert c["r_ci95"] == speech_motion_coupling(noisy, [audio] * 4)["r_ci95"]  # a fixed generator

@@ -193,7 +193,7 @@ PAUSE_LEVEL = 0.1
 
 
 def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0, sr: int = 16000,
-                           window: int = 15) -> dict:
+                           window: int = 15, intervals: bool = True) -> dict:
     """How strongly the motion follows the speech: per-window speed against speech energy.
 
     ``sequences``: (T_k, D) motions at ``fps``; ``audios``: their (N_k,)
@@ -209,8 +209,10 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
     ``r_ci95``: a 95 % percentile-bootstrap interval of r that resamples
     whole sequences (windows of one sequence are not independent), from
     :data:`R_BOOTSTRAP` draws of a fixed generator (``[nan, nan]`` for a
-    single sequence).  A 12-s sequence has 12 windows, so r of a few people
-    is uncertain by about ±0.1-0.2: read ratios of two r's with it.
+    single sequence; ``intervals=False`` skips the bootstraps and gives
+    ``[nan, nan]``, for callers that read r alone).  A 12-s sequence has 12
+    windows, so r of a few people is uncertain by about ±0.1-0.2: read
+    ratios of two r's with it.
 
     ``r_within`` (and ``r_within_ci95``): the same correlation after each
     sequence's speeds and energies are standardised on their own (sequences
@@ -258,12 +260,14 @@ def speech_motion_coupling(sequences, audios, columns=None, *, fps: float = 15.0
     quiet = float(v[p].mean()) if p.any() else float("nan")
     if zv:
         vz, ez, oz = np.concatenate(zv), np.concatenate(ze), np.array(zo)
-        within, within_ci = float(np.corrcoef(vz, ez)[0, 1]), _r_interval(vz, ez, oz)
+        within = float(np.corrcoef(vz, ez)[0, 1])
+        within_ci = _r_interval(vz, ez, oz) if intervals else [float("nan"), float("nan")]
     else:
         within, within_ci = float("nan"), [float("nan"), float("nan")]
     return {"r": r, "speech_speed": speech, "pause_speed": quiet,
             "pause_ratio": quiet / speech if speech > 0 and p.any() else float("nan"),
-            "windows": int(len(v)), "pause_windows": int(p.sum()), "r_ci95": _r_interval(v, e, np.array(owner)),
+            "windows": int(len(v)), "pause_windows": int(p.sum()),
+            "r_ci95": _r_interval(v, e, np.array(owner)) if intervals else [float("nan"), float("nan")],
             "r_within": within, "r_within_ci95": within_ci}
 
 

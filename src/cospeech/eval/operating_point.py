@@ -129,7 +129,7 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     styles = enroll_styles(net, ts)
     real_seqs = [m for p in ts.people for m in p.eval_motion]
     audios = [a for p in ts.people for a in p.eval_audio]
-    out = {"chance": ts.chance, "g_a": float(g_a), "real": _scale_of(real_seqs, audios), "prior": None,
+    out = {"chance": ts.chance, "g_a": float(g_a), "real": _motion_of(real_seqs, audios), "prior": None,
            "points": {}}
     for g in (0.0, *grid):
         row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd", "arm_amplitude", "speed", "speech_r")}
@@ -139,7 +139,7 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
             for k, sp in spaces.items():
                 row[k].append(sp.score(sp.embed_sequences(seqs))["sra"])
             row["fgd"].append(fgd_of(fgd, real, [windows_of(s, stride) for s in seqs]))
-            for k, v in _scale_of([x for s in seqs for x in s], audios).items():
+            for k, v in _motion_of([x for s in seqs for x in s], audios).items():
                 row[k].append(v)
         if g:
             out["points"][f"{g:g}"] = row
@@ -150,11 +150,11 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     return out
 
 
-def _scale_of(seqs: list[np.ndarray], audios: list[np.ndarray]) -> dict[str, float]:
+def _motion_of(seqs: list[np.ndarray], audios: list[np.ndarray]) -> dict[str, float]:
     """Mean arm amplitude, mean speed and speech-motion r of (T, 126) dirvec sequences and their speech."""
     return {"arm_amplitude": float(np.mean([gesture_amplitude(x, ARM_COLUMNS) for x in seqs])),
             "speed": float(np.mean([mean_speed(x) for x in seqs])),
-            "speech_r": float(speech_motion_coupling(seqs, audios, ARM_COLUMNS)["r"])}
+            "speech_r": float(speech_motion_coupling(seqs, audios, ARM_COLUMNS, intervals=False)["r"])}
 
 
 def at_human_scale(row: dict, real: dict, tolerance: float) -> bool:
