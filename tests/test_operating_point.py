@@ -11,8 +11,8 @@ from cospeech.data import Corpus, CorpusWriter
 from cospeech.data.holdout import validation_speakers
 from cospeech.errors import UserError
 from cospeech.eval.metrics import speech_motion_coupling
-from cospeech.eval.operating_point import (at_human_scale, choose, choose_pair, follows_speech, score_of,
-                                          validation_people, validation_set)
+from cospeech.eval.operating_point import (at_human_scale, choose, choose_across, choose_pair, follows_speech,
+                                          score_of, validation_people, validation_set)
 from cospeech.skeleton import ARM_COLUMNS
 
 TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2", "audio.channels=8",
@@ -129,6 +129,36 @@ def test_choose_pair_picks_audio_and_style_guidance_together():
     # ties: the smaller g_s, then the smaller g_a
     same = {a: _scaled(_curve({"2": (0.6, 0.6, 9.0)}), {"2": (1.0, 1.0)}, a) for a in (2.0, 1.0)}
     assert choose_pair(same) == (1.0, 2.0)
+
+
+def _world(sra, coupling, fgd=(9.0, 9.0)):
+    """One corpus's ``{g_a: curve}`` over g_s 3 and 5, at human scale, with speech r ``coupling`` x real's."""
+    c = _scaled(_curve({"3": (sra[0], sra[0], fgd[0]), "5": (sra[1], sra[1], fgd[1])}),
+                {"3": (1.0, 1.0), "5": (1.0, 1.0)}, 3.0)
+    c["real"]["speech_r"] = 0.4
+    for g, k in zip(("3", "5"), coupling):
+        c["points"][g]["speech_r"] = [0.4 * k] * 2
+    return {3.0: c}
+
+
+def test_choose_across_worlds_needs_every_world_and_scores_the_mean():
+    flat = _world((0.5, 0.7), (1.0, 1.0))  # one world: g_s 5 wins and keeps the coupling
+    lossy = _world((0.6, 0.62), (0.9, 0.5))  # another: g_s 5 loses half of it
+    assert choose_across([flat], coupling_floor=0.7) == choose_pair(flat, coupling_floor=0.7) == (3.0, 5.0)
+    assert choose_across([flat, lossy]) == (3.0, 5.0)  # mean SRA 0.66 against 0.55
+    assert choose_across([flat, lossy], coupling_floor=0.7) == (3.0, 3.0)  # g_s 5 fails the floor in one world
+    assert choose_across([lossy, flat], coupling_floor=0.7) == (3.0, 3.0)  # the order of the worlds is moot
+    # a floor no point passes in every world is skipped, as with one world
+    assert choose_across([flat, _world((0.6, 0.62), (0.5, 0.5))], coupling_floor=0.7) == (3.0, 5.0)
+    # the FGD must stay at or below the prior's in every world
+    assert choose_across([flat, _world((0.6, 0.62), (1, 1), fgd=(9.0, 10.5))]) == (3.0, 3.0)
+    # nothing keeps it anywhere: the lowest mean FGD
+    assert choose_across([_world((0.5, 0.7), (1, 1), fgd=(11.0, 12.0)),
+                          _world((0.5, 0.7), (1, 1), fgd=(13.0, 10.5))]) == (3.0, 5.0)
+    with pytest.raises(UserError, match="different"):
+        choose_across([flat, {1.0: flat[3.0]}])
+    with pytest.raises(UserError, match="no validation corpus"):
+        choose_across([])
 
 
 def _clip(T, who, take):
@@ -279,7 +309,7 @@ def test_refine_rejects_too_many_held_out_identities(runs, tmp_path, capsys):
     assert rc == 2 and "identities to spare" in capsys.readouterr().err
 
 
-def test_tune_guidance_uses_the_val_people_and_never_reads_the_test_split(runs, tmp_path, splits_read):
+def test_tune_guidance_uses_the_val_people_and_never_reads_the_test_split(runs, tmp_path, splits_read, capsys):
     """A corpus with a ``val`` split: g_s is chosen on its mocap people (not on the run's held-out
     identities), and no read of the corpus asks for the ``test`` split."""
     import shutil
@@ -298,6 +328,35 @@ def test_tune_guidance_uses_the_val_people_and_never_reads_the_test_split(runs, 
     assert rc == 0
     assert json.loads((out / "guidance.json").read_text())["speakers"] == ["val0", "val1", "val2"]
     assert "val" in splits_read and "test" not in splits_read and None not in splits_read
+    # another world's val people join the choice: every point scored on both, the choice over both
+    other = tmp_path / "other"
+    with CorpusWriter(other) as w:
+        for split, base in (("val", 70), ("test", 80)):
+            for k in range(2):
+                for take in range(2):
+                    d, a = _clip(180, base + k, take)
+                    w.add(speaker=f"o{split}{k}", domain="mocap", split=split, dirvec=d, audio=a)
+    splits_read.clear()
+    rc = cospeech.cli.main(["tune-guidance", "--model", str(runs["refined"]), "--data", str(data), "--also-data",
+                            str(other), "--fgd", str(runs["fgd"]), "--judge", str(runs["judge"]), "--out", str(out),
+                            "--steps", "2", "--seeds", "1", "--grid", "2,6", "--quiet"])
+    assert rc == 0 and "test" not in splits_read
+    rec = json.loads((out / "guidance.json").read_text())
+    world = rec["worlds"][str(other)]
+    assert rec["speakers"] == ["val0", "val1", "val2"] and world["speakers"] == ["oval0", "oval1"]
+    g_a = rec["settings"]["g_a"]
+    theirs = world["curves"][f"{g_a:g}"]
+    assert rec["settings"]["also_data"] == [str(other)] and theirs["chance"] == 0.5
+    assert (g_a, rec["g_s"]) == choose_across([{g_a: rec["curve"]}, {g_a: theirs}])
+    assert theirs["points"]["2"]["fgd"] != rec["curve"]["points"]["2"]["fgd"]
+    # a corpus without val people, or one named twice, is a one-line error
+    for bad, msg in ((runs["data"], "needs >= 2 'mocap' people"), (data, "already in the choice"),
+                     (tmp_path / "nope", "no such corpus")):
+        rc = cospeech.cli.main(["tune-guidance", "--model", str(runs["refined"]), "--data", str(data),
+                                "--also-data", str(bad), "--fgd", str(runs["fgd"]), "--judge", str(runs["judge"]),
+                                "--out", str(tmp_path / "t2"), "--steps", "2", "--seeds", "1", "--grid", "2"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and msg in err and len(err.splitlines()) == 1 and not (tmp_path / "t2").exists(), err
 
 
 def test_tune_guidance_takes_the_shipped_evaluators_by_name(tmp_path, capsys):

@@ -164,3 +164,18 @@ def test_the_shipped_demo_world_holds_the_demo_worlds_test_people():
         full = {repr(c) for c in clip_specs(WORLD_PRESETS["demo"], seed)}
         assert set(people) <= full
         assert {c.split for c in clip_specs(FULL.world, seed)} == {"test"} and len(people) == (7 + 10) * 3
+
+
+def test_the_val_people_preset_draws_the_demo_worlds_val_people():
+    """The operating point is chosen on other worlds' val people from ``VAL_PEOPLE`` worlds: they must be
+    the very people of the full ``demo`` world of that seed, and nobody else."""
+    import pickle
+
+    from cospeech.data.world.build import population
+    from cospeech.pipeline.settings import VAL_PEOPLE
+    for seed in (1, 2):
+        full = [(st, plan) for st, role, plan in population(WORLD_PRESETS["demo"], seed) if role == "val-mocap"]
+        only = population(VAL_PEOPLE, seed)
+        assert {role for _, role, _ in only} == {"val-mocap"} and len(only) == len(full) == 7
+        # SpeakerStyle holds arrays: compare the pickled people, byte for byte
+        assert pickle.dumps([(st, plan) for st, _, plan in only]) == pickle.dumps(full)

@@ -16,6 +16,8 @@ becomes a copy of the run with that g_s as its default
 ``--scale-tolerance τ`` admits only points whose arm amplitude and speed lie
 within ±τ of the validation people's real motion, and ``--coupling-floor κ``
 only points whose speech-motion correlation is at least κ × theirs.
+``--also-data`` adds the ``val`` people of other worlds: a point must then
+pass every bound in every world, and the rule scores the mean over worlds.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ def register(subparsers) -> None:
                               description=DESCRIPTION)
     p.add_argument("--model", required=True, metavar="RUN", help="personalized run (refined with val_speakers)")
     p.add_argument("--data", required=True, metavar="CORPUS", help="the corpus the run was refined on")
+    p.add_argument("--also-data", action="append", default=[], metavar="CORPUS",
+                   help="another corpus (world) whose 'val' people join the choice; repeatable")
     p.add_argument("--fgd", required=True, metavar="FGD_RUN",
                    help="FGD motion-autoencoder run (or a shipped model's name: fgd)")
     p.add_argument("--judge", required=True, metavar="JUDGE_RUN", help="human-space SRA judge run (or: judge)")
@@ -83,14 +87,16 @@ def run(args) -> int:
             if not pretrained.is_name(v):
                 raise UserError(f"--{flag.replace('_', '-')}: no such run or checkpoint: {v}")
             setattr(args, flag, pretrained.resolve(v, f"--{flag.replace('_', '-')}"))
-    if not Path(args.data).is_dir():
-        raise UserError(f"--data: no such corpus directory: {args.data}")
+    for d in (args.data, *args.also_data):
+        if not Path(d).is_dir():
+            raise UserError(f"--{'data' if d is args.data else 'also-data'}: no such corpus directory: {d}")
     out = output_dir(args.out)
     say = (lambda m: None) if args.quiet else (lambda m: print(f"  {m}", file=sys.stderr, flush=True))
     res = tune_guidance(args.model, args.data, out, fgd=args.fgd, judge=args.judge, robot_judge=args.robot_judge,
                         grid=grid, seeds=args.seeds, sampler=sampler, steps=steps, eta=eta,
                         max_eval_seconds=args.max_eval_seconds, g_a_grid=g_a_grid,
-                        scale_tolerance=args.scale_tolerance, coupling_floor=args.coupling_floor, say=say)
+                        scale_tolerance=args.scale_tolerance, coupling_floor=args.coupling_floor,
+                        also_data=args.also_data, say=say)
     if not args.quiet:
         chose_a = f"g_a = {res['g_a']:g} (previous {res['previous_g_a']:g}), " if g_a_grid is not None else ""
         print(f"{out}: {chose_a}g_s = {res['g_s']:g} (rule score {100 * score_of(res['row']):.1f} %; previous g_s "

@@ -44,6 +44,14 @@ bound, and again skipped if no point passes.
 grid of both (one :func:`guidance_curve` per g_a, each with its own prior
 point at that g_a): the same rule over every (g_a, g_s) pair, ties to the
 smaller g_s, then the smaller g_a.
+
+**Several worlds** (:func:`choose_across`): seven people of one world are too
+few to see what style guidance costs -- on the shipped models' validation
+people, the coupling of world 0 stayed flat across g_s 3..7 while worlds 1
+and 2 lost half of it above g_s 3.  Every world draws its people from one
+population, so the ``val`` people of other worlds are held out just as well;
+the rule then admits a point only where it passes in every world and scores
+it by the mean over worlds.
 """
 
 from __future__ import annotations
@@ -182,20 +190,41 @@ def choose(curve: dict, *, scale_tolerance: float | None = None, coupling_floor:
 def choose_pair(curves: dict, *, scale_tolerance: float | None = None,
                 coupling_floor: float | None = None) -> tuple[float, float]:
     """The operating point (g_a, g_s) of ``{g_a: guidance_curve(..., g_a=g_a)}`` (module doc's rule)."""
+    return choose_across([curves], scale_tolerance=scale_tolerance, coupling_floor=coupling_floor)
+
+
+def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = None,
+                  coupling_floor: float | None = None) -> tuple[float, float]:
+    """The operating point (g_a, g_s) over the validation people of several corpora (module doc's rule).
+
+    ``worlds``: one ``{g_a: guidance_curve(...)}`` per corpus, each with the same (g_a, g_s) grid.  A
+    point is eligible only where it is so in **every** corpus (FGD at or below that corpus's prior at its
+    g_a; then the human-scale and the coupling bound, each skipped when no point passes it everywhere);
+    the score is the mean over corpora of :func:`score_of`.  No point keeps the FGD everywhere: the one
+    with the lowest mean FGD.  With one corpus this is :func:`choose_pair`.
+    """
     if scale_tolerance is not None and not (math.isfinite(scale_tolerance) and scale_tolerance > 0):
         raise UserError(f"scale tolerance must be a number > 0, got {scale_tolerance}")
     if coupling_floor is not None and not (math.isfinite(coupling_floor) and coupling_floor > 0):
         raise UserError(f"coupling floor must be a number > 0, got {coupling_floor}")
-    points = {(float(a), float(g)): (row, c) for a, c in curves.items() for g, row in c["points"].items()}
+    if not worlds:
+        raise UserError("no validation corpus to choose g_s on")
+    tables = [{(float(a), float(g)): (row, c) for a, c in curves.items() for g, row in c["points"].items()}
+              for curves in worlds]
+    if any(set(t) != set(tables[0]) for t in tables[1:]):
+        raise UserError("the validation corpora were scored on different (g_a, g_s) grids")
+    points = sorted(tables[0])
     if not points:
         raise UserError("no g_s to choose from")
-    keep = [k for k, (r, c) in points.items() if np.mean(r["fgd"]) <= float(np.mean(c["prior"]["fgd"]))]
+
+    def everywhere(test) -> Callable[[tuple[float, float]], bool]:
+        return lambda k: all(test(*t[k]) for t in tables)
+
+    keep = [k for k in points if everywhere(lambda r, c: np.mean(r["fgd"]) <= float(np.mean(c["prior"]["fgd"])))(k)]
     if scale_tolerance is not None:
-        scaled = [k for k in keep if at_human_scale(points[k][0], points[k][1]["real"], scale_tolerance)]
-        keep = scaled or keep
+        keep = list(filter(everywhere(lambda r, c: at_human_scale(r, c["real"], scale_tolerance)), keep)) or keep
     if coupling_floor is not None:
-        coupled = [k for k in keep if follows_speech(points[k][0], points[k][1]["real"], coupling_floor)]
-        keep = coupled or keep
+        keep = list(filter(everywhere(lambda r, c: follows_speech(r, c["real"], coupling_floor)), keep)) or keep
     if not keep:
-        return min(points, key=lambda k: (np.mean(points[k][0]["fgd"]), k[1], k[0]))
-    return min(keep, key=lambda k: (-score_of(points[k][0]), k[1], k[0]))
+        return min(points, key=lambda k: (np.mean([np.mean(t[k][0]["fgd"]) for t in tables]), k[1], k[0]))
+    return min(keep, key=lambda k: (-float(np.mean([score_of(t[k][0]) for t in tables])), k[1], k[0]))

@@ -57,11 +57,13 @@ def plot_curve(curve: dict, chosen: float, path: Path) -> None:
 
 
 def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speakers: list[str],
-                    settings: dict, g_a: float | None = None, other_curves: dict | None = None) -> Path:
+                    settings: dict, g_a: float | None = None, other_curves: dict | None = None,
+                    other_worlds: dict | None = None) -> Path:
     """Copy the personalized run ``source`` to ``out`` with ``diffusion.g_s = g_s`` (see the module doc).
 
     ``g_a``: also set ``diffusion.g_a`` (None keeps the run's); ``curve`` is the chosen g_a's
-    :func:`~.operating_point.guidance_curve`, ``other_curves`` ``{"<g_a>": curve}`` the other g_a tried.
+    :func:`~.operating_point.guidance_curve`, ``other_curves`` ``{"<g_a>": curve}`` the other g_a tried;
+    ``other_worlds`` ``{corpus: {"speakers", "curves": {"<g_a>": curve}}}`` the other corpora of the choice.
     """
     sd, info = ckpt.load_state(source)
     if info.kind != "personalized":
@@ -75,6 +77,8 @@ def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speaker
     cfg = replace(info.config, diffusion=replace(d, g_s=float(g_s), g_a=d.g_a if g_a is None else float(g_a)))
     record = {"g_s": float(g_s), "previous_g_s": float(d.g_s), "speakers": list(speakers),
               "curve": curve, "settings": settings, "source": str(info.path), "source_fingerprint": info.fingerprint}
+    if other_worlds:
+        record["worlds"] = other_worlds
     if g_a is not None:
         record.update(g_a=float(g_a), previous_g_a=float(d.g_a), other_curves=other_curves or {})
     with atomic_dir(out, existing="replace") as tmp:

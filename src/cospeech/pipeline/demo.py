@@ -43,7 +43,8 @@ import numpy as np
 from .. import FPS, SAMPLE_RATE
 from ..config import ddim_eta_options
 from ..errors import UserError
-from .settings import DemoSettings
+from ..data.world import WorldPreset
+from .settings import VAL_PEOPLE, DemoSettings
 
 KEY_FILE = "demo_key.json"
 #: in a run directory while its training is under way: the cache key it was started for
@@ -114,20 +115,23 @@ def _sets(overrides) -> list[str]:
     return [a for o in overrides for a in ("--set", o)]
 
 
-def build_world(out: Path, s: DemoSettings, seed: int, *, quiet: bool) -> tuple[Path, str]:
+def build_world(out: Path, s: DemoSettings, seed: int, *, quiet: bool, name: str = "world",
+                preset: str | WorldPreset | None = None, stage: str = "[1/5] ") -> tuple[Path, str]:
+    """``OUT/<name>``: the world ``preset`` (default: the settings') of ``seed``, reused when its key matches."""
     from ..data.corpus import INDEX
     from ..data.world import make_world
 
-    world = out / "world"
-    wkey = _key("world", s.world if isinstance(s.world, str) else s.world.__dict__, seed)
+    preset = s.world if preset is None else preset
+    world = out / name
+    wkey = _key("world", preset if isinstance(preset, str) else preset.__dict__, seed)
     stamp = world / KEY_FILE
     if (world / INDEX).is_file() and stamp.is_file() and json.loads(stamp.read_text())["key"] == wkey:
-        say(f"[1/5] reusing the world at {world}")
+        say(f"{stage}reusing the world at {world}")
     else:
         if world.exists():
             shutil.rmtree(world)
-        say(f"[1/5] synthesising the world -> {world}")
-        make_world(world, preset=s.world, seed=seed, progress=not quiet)
+        say(f"{stage}synthesising the world -> {world}")
+        make_world(world, preset=preset, seed=seed, progress=not quiet)
         stamp.write_text(json.dumps({"key": wkey}))
     return world, wkey
 
@@ -143,7 +147,8 @@ def shipped_runs() -> dict[str, Path]:
     return {n: pretrained.path(n) for n in ("model", "prior", "fgd", "judge", "judge_robot")}
 
 
-def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: bool) -> dict[str, Path]:
+def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: bool,
+                 seed: int = 0) -> dict[str, Path]:
     from ..config import build_config, sampling_choice
     from ..eval.tuning import tune_guidance
     from ..training import runs as T
@@ -194,6 +199,13 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
         tune_args += ["--scale-tolerance", f"{s.tune_scale_tolerance:g}"]
     if s.tune_coupling_floor is not None:
         tune_args += ["--coupling-floor", f"{s.tune_coupling_floor:g}"]
+    if s.tune_max_eval_seconds is not None:
+        tune_args += ["--max-eval-seconds", f"{s.tune_max_eval_seconds:g}"]
+    # the val people of other worlds join the choice (their own world keys: none of their test people)
+    also = [build_world(out, s, seed + k, quiet=quiet, name=f"world+{k}", preset=VAL_PEOPLE, stage="  ")
+            for k in s.tune_worlds]
+    for _, key in also:
+        tune_args += ["--also-data", key]
     k_tune = _key(k_refined, *(json.loads((runs[n] / KEY_FILE).read_text())["key"]
                                for n in ("fgd", "judge", "judge_robot")), "tune", tune_args)
     tick = (lambda m: None) if quiet else (lambda m: say(f"  {m}"))
@@ -203,6 +215,7 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
                             robot_judge=str(runs["judge_robot"]), grid=s.tune_grid, seeds=s.tune_seeds,
                             sampler=s.sampler, steps=steps, eta=eta, g_a_grid=s.tune_g_a_grid,
                             scale_tolerance=s.tune_scale_tolerance, coupling_floor=s.tune_coupling_floor,
+                            max_eval_seconds=s.tune_max_eval_seconds, also_data=[str(w) for w, _ in also],
                             say=tick)
         tick(f"{run}: g_a = {res['g_a']:g}, g_s = {res['g_s']:g} (previous {res['previous_g_a']:g}, "
              f"{res['previous_g_s']:g})")
@@ -328,7 +341,7 @@ def run_demo(out: str | Path, s: DemoSettings, *, seed: int = 0, quiet: bool = F
     if ablations and s.shipped:
         raise UserError("--ablations trains the ablation runs from the demo's own prior and encoder: "
                         "add --retrain (or --quick)")
-    runs = shipped_runs() if s.shipped else train_models(out, world, wkey, s, quiet=quiet)
+    runs = shipped_runs() if s.shipped else train_models(out, world, wkey, s, quiet=quiet, seed=seed)
     sections, ablation_s = s.sections, None
     if ablations:
         t_abl = time.time()

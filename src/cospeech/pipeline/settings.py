@@ -52,6 +52,10 @@ class DemoSettings:
     tune_scale_tolerance: float | None = None
     #: the speech-coupling bound of the choice (``--coupling-floor``; None: none)
     tune_coupling_floor: float | None = None
+    #: the ``val`` people of the worlds ``seed + k`` (k in this) join the choice (``--also-data``)
+    tune_worlds: tuple[int, ...] = ()
+    #: cap on each validation person's speech in the choice (``--max-eval-seconds``; None: the whole clip)
+    tune_max_eval_seconds: float | None = None
     video_seconds: float = 10.0
 
 
@@ -63,6 +67,12 @@ QUICK_WORLD = WorldPreset(name="quick", encoder_video=12, encoder_clips=2, encod
 #: each one is drawn from its own seed), and none of its training identities.
 TEST_PEOPLE = WorldPreset(name="demo-test", encoder_video=0, encoder_clips=0, encoder_seconds=10.0,
                           prior_speakers=0, prior_clips=0, prior_seconds=30.0, val_mocap=0, val_quest=0)
+
+#: The validation people of a world (split ``val``, mocap), and nobody else: the same people as the ``demo``
+#: world's of the same seed, for the choice of the operating point on several worlds.
+VAL_PEOPLE = WorldPreset(name="demo-val", encoder_video=0, encoder_clips=0, encoder_seconds=10.0,
+                         prior_speakers=0, prior_clips=0, prior_seconds=30.0, test_mocap=0, test_quest=0,
+                         val_quest=0)
 
 #: The shipped models' recipe: run options per model (``cospeech train --max-steps``), as
 #: ``scripts/train_shipped.sh`` ran them.
