@@ -60,7 +60,7 @@ def models_section(man):
             f"{own:,} distinct parameters in all (`model` holds the prior). Recipe: `{man.get('recipe')}`; "
             f"training world: preset `{man['world']['preset']}`, seed {man['world']['seed']}, world version "
             f"{man['world']['version']}, population version {man.get('population')}. Wall hours are on the "
-            "2-core CPU that trained them (the prior's last stretch on 2 threads, the rest on 1 thread each).", ""]
+            "2-core CPU that trained them (threads per run: scripts/train_shipped.sh and its RUNS/manifest.log).", ""]
 
 
 def world_section(w):
@@ -78,15 +78,20 @@ def smoothing_note(rows) -> str:
 
 
 def curves_section(c):
+    rows_all = [r for rows in c["curves"].values() for r in rows]
+    seeds = sorted({len(r.get("seeds") or [0]) for r in rows_all})
+    weights = {name: sorted({r.get("weights") or "run" for r in rows}) for name, rows in c["curves"].items()}
     out = ["## Learning curves (validation people)", "", "![learning curves](shipped/curves.png)", "",
-           "Each snapshot scored on the 7 `val` mocap people (12 s of speech each, the default sampler, 1 seed); "
+           "Each snapshot scored on the 7 `val` mocap people (12 s of speech each, the default sampler, "
+           f"{'/'.join(map(str, seeds))} seed(s)); "
            f"their real motion: arm amplitude {c['real']['arm_amplitude']:.4f}, speed {c['real']['speed']:.3f}, "
            f"jitter {pct(c['real']['jitter'])} %, speech–speed r {c['real']['coupling_r']:.2f}. Priors are scored "
            f"alone (audio guidance), refinement snapshots as ours (enrolled style), every row at g_a "
-           f"{_row_g(c, 'g_a')} and refinement rows at g_s {_row_g(c, 'g_s', styled=True)}: the shipped operating point. The prior's "
-           "snapshots are its EMA weights (decay 0.999, which lag early on); the shipped prior is the raw "
-           "weights of the last step (`weights` = raw): at the same loss they move twice as much. Generated with "
-           + smoothing_note([r for rows in c["curves"].values() for r in rows]) + ".", ""]
+           f"{_row_g(c, 'g_a')} and refinement rows at g_s {_row_g(c, 'g_s', styled=True)}. Weights per run: "
+           + "; ".join(f"{n}: {', '.join(w)}" for n, w in weights.items())
+           + " (an EMA run saves its averaged weights as its snapshots and keeps the raw ones beside them; "
+           "the shipped prior is a raw snapshot, the shipped refinement its EMA weights). Generated with "
+           + smoothing_note(rows_all) + ".", ""]
     for name, rows in c["curves"].items():
         out += [f"**{name}**", "", *table(
             ["step", "weights", "hours", "val loss", "arm amp. / real", "speed / real", "jitter %", "speech r / real",
@@ -103,11 +108,7 @@ def _row_g(c, key, styled=False):
     return "/".join(f"{v:g}" for v in vals) or "—"
 
 
-def operating_point_section(op):
-    """The (g_a, g_s) search of `cospeech tune-guidance` on the validation people (the shipped model's record)."""
-    curves = {op.get("g_a", op["settings"].get("g_a")): op["curve"]}
-    curves.update({float(a): c for a, c in (op.get("other_curves") or {}).items()})
-    real = op["curve"].get("real") or {}
+def _op_table(op, curves, real):
     rows = []
     for a in sorted(curves):
         c = curves[a]
@@ -118,19 +119,39 @@ def operating_point_section(op):
             cpl = num(mean(r["speech_r"]) / real["speech_r"], ".2f") if "speech_r" in real and "speech_r" in r else "—"
             rows.append([f"{a:g}", g, pct(mean(r["sra"])), pct(mean(r.get("robot_sra"))), num(mean(r["fgd"])),
                          amp, spd, cpl, "**chosen**" if chosen else ""])
+    return table(["g_a", "g_s", "SRA %", "robot SRA %", "FGD", "arm amp. / real", "speed / real", "speech r / real",
+                  ""], rows)
+
+
+def operating_point_section(op):
+    """The (g_a, g_s) search of `cospeech tune-guidance` on the validation people (the shipped model's record)."""
+    curves = {op.get("g_a", op["settings"].get("g_a")): op["curve"]}
+    curves.update({float(a): c for a, c in (op.get("other_curves") or {}).items()})
+    worlds = op.get("worlds") or {}
     st = op["settings"]
     rule = ("the highest mean of human and robot SRA among the points whose FGD is at most their prior's"
             + (f" and whose arm amplitude and speed are within ±{100 * st['scale_tolerance']:.0f} % of the real "
                "motion's" if st.get("scale_tolerance") else "")
             + (f" and whose speech-motion r is at least {st['coupling_floor']:g} x the real motion's"
-               if st.get("coupling_floor") else "") + ".")
-    return ["## Operating point (validation people)", "",
-            f"`cospeech tune-guidance` on the {len(op['speakers'])} `val` mocap people ({st['seeds']} seeds, "
-            f"{st['sampler']}-{st['steps']}): g_a = {op.get('g_a', st.get('g_a')):g} (was "
-            f"{op.get('previous_g_a', st.get('g_a')):g}), g_s = {op['g_s']:g} (was {op['previous_g_s']:g}). Rule: "
-            + rule, "",
-            *table(["g_a", "g_s", "SRA %", "robot SRA %", "FGD", "arm amp. / real", "speed / real", "speech r / real",
-                    ""], rows), ""]
+               if st.get("coupling_floor") else "")
+            + (" -- in every world, the SRA being the mean over the worlds" if worlds else "") + ".")
+    who = f"the {len(op['speakers'])} `val` mocap people"
+    if worlds:
+        who += " of the training world and " + ", ".join(
+            f"the {len(w['speakers'])} of `{Path(name).name}`" for name, w in worlds.items())
+    span = f", {st['max_eval_seconds']:g} s of speech each" if st.get("max_eval_seconds") else ""
+    out = ["## Operating point (validation people)", "",
+           f"`cospeech tune-guidance` on {who} ({st['seeds']} seeds, {st['sampler']}-{st['steps']}{span}): "
+           f"g_a = {op.get('g_a', st.get('g_a')):g} (was {op.get('previous_g_a', st.get('g_a')):g}), "
+           f"g_s = {op['g_s']:g} (was {op['previous_g_s']:g}). Rule: " + rule, ""]
+    if worlds:
+        out += ["Training world (`val` people):", ""]
+    out += [*_op_table(op, curves, op["curve"].get("real") or {}), ""]
+    for name, w in worlds.items():
+        wc = {float(a): c for a, c in w["curves"].items()}
+        out += [f"World `{Path(name).name}` (`val` people):", "",
+                *_op_table(op, wc, next(iter(wc.values())).get("real") or {}), ""]
+    return out
 
 
 def smoothing_section(sm):

@@ -3,7 +3,7 @@
 import re
 from pathlib import Path
 
-from cospeech.pipeline.settings import RETRAIN, SHIPPED_RECIPE, SHIPPED_TUNING
+from cospeech.pipeline.settings import RETRAIN, SHIPPED_RECIPE, SHIPPED_REFINE_OVERRIDES, SHIPPED_TUNING
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "train_shipped.sh"
 
@@ -23,6 +23,8 @@ def test_retrain_matches_the_manifest_script():
     assert 'PRIOR_RAW="$RUNS/prior/snapshots/raw/step_$(printf %07d "$PRIOR_STEPS").safetensors"' in text
     assert 'train refine --prior "$PRIOR_RAW"' in text
     assert SHIPPED_RECIPE["refine"] == {"max_steps": int(d["REFINE_STEPS"])}
+    refine = text.split("train refine", 1)[1].split("\n\n", 1)[0].split("\nrun ", 1)[0]
+    assert re.findall(r"--set (\S+)", refine) == list(SHIPPED_REFINE_OVERRIDES) == list(RETRAIN.refine_overrides)
     for name, key in (("encoder", "ENCODER_EPOCHS"), ("fgd", "FGD_EPOCHS"), ("judge", "JUDGE_EPOCHS"),
                       ("judge_robot", "JUDGE_EPOCHS")):
         assert RETRAIN.epochs[name] == int(d[key]), name
@@ -33,7 +35,11 @@ def test_retrain_matches_the_manifest_script():
     opts = dict(re.findall(r"--([\w-]+) (\S+)", tune))
     nums = lambda v: tuple(float(x) for x in v.split(","))  # noqa: E731
     assert {"tune_grid": nums(opts["grid"]), "tune_g_a_grid": nums(opts["g-a-grid"]),
-            "tune_scale_tolerance": float(opts["scale-tolerance"]), "tune_seeds": int(opts["seeds"])} == SHIPPED_TUNING
+            "tune_scale_tolerance": float(opts["scale-tolerance"]), "tune_seeds": int(opts["seeds"]),
+            "tune_coupling_floor": float(opts["coupling-floor"]),
+            "tune_max_eval_seconds": float(opts["max-eval-seconds"]),
+            "tune_worlds": tuple(int(k) - int(d["WORLD_SEED"]) for k in d["TUNE_WORLDS"].split())} == SHIPPED_TUNING
+    assert '"${ALSO[@]}"' in tune and "--also-data" in text
     assert {k: getattr(RETRAIN, k) for k in SHIPPED_TUNING} == SHIPPED_TUNING
 
 

@@ -179,3 +179,25 @@ def test_the_val_people_preset_draws_the_demo_worlds_val_people():
         assert {role for _, role, _ in only} == {"val-mocap"} and len(only) == len(full) == 7
         # SpeakerStyle holds arrays: compare the pickled people, byte for byte
         assert pickle.dumps([(st, plan) for st, _, plan in only]) == pickle.dumps(full)
+
+
+def test_the_demo_makes_other_worlds_val_people_once(tmp_path, capsys):
+    """``demo --retrain`` chooses the operating point on the val people of worlds seed+k too: those
+    worlds hold nobody else, are keyed by their seed, and are reused when the key matches."""
+    from dataclasses import replace
+
+    from cospeech.data.world.build import population
+    from cospeech.pipeline.demo import val_worlds
+    from cospeech.pipeline.settings import QUICK, VAL_PEOPLE
+    s = replace(QUICK, tune_worlds=(1,))
+    [(w, key)] = val_worlds(tmp_path, s, 4, quiet=True)
+    c = Corpus(w)
+    assert w == tmp_path / "world+1" and {e["split"] for e in c.select()} == {"val"}
+    assert c.speakers(split="val", domain="mocap") == sorted(st.speaker for st, _, _ in population(VAL_PEOPLE, 5))
+    assert len(c.speakers()) == 7
+    stamp = (w / "corpus.json").stat().st_mtime_ns
+    assert val_worlds(tmp_path, s, 4, quiet=True) == [(w, key)] and (w / "corpus.json").stat().st_mtime_ns == stamp
+    assert "reusing" in capsys.readouterr().err
+    first = next(c.clips()).dirvec
+    [(_, other)] = val_worlds(tmp_path, s, 5, quiet=True)  # another seed: other people, another key
+    assert other != key and not np.array_equal(next(Corpus(w).clips()).dirvec, first)

@@ -136,6 +136,13 @@ def build_world(out: Path, s: DemoSettings, seed: int, *, quiet: bool, name: str
     return world, wkey
 
 
+def val_worlds(out: Path, s: DemoSettings, seed: int, *, quiet: bool) -> list[tuple[Path, str]]:
+    """``OUT/world+<k>``: the ``val`` people (and nobody else) of the world ``seed + k`` for each k of
+    ``s.tune_worlds``, with their keys: they join the choice of the operating point."""
+    return [build_world(out, s, seed + k, quiet=quiet, name=f"world+{k}", preset=VAL_PEOPLE, stage="  ")
+            for k in s.tune_worlds]
+
+
 def shipped_runs() -> dict[str, Path]:
     """The models shipped with the package, by the names the stages use (hash-checked)."""
     from .. import pretrained
@@ -201,9 +208,7 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
         tune_args += ["--coupling-floor", f"{s.tune_coupling_floor:g}"]
     if s.tune_max_eval_seconds is not None:
         tune_args += ["--max-eval-seconds", f"{s.tune_max_eval_seconds:g}"]
-    # the val people of other worlds join the choice (their own world keys: none of their test people)
-    also = [build_world(out, s, seed + k, quiet=quiet, name=f"world+{k}", preset=VAL_PEOPLE, stage="  ")
-            for k in s.tune_worlds]
+    also = val_worlds(out, s, seed, quiet=quiet)
     for _, key in also:
         tune_args += ["--also-data", key]
     k_tune = _key(k_refined, *(json.loads((runs[n] / KEY_FILE).read_text())["key"]

@@ -79,14 +79,19 @@ VAL_PEOPLE = WorldPreset(name="demo-val", encoder_video=0, encoder_clips=0, enco
 #: The shipped prior is the run's raw weights (its EMA copy, decay 0.999, moved half as much on the
 #: validation people at the same validation loss), which is what a run without EMA trains.
 SHIPPED_RECIPE = {
-    "prior": {"max_steps": 4500},
+    "prior": {"max_steps": 9000},
     "refine": {"max_steps": 1000},
 }
+#: The refinement's ``--set`` overrides: an EMA of its weights (its raw snapshots swing from one to the next).
+SHIPPED_REFINE_OVERRIDES = ("train.ema=0.995",)
 
-#: The shipped models' ``cospeech tune-guidance`` options: g_a chosen with g_s on the ``val`` people, at
-#: human-scale motion (arm amplitude and speed within +-25 % of theirs).
-SHIPPED_TUNING = {"tune_grid": (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0), "tune_g_a_grid": (2.0, 2.5, 3.0, 3.5, 4.0),
-                  "tune_scale_tolerance": 0.25, "tune_seeds": 2}
+#: The shipped models' ``cospeech tune-guidance`` options: g_a chosen with g_s on the ``val`` people of
+#: three worlds (the training world's and those of seeds +1 and +2), at human-scale motion (arm amplitude
+#: and speed within +-25 % of theirs) that keeps >= 0.7 x their speech-motion correlation, 12 s of speech
+#: each (as the evaluation).
+SHIPPED_TUNING = {"tune_grid": (2.0, 3.0, 4.0, 5.0, 6.0), "tune_g_a_grid": (2.5, 3.0, 3.5),
+                  "tune_scale_tolerance": 0.25, "tune_coupling_floor": 0.7, "tune_seeds": 2,
+                  "tune_max_eval_seconds": 12.0, "tune_worlds": (1, 2)}
 
 #: ``cospeech demo``: the shipped models on a world's unseen people.
 FULL = DemoSettings(name="full", world=TEST_PEOPLE, model_overrides=(), shipped=True, seeds=5,
@@ -97,7 +102,8 @@ RETRAIN = DemoSettings(
     name="retrain", world="demo", model_overrides=(),
     epochs={"prior": 100000, "encoder": 20, "refine": 100000, "fgd": 10, "judge": 20, "judge_robot": 20,
             "lora": 60},
-    train_args=SHIPPED_RECIPE, seeds=5, max_eval_seconds=12.0, **SHIPPED_TUNING)
+    train_args=SHIPPED_RECIPE, refine_overrides=SHIPPED_REFINE_OVERRIDES, seeds=5, max_eval_seconds=12.0,
+    **SHIPPED_TUNING)
 
 QUICK = DemoSettings(
     name="quick", world=QUICK_WORLD,
