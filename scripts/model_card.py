@@ -60,7 +60,7 @@ def models_section(man):
             f"{own:,} distinct parameters in all (`model` holds the prior). Recipe: `{man.get('recipe')}`; "
             f"training world: preset `{man['world']['preset']}`, seed {man['world']['seed']}, world version "
             f"{man['world']['version']}, population version {man.get('population')}. Wall hours are on the "
-            "2-core CPU that trained them (threads per run: scripts/train_shipped.sh and its RUNS/manifest.log).", ""]
+            "2-core CPU that trained them (threads per run: scripts/train_shipped.sh and the run's log, docs/shipped/manifest.log).", ""]
 
 
 def world_section(w):
