@@ -21,6 +21,14 @@ N = 50_000  # samples at 16 kHz -> floor(50000 * 15 / 16000) = 46 frames, 2 wind
 FAST = ["--sampler", "ddim", "--steps", "2", "--eta", "0", "--quiet"]
 
 
+@pytest.fixture(autouse=True)
+def cpu_without_bf16_units(monkeypatch):
+    """``--precision auto`` (the CLI's default) picks bf16 on a CPU with bf16 units; these tests compare
+    the CLI bit for bit with fp32 API calls, so they run as on a CPU without them, whatever this one has."""
+    import cospeech.generation.window as W
+    monkeypatch.setattr(W, "cpu_flags", lambda path="/proc/cpuinfo": set())
+
+
 def speech(n, seed=0):
     rng = np.random.default_rng(seed)
     t = np.arange(n) / 16000

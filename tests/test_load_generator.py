@@ -20,6 +20,15 @@ from cospeech.style import load_style, save_style
 from conftest import smooth_dirvec
 from test_style import SMALL, cli
 
+
+@pytest.fixture(autouse=True)
+def cpu_without_bf16_units(monkeypatch):
+    """``--precision auto`` (the CLI's default) picks bf16 on a CPU with bf16 units; these tests compare
+    the CLI bit for bit with fp32 API calls, so they run as on a CPU without them, whatever this one has."""
+    import cospeech.generation.window as W
+    monkeypatch.setattr(W, "cpu_flags", lambda path="/proc/cpuinfo": set())
+
+
 N = 40_000  # 37 frames, 2 windows
 FAST = dict(sampler="ddim", steps=4)  # t = 499, 374, 249, 124
 
