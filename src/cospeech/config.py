@@ -453,8 +453,9 @@ DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10, "dpm_solver_pp_s
 #: σ (frames at 15 Hz) of the Gaussian temporal smoothing of every sampled window, where a run is
 #: loaded for generation (:func:`cospeech.generation.load_generator`: ``generate``, ``robot``, ``evaluate``,
 #: ``tune-guidance``, the demo, the benchmarks; ``--smooth`` overrides it, 0 turns it off).  Chosen on the
-#: validation people with the shipped models (docs/shipped/smoothing.json, ``scripts/choose_smoothing.py``).
-DEFAULT_SMOOTH = 0.55
+#: validation people with the shipped models (docs/shipped/smoothing.json, ``scripts/choose_smoothing.py``;
+#: the operating point (g_a, g_s) was chosen at the previous 0.55: on those people SRA and FGD do not move with σ).
+DEFAULT_SMOOTH = 0.7
 #: DDIM's η when none is given (the other samplers take none: 0).
 DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0, "dpm_solver_pp_sde": 0.0, "distilled": 0.0}
 #: ``sampler=MODEL_SAMPLER``: the run's own default (a distilled run: ``distilled`` at its steps; any
