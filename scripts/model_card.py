@@ -218,7 +218,8 @@ def quality_section(q):
     rows = []
     for r in q["quality"]:
         b = r.get("bar") or {}
-        rows.append([f"{r['sampler']}-{r['steps']}" + (f" η={r['eta']:g}" if r.get("eta") else ""),
+        rows.append([f"{r['sampler']}-{r['steps']}" + (f" η={r['eta']:g}" if r.get("eta") else "")
+                     + (f" {r['precision']}" if r.get("precision", "fp32") != "fp32" else ""),
                      num(r["fgd"]), pct(r["sra"]), num(r["speed"], ".3f"), num(r["arm_amplitude"], ".4f"),
                      pct(r["jitter"]), num(r["s_per_window"] * 1000, ".0f"),
                      "reference" if r.get("reference") else ("meets" if b.get("passes") else "misses")])
