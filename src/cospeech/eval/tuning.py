@@ -8,7 +8,8 @@ that g_s as its default (:mod:`cospeech.eval.tuned_run`).  With a ``g_a_grid``
 the audio guidance g_a is chosen with it (:func:`~.operating_point.choose_pair`),
 and a ``scale_tolerance`` keeps the choice at human-scale motion.  ``also_data``
 adds the ``val`` people of other corpora (other worlds) to the choice
-(:func:`~.operating_point.choose_across`).  The ``test`` split is never read.  Called by the CLI and by the demo pipeline.
+(:func:`~.operating_point.choose_across`).  The ``test`` split is never read.
+Called by the CLI and by the demo pipeline.
 """
 
 from __future__ import annotations
