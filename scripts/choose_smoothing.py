@@ -1,19 +1,23 @@
 """Choose the temporal smoothing σ of the generated windows on the validation people (issue #18's jitter).
 
-    .venv/bin/python scripts/choose_smoothing.py WORLD OUT.json [--grid 0,0.4,0.55,0.7,1] [--seeds 2]
+    .venv/bin/python scripts/choose_smoothing.py WORLD [WORLD ...] OUT.json [--grid 0.55,0.6,0.7,1]
+                                                 [--seeds 2]
 
-The shipped choice: `scripts/choose_smoothing.py RUNS/world docs/shipped/smoothing.json` (RUNS of train_shipped.sh).
+The shipped choice: `scripts/choose_smoothing.py RUNS/world RUNS/world1 RUNS/world2
+docs/shipped/smoothing.json` (RUNS of train_shipped.sh: the training world and the worlds of seeds 1
+and 2, the same three worlds whose ``val`` people chose g_a and g_s).
 
-WORLD: the shipped models' training world (``scripts/train_shipped.sh``'s RUNS/world; the ``val``
-mocap people are held out of every training split).  For each σ of the grid, the shipped
-personalized model (its g_a, g_s) and the shipped prior generate for those people with the default
-sampler, and the learning-curve metrics (:func:`cospeech.benchmark.curves.snapshot_row`) are taken:
-arm amplitude, speed, jitter share and speech–motion correlation as ratios to the people's real
-motion, FGD and SRA.  The test split is never read.
+WORLD: a world whose ``val`` mocap people are held out of every training split.  For each σ of the
+grid and each world, the shipped personalized model (its g_a, g_s) and the shipped prior generate for
+those people with the default sampler, and the learning-curve metrics
+(:func:`cospeech.benchmark.curves.snapshot_row`) are taken: arm amplitude, speed, jitter share and
+speech–motion correlation as ratios to the people's real motion, FGD and SRA.  The test split is
+never read.
 
 The rule: the σ with the largest *smallest relative margin* to issue #18's motion bars on "ours"
-(arm amplitude >= 0.75 x real, jitter share <= 2 x real's, speech–motion r >= 0.7 x real's), so no
-bar is traded for another.  ``cospeech.config.DEFAULT_SMOOTH`` is set to the result by hand.
+(arm amplitude >= 0.75 x real, speed within +-25 % of real, jitter share <= 2 x real's, speech–motion
+r >= 0.7 x real's), the smallest taken over every bar and every world, so that no bar and no world is
+traded for another.  ``cospeech.config.DEFAULT_SMOOTH`` is set to the result by hand.
 """
 import argparse
 import json
@@ -24,7 +28,12 @@ from cospeech import pretrained
 from cospeech.benchmark.curves import ValidationBench, snapshot_row
 
 #: issue #18's bars on ours: (row key, bound, "min" = at least / "max" = at most)
-BARS = (("arm_amplitude_ratio", 0.75, "min"), ("jitter_ratio", 2.0, "max"), ("coupling_r_ratio", 0.7, "min"))
+BARS = (("arm_amplitude_ratio", 0.75, "min"), ("speed_ratio", 0.75, "min"), ("speed_ratio", 1.25, "max"),
+        ("jitter_ratio", 2.0, "max"), ("coupling_r_ratio", 0.7, "min"))
+
+#: the row keys kept in the record
+KEEP = ("arm_amplitude_ratio", "speed_ratio", "jitter_ratio", "jitter", "coupling_r_ratio", "fgd", "sra",
+        "g_a", "g_s")
 
 
 def margin(row: dict) -> float:
@@ -32,35 +41,48 @@ def margin(row: dict) -> float:
     return min((row[k] - b) / b if how == "min" else (b - row[k]) / b for k, b, how in BARS)
 
 
+def choose(rows: list[dict]) -> dict:
+    """The row of the largest margin; a tie goes to the smaller σ (less smoothing)."""
+    return max(rows, key=lambda r: (r["margin"], -r["smooth"]))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("world", type=Path)
-    p.add_argument("out", type=Path)
-    p.add_argument("--grid", default="0,0.4,0.55,0.7,1")
+    p.add_argument("paths", type=Path, nargs="+", metavar="WORLD ... OUT.json")
+    p.add_argument("--grid", default="0.55,0.6,0.65,0.7,0.85,1,1.2")
     p.add_argument("--seeds", type=int, default=2)
     a = p.parse_args()
+    if len(a.paths) < 2:
+        p.error("give at least one WORLD and the OUT.json")
+    worlds, out_path = a.paths[:-1], a.paths[-1]
+    if out_path.suffix != ".json":
+        p.error(f"the last path is the output and must end in .json, got {out_path}")
     grid = [float(g) for g in a.grid.split(",")]
-    bench = ValidationBench.build(a.world, seconds=12.0, fgd=pretrained.path("fgd"), judge=pretrained.path("judge"))
-    keep = ("arm_amplitude_ratio", "speed_ratio", "jitter_ratio", "jitter", "coupling_r_ratio", "fgd", "sra",
-            "g_a", "g_s")
+    benches = {str(w): ValidationBench.build(w, seconds=12.0, fgd=pretrained.path("fgd"),
+                                             judge=pretrained.path("judge")) for w in worlds}
     rows = []
     for sigma in grid:
-        ours = snapshot_row(pretrained.path("model"), bench, seeds=a.seeds, smooth=sigma)
-        prior = snapshot_row(pretrained.path("prior"), bench, seeds=a.seeds, smooth=sigma)
-        row = {"smooth": sigma, "ours": {k: ours[k] for k in keep if k in ours},
-               "prior": {k: prior[k] for k in keep if k in prior}}
-        row["margin"] = margin(row["ours"])
+        row = {"smooth": sigma, "worlds": {}}
+        for name, bench in benches.items():
+            ours = snapshot_row(pretrained.path("model"), bench, seeds=a.seeds, smooth=sigma)
+            prior = snapshot_row(pretrained.path("prior"), bench, seeds=a.seeds, smooth=sigma)
+            cell = {"ours": {k: ours[k] for k in KEEP if k in ours},
+                    "prior": {k: prior[k] for k in KEEP if k in prior}}
+            cell["margin"] = margin(cell["ours"])
+            row["worlds"][name] = cell
+            print(f"sigma {sigma:g} {Path(name).name}: ours amp {ours['arm_amplitude_ratio']:.3f} "
+                  f"speed {ours['speed_ratio']:.3f} jitter {ours['jitter_ratio']:.2f}x "
+                  f"r {ours['coupling_r_ratio']:.3f} FGD {ours['fgd']:.1f} SRA {ours['sra']:.3f}; "
+                  f"prior jitter {prior['jitter_ratio']:.2f}x FGD {prior['fgd']:.1f}; margin {cell['margin']:+.3f}",
+                  flush=True)
+        row["margin"] = min(c["margin"] for c in row["worlds"].values())
         rows.append(row)
-        print(f"sigma {sigma:g}: ours amp {ours['arm_amplitude_ratio']:.3f} speed {ours['speed_ratio']:.3f} "
-              f"jitter {ours['jitter_ratio']:.2f}x r {ours['coupling_r_ratio']:.3f} FGD {ours['fgd']:.1f} "
-              f"SRA {ours['sra']:.3f}; prior jitter {prior['jitter_ratio']:.2f}x FGD {prior['fgd']:.1f}; "
-              f"margin {row['margin']:+.3f}", flush=True)
-    best = max(rows, key=lambda r: r["margin"])
-    out = {"split": "val", "domain": "mocap", "seeds": a.seeds, "world": str(a.world), "bars": BARS,
-           "real": bench.real, "rows": rows, "chosen": best["smooth"],
-           "rule": "largest smallest relative margin to the bars on ours"}
-    a.out.write_text(json.dumps(out, indent=1))
-    print(f"chosen smooth = {best['smooth']:g} (margin {best['margin']:+.3f}) -> {a.out}")
+    best = choose(rows)
+    out = {"split": "val", "domain": "mocap", "seeds": a.seeds, "worlds": list(benches), "bars": BARS,
+           "real": {name: b.real for name, b in benches.items()}, "rows": rows, "chosen": best["smooth"],
+           "rule": "largest smallest relative margin to the bars on ours, over every bar and every world"}
+    out_path.write_text(json.dumps(out, indent=1))
+    print(f"chosen smooth = {best['smooth']:g} (margin {best['margin']:+.3f}) -> {out_path}")
     return 0
 
 

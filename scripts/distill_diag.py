@@ -11,7 +11,8 @@ import torch
 
 from cospeech import checkpoint as ckpt
 from cospeech.diffusion import schedule_of
-from cospeech.training.recipes.distill import _ddim_to, _levels, reference_styles, teacher_branches, teacher_dataset
+from cospeech.training.recipes.distill import reference_styles, teacher_branches, teacher_dataset
+from cospeech.training.recipes.distill_progressive import _ddim_to, _levels
 
 
 def rel(a, b):

@@ -16,8 +16,9 @@ step() { echo "[start $(date -u +%FT%TZ)] $*" >>"$LOG"; local t0; t0=$(date +%s)
 
 step "$PY" scripts/ship_models.py "$RUNS"
 "$CS" data info "$RUNS/world" --json > docs/shipped/world.json
-# the temporal smoothing sigma on the validation people (then set cospeech.config.DEFAULT_SMOOTH to it)
-step "$PY" scripts/choose_smoothing.py "$RUNS/world" docs/shipped/smoothing.json
+# the temporal smoothing sigma on the validation people of the three tuning worlds (then set
+# cospeech.config.DEFAULT_SMOOTH to it)
+step "$PY" scripts/choose_smoothing.py "$RUNS/world" "$RUNS/world1" "$RUNS/world2" docs/shipped/smoothing.json
 # the shipped-model demo on a fresh world, timed (the <= 6 min goal), then two other worlds side by side
 step "$CS" demo --seed 0 --out "$DEMO/seed0" --quiet > "$DEMO/seed0.json"
 ( OMP_NUM_THREADS=1 "$CS" demo --seed 1 --out "$DEMO/seed1" --quiet > "$DEMO/seed1.json" ) &

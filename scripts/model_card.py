@@ -155,24 +155,31 @@ def operating_point_section(op):
 
 
 def smoothing_section(sm):
-    """The choice of the temporal smoothing σ on the validation people (scripts/choose_smoothing.py)."""
+    """The choice of the temporal smoothing σ on the validation people (scripts/choose_smoothing.py).
+
+    ``sm``: the script's record, one cell per world per σ (a record of one world, from before
+    session 18, has its cells at the top of each row)."""
     rows = []
     for r in sm["rows"]:
-        o, p = r["ours"], r["prior"]
-        rows.append([f"{r['smooth']:g}", num(o["arm_amplitude_ratio"], ".3f"), num(o["speed_ratio"], ".3f"),
-                     num(o["jitter_ratio"], ".2f"), num(o["coupling_r_ratio"], ".3f"), num(o["fgd"]), pct(o["sra"]),
-                     num(p["jitter_ratio"], ".2f"), num(p["fgd"]), f"{r['margin']:+.3f}",
-                     "**chosen**" if r["smooth"] == sm["chosen"] else ""])
+        cells = r.get("worlds") or {sm.get("world", "world"): r}
+        for i, (name, c) in enumerate(cells.items()):
+            o, p = c["ours"], c["prior"]
+            rows.append([f"{r['smooth']:g}" if i == 0 else "", f"`{Path(name).name}`",
+                         num(o["arm_amplitude_ratio"], ".3f"), num(o["speed_ratio"], ".3f"),
+                         num(o["jitter_ratio"], ".2f"), num(o["coupling_r_ratio"], ".3f"), num(o["fgd"]),
+                         pct(o["sra"]), num(p["jitter_ratio"], ".2f"), num(p["fgd"]), f"{c['margin']:+.3f}",
+                         ("**chosen**" if r["smooth"] == sm["chosen"] else "") if i == 0 else ""])
     bars = ", ".join(f"{k.removesuffix('_ratio').replace('_', ' ')} {'≥' if how == 'min' else '≤'} {b:g} × real"
                      for k, b, how in sm["bars"])
+    n = len(sm.get("worlds") or [sm.get("world")])
     return ["## Temporal smoothing (validation people)", "",
             f"Every sampled window is smoothed in time with a Gaussian of σ frames before the cross-fade "
             f"(`cospeech.config.DEFAULT_SMOOTH`, `--smooth`). `scripts/choose_smoothing.py` on the "
-            f"`{sm['split']}` {sm['domain']} people ({sm['seeds']} seeds, the shipped model at its g_a and g_s, and "
-            f"the shipped prior): ratios to their real motion. Rule: the largest smallest relative margin to "
-            f"the bars on ours ({bars}).", "",
-            *table(["σ", "arm amp. ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %", "prior jitter ×",
-                    "prior FGD", "margin", ""], rows), ""]
+            f"`{sm['split']}` {sm['domain']} people of {n} world(s) ({sm['seeds']} seeds, the shipped model at "
+            f"its g_a and g_s, and the shipped prior): ratios to their real motion. Rule: the largest smallest "
+            f"relative margin to the bars on ours ({bars}), over every bar and every world.", "",
+            *table(["σ", "world", "arm amp. ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %",
+                    "prior jitter ×", "prior FGD", "margin", ""], rows), ""]
 
 
 #: issue #18's bar on the test people, per world: (label, test(row) -> bool)

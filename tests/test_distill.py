@@ -21,7 +21,8 @@ from cospeech.models import PersonalizedDenoiser, build_personalized
 from cospeech.models.student import DistilledModel, GuidedStudent
 from cospeech.style import StyleError, save_style
 from cospeech.training import train
-from cospeech.training.recipes.distill import guidance_recipe, progressive_target, teacher_composite
+from cospeech.training.recipes.distill import guidance_recipe, teacher_composite
+from cospeech.training.recipes.distill_progressive import progressive_target
 from cospeech.training.runs import RunOptions, train_distill
 from conftest import smooth_dirvec
 from test_recipes import TINY, person_clip

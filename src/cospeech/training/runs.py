@@ -205,7 +205,8 @@ def train_distill(cfg: Config, out, *, model, data=None, steps: int | None = Non
     from pathlib import Path
 
     from .. import checkpoint as ckpt
-    from .recipes.distill import SPLITS, distill_dataset, guidance_recipe, progressive_recipe
+    from .recipes.distill import SPLITS, distill_dataset, guidance_recipe
+    from .recipes.distill_progressive import progressive_recipe
     from .recipes.distill_match import match_batch_size, match_recipe
 
     opts.check()

@@ -8,6 +8,8 @@
 * :mod:`.lora` -- the per-user LoRA baseline on the prior (kind ``"lora"``).
 * :mod:`.fgd` -- the FGD motion autoencoder on real motion (kind ``"fgd"``).
 * :mod:`.judge` -- SRA judges on held-in identities, human or NAO robot space (kind ``"judge"``).
+* :mod:`.distill`, :mod:`.distill_progressive`, :mod:`.distill_match` -- the distilled sampler's student
+  (kind ``"distilled"``): guidance distillation, progressive step distillation, the distributional stage.
 """
 
 from .encoder import (SpeakerWindows, ValidationLog, encoder_config, encoder_loss, encoder_recipe,
