@@ -14,10 +14,11 @@ those people with the default sampler, and the learning-curve metrics
 speech–motion correlation as ratios to the people's real motion, FGD and SRA.  The test split is
 never read.
 
-The rule: the σ with the largest *smallest relative margin* to issue #18's motion bars on "ours"
-(arm amplitude >= 0.75 x real, speed within +-25 % of real, jitter share <= 2 x real's, speech–motion
-r >= 0.7 x real's), the smallest taken over every bar and every world, so that no bar and no world is
-traded for another.  ``cospeech.config.DEFAULT_SMOOTH`` is set to the result by hand.
+The rule (:func:`cospeech.eval.operating_point.choose_smoothing`): the σ with the largest *smallest
+relative margin* to issue #18's motion bars on "ours" (arm amplitude >= 0.75 x real, speed within
++-25 % of real, jitter share <= 2 x real's, speech–motion r >= 0.7 x real's), the smallest taken over
+every bar and every world, so that no bar and no world is traded for another.
+``cospeech.config.DEFAULT_SMOOTH`` is set to the result by hand.
 """
 import argparse
 import json
@@ -26,24 +27,11 @@ from pathlib import Path
 
 from cospeech import pretrained
 from cospeech.benchmark.curves import ValidationBench, snapshot_row
-
-#: issue #18's bars on ours: (row key, bound, "min" = at least / "max" = at most)
-BARS = (("arm_amplitude_ratio", 0.75, "min"), ("speed_ratio", 0.75, "min"), ("speed_ratio", 1.25, "max"),
-        ("jitter_ratio", 2.0, "max"), ("coupling_r_ratio", 0.7, "min"))
+from cospeech.eval.operating_point import MOTION_BARS, bar_margin, choose_smoothing
 
 #: the row keys kept in the record
 KEEP = ("arm_amplitude_ratio", "speed_ratio", "jitter_ratio", "jitter", "coupling_r_ratio", "fgd", "sra",
         "g_a", "g_s")
-
-
-def margin(row: dict) -> float:
-    """The smallest relative margin of ``row`` to :data:`BARS` (negative: a bar is missed)."""
-    return min((row[k] - b) / b if how == "min" else (b - row[k]) / b for k, b, how in BARS)
-
-
-def choose(rows: list[dict]) -> dict:
-    """The row of the largest margin; a tie goes to the smaller σ (less smoothing)."""
-    return max(rows, key=lambda r: (r["margin"], -r["smooth"]))
 
 
 def main() -> int:
@@ -68,7 +56,7 @@ def main() -> int:
             prior = snapshot_row(pretrained.path("prior"), bench, seeds=a.seeds, smooth=sigma)
             cell = {"ours": {k: ours[k] for k in KEEP if k in ours},
                     "prior": {k: prior[k] for k in KEEP if k in prior}}
-            cell["margin"] = margin(cell["ours"])
+            cell["margin"] = bar_margin(cell["ours"])
             row["worlds"][name] = cell
             print(f"sigma {sigma:g} {Path(name).name}: ours amp {ours['arm_amplitude_ratio']:.3f} "
                   f"speed {ours['speed_ratio']:.3f} jitter {ours['jitter_ratio']:.2f}x "
@@ -77,8 +65,10 @@ def main() -> int:
                   flush=True)
         row["margin"] = min(c["margin"] for c in row["worlds"].values())
         rows.append(row)
-    best = choose(rows)
-    out = {"split": "val", "domain": "mocap", "seeds": a.seeds, "worlds": list(benches), "bars": BARS,
+    chosen = choose_smoothing([{"smooth": r["smooth"], "worlds": {n: c["ours"] for n, c in r["worlds"].items()}}
+                               for r in rows])
+    best = next(r for r in rows if r["smooth"] == chosen)
+    out = {"split": "val", "domain": "mocap", "seeds": a.seeds, "worlds": list(benches), "bars": MOTION_BARS,
            "real": {name: b.real for name, b in benches.items()}, "rows": rows, "chosen": best["smooth"],
            "rule": "largest smallest relative margin to the bars on ours, over every bar and every world"}
     out_path.write_text(json.dumps(out, indent=1))

@@ -228,3 +228,33 @@ def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = Non
     if not keep:
         return min(points, key=lambda k: (np.mean([np.mean(t[k][0]["fgd"]) for t in tables]), k[1], k[0]))
     return min(keep, key=lambda k: (-float(np.mean([score_of(t[k][0]) for t in tables])), k[1], k[0]))
+
+
+#: issue #18's motion bars on "ours", as ratios to the validation people's real motion: (row key, bound,
+#: "min" = at least / "max" = at most).  The temporal smoothing σ is chosen against them
+#: (:func:`choose_smoothing`; FGD and SRA do not move with σ on those people).
+MOTION_BARS = (("arm_amplitude_ratio", 0.75, "min"), ("speed_ratio", 0.75, "min"), ("speed_ratio", 1.25, "max"),
+               ("jitter_ratio", 2.0, "max"), ("coupling_r_ratio", 0.7, "min"))
+
+
+def bar_margin(row: dict, bars: Sequence[tuple[str, float, str]] = MOTION_BARS) -> float:
+    """The smallest relative margin of ``row`` (ratios to real) to ``bars``: (value − b) / b for an "at
+    least b" bar, (b − value) / b for an "at most b" one; negative when a bar is missed."""
+    if not bars:
+        raise UserError("no bar to measure a margin to")
+    for _, b, how in bars:
+        if how not in ("min", "max") or not b > 0:
+            raise UserError(f"a bar is (key, bound > 0, 'min' or 'max'), got {how!r} with bound {b}")
+    return min((row[k] - b) / b if how == "min" else (b - row[k]) / b for k, b, how in bars)
+
+
+def choose_smoothing(rows: Sequence[dict], bars: Sequence[tuple[str, float, str]] = MOTION_BARS) -> float:
+    """The σ of ``rows`` (``{"smooth": σ, "worlds": {name: ratios of ours}}``) whose smallest margin over
+    every bar and every world is largest; a tie goes to the smaller σ (less smoothing)."""
+    if not rows:
+        raise UserError("no smoothing σ to choose from")
+    names = set(rows[0]["worlds"])
+    if not names or any(set(r["worlds"]) != names for r in rows):
+        raise UserError("every smoothing σ must be measured on the same (non-empty) set of worlds")
+    best = max(rows, key=lambda r: (min(bar_margin(w, bars) for w in r["worlds"].values()), -float(r["smooth"])))
+    return float(best["smooth"])
