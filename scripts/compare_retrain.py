@@ -72,6 +72,8 @@ def main() -> int:
     p.add_argument("out", type=Path)
     p.add_argument("--world", type=Path, default=None, help="default: RETRAIN/world")
     p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--conditions", default=None,
+                   help="where the retraining ran, for the record (e.g. '2 torch threads, 2-core AMD EPYC')")
     a = p.parse_args()
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     world = a.world or a.retrain / "world"
@@ -104,7 +106,7 @@ def main() -> int:
     tune_s = json.loads(tune.read_text()).get("settings", {}).get("seconds") if tune.is_file() else None
     out = {"split": "val", "domain": "mocap", "world": str(world), "seeds": a.seeds, "retrain": str(a.retrain),
            "instruments": "shipped fgd, judge, judge_robot", "ceilings": ceilings, "metrics": table, "runs": runs,
-           "training_time": times, "tune_guidance_s": tune_s,
+           "training_time": times, "tune_guidance_s": tune_s, "conditions": a.conditions,
            "rule": "reproduced: |mean_retrained - mean_shipped| <= 2 x max(per-seed s.d.)"}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=1))

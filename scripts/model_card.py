@@ -300,6 +300,14 @@ RETRAIN_LABELS = {"arm_amplitude_x": "arm amplitude × real", "speed_x": "speed 
                   "coupling_r_x": "speech r × real", "fgd": "FGD", "sra": "SRA %", "robot_sra": "robot SRA %"}
 
 
+def _points_of(rt) -> str:
+    """" Operating points: shipped (g_a, g_s), retrained (g_a, g_s)." from the per-seed rows (or "")."""
+    runs = rt.get("runs") or {}
+    pts = {n: (r[0]["g_a"], r[0]["g_s"]) for n, r in runs.items() if r and "g_a" in r[0]}
+    return (" Operating points (each chosen by its own tune-guidance, with its own evaluators): "
+            + ", ".join(f"{n} g_a {a:g}, g_s {g:g}" for n, (a, g) in pts.items()) + ".") if pts else ""
+
+
 def retrain_section(rt):
     """`demo --retrain` against the shipped models on the validation people (scripts/compare_retrain.py)."""
     def cell(k, m):
@@ -319,9 +327,9 @@ def retrain_section(rt):
             f"The shipped recipe trained again from scratch on the default world, then both model sets generate for "
             f"the {rt['domain']} people of split `{rt['split']}` ({rt['seeds']} seeds, each set at its own g_a and "
             f"g_s), measured with the shipped FGD autoencoder and judges. Mean ± s.d. over seeds; "
-            f"{rt['rule']}.", "",
+            f"{rt['rule']}." + _points_of(rt), "",
             *table(["metric", "shipped", "retrained", "reproduced"], rows), "",
-            f"Training time of the retrained runs (one CPU thread): {est:.2f} h at their median step rate ({runs}); "
+            f"Training time of the retrained runs ({rt.get('conditions') or 'conditions not recorded'}): {est:.2f} h at their median step rate ({runs}); "
             f"{wall:.2f} h of wall time, which includes pauses and other jobs on the same cores. The guidance "
             "choice (tune-guidance) comes on top" + (f": {rt['tune_guidance_s'] / 60:.0f} min." if rt.get("tune_guidance_s")
                                                      else "."), ""]
