@@ -18,6 +18,7 @@ time, and the time at the median step rate (the run without its pauses, e.g. a s
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +33,14 @@ from cospeech.eval.scorers import Judge
 METRICS = ("arm_amplitude_x", "speed_x", "jitter_x", "coupling_r_x", "fgd", "sra", "robot_sra")
 
 
-def measure(model: str, bench: ValidationBench, robot: Space, human: Space, seeds: int, say) -> list[dict]:
+def measure(model: str, bench: ValidationBench, robot: Space, human: Space, seeds: int, say,
+            point: tuple[float, float] | None = None) -> list[dict]:
+    """Per-seed metrics of ``model`` at its own (g_a, g_s), or at ``point``."""
     net = load_net(model, ("personalized",), model)
     styles = enroll_styles(net, bench.test_set)
     d = net.info.config.diffusion
+    if point is not None:
+        d = replace(d, g_a=float(point[0]), g_s=float(point[1]))
     rows = []
     for seed in range(seeds):
         cfg = EvalConfig(seeds=(seed,), max_eval_seconds=12)
@@ -51,6 +56,18 @@ def measure(model: str, bench: ValidationBench, robot: Space, human: Space, seed
         rows.append(row)
         say(f"{Path(model).parent.name} seed {seed}: " + ", ".join(f"{k} {row[k]:.3f}" for k in METRICS))
     return rows
+
+
+def compare(shipped: list[dict], retrained: list[dict], seeds: int) -> dict:
+    """Per metric: mean and s.d. over seeds of both, the spread (2 x the larger s.d.), reproduced or not."""
+    table = {}
+    for k in METRICS:
+        s, r = (np.array([row[k] for row in rows]) for rows in (shipped, retrained))
+        spread = 2 * max(s.std(ddof=1), r.std(ddof=1)) if seeds > 1 else float("nan")
+        table[k] = {"shipped": [float(s.mean()), float(s.std(ddof=1))], "retrained": [float(r.mean()),
+                    float(r.std(ddof=1))], "spread": float(spread),
+                    "reproduced": bool(abs(r.mean() - s.mean()) <= spread)}
+    return table
 
 
 def training_time(run: Path) -> dict | None:
@@ -92,20 +109,21 @@ def main() -> int:
         ceilings[name] = {"human": h.ceiling(), "robot": r.ceiling()}
     runs = {name: measure(str(m.model), bench, robot, human, a.seeds, say)
             for name, m in (("shipped", shipped), ("retrained", retrained))}
-    table = {}
-    for k in METRICS:
-        s, r = (np.array([row[k] for row in runs[n]]) for n in ("shipped", "retrained"))
-        spread = 2 * max(s.std(ddof=1), r.std(ddof=1)) if a.seeds > 1 else float("nan")
-        table[k] = {"shipped": [float(s.mean()), float(s.std(ddof=1))], "retrained": [float(r.mean()),
-                    float(r.std(ddof=1))], "spread": float(spread),
-                    "reproduced": bool(abs(r.mean() - s.mean()) <= spread)}
+    # the retrained model again at the shipped (g_a, g_s): the training alone, without the operating point
+    # that its own evaluators chose
+    sd = load_net(str(shipped.model), ("personalized",), str(shipped.model)).info.config.diffusion
+    runs["retrained_at_shipped_point"] = measure(str(retrained.model), bench, robot, human, a.seeds, say,
+                                                 point=(sd.g_a, sd.g_s))
+    table, at_point = compare(runs["shipped"], runs["retrained"], a.seeds), \
+        compare(runs["shipped"], runs["retrained_at_shipped_point"], a.seeds)
     runs_dir = {"prior": a.retrain / "prior", "encoder": a.retrain / "encoder", "refined": a.retrain / "refined",
                 "fgd": a.retrain / "fgd", "judge": a.retrain / "judge", "judge_robot": a.retrain / "judge_robot"}
     times = {n: training_time(d) for n, d in runs_dir.items() if d.is_dir()}
     tune = a.retrain / "model" / "guidance.json"  # the guidance choice on val (tune-guidance), seconds
     tune_s = json.loads(tune.read_text()).get("settings", {}).get("seconds") if tune.is_file() else None
     out = {"split": "val", "domain": "mocap", "world": str(world), "seeds": a.seeds, "retrain": str(a.retrain),
-           "instruments": "shipped fgd, judge, judge_robot", "ceilings": ceilings, "metrics": table, "runs": runs,
+           "instruments": "shipped fgd, judge, judge_robot", "ceilings": ceilings, "metrics": table,
+           "at_shipped_point": {"g_a": sd.g_a, "g_s": sd.g_s, "metrics": at_point}, "runs": runs,
            "training_time": times, "tune_guidance_s": tune_s, "conditions": a.conditions,
            "rule": "reproduced: |mean_retrained - mean_shipped| <= 2 x max(per-seed s.d.)"}
     a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -314,11 +314,17 @@ def retrain_section(rt):
         f = (lambda v: f"{100 * v:.1f}") if k in ("sra", "robot_sra") else (lambda v: f"{v:.3f}")
         return f"{f(m[0])} ± {f(m[1])}"
 
-    rows = [[RETRAIN_LABELS[k], cell(k, v["shipped"]), cell(k, v["retrained"]), "✓" if v["reproduced"] else "✗"]
-            for k, v in rt["metrics"].items()]
+    at = (rt.get("at_shipped_point") or {}).get("metrics") or {}
+    mark = lambda v: "✓" if v["reproduced"] else "✗"  # noqa: E731
+    rows = [[RETRAIN_LABELS[k], cell(k, v["shipped"]), cell(k, v["retrained"]), mark(v)]
+            + ([cell(k, at[k]["retrained"]), mark(at[k])] if at else []) for k, v in rt["metrics"].items()]
     c = rt["ceilings"]
     rows += [["judge ceiling (human / robot) %", f"{100 * c['shipped']['human']:.1f} / {100 * c['shipped']['robot']:.1f}",
-              f"{100 * c['retrained']['human']:.1f} / {100 * c['retrained']['robot']:.1f}", ""]]
+              f"{100 * c['retrained']['human']:.1f} / {100 * c['retrained']['robot']:.1f}", ""] + (["", ""] if at else [])]
+    head = ["metric", "shipped", "retrained", "reproduced"]
+    if at:
+        p = rt["at_shipped_point"]
+        head += [f"retrained at the shipped g_a {p['g_a']:g}, g_s {p['g_s']:g}", "reproduced"]
     t = rt.get("training_time") or {}
     wall = sum(v["wall_s"] for v in t.values() if v) / 3600
     est = sum(v["median_rate_s"] for v in t.values() if v) / 3600
@@ -328,7 +334,9 @@ def retrain_section(rt):
             f"the {rt['domain']} people of split `{rt['split']}` ({rt['seeds']} seeds, each set at its own g_a and "
             f"g_s), measured with the shipped FGD autoencoder and judges. Mean ± s.d. over seeds; "
             f"{rt['rule']}." + _points_of(rt), "",
-            *table(["metric", "shipped", "retrained", "reproduced"], rows), "",
+            *table(head, rows), "",
+            *(["The last two columns: the retrained model at the shipped operating point, i.e. the training alone, "
+               "without the operating point its own evaluators chose.", ""] if at else []),
             f"Training time of the retrained runs ({rt.get('conditions') or 'conditions not recorded'}): {est:.2f} h at their median step rate ({runs}); "
             f"{wall:.2f} h of wall time, which includes pauses and other jobs on the same cores. The guidance "
             "choice (tune-guidance) comes on top" + (f": {rt['tune_guidance_s'] / 60:.0f} min." if rt.get("tune_guidance_s")
