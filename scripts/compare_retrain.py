@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cospeech import checkpoint as ckpt
 from cospeech import pretrained
 from cospeech.benchmark.curves import ValidationBench, _motion_stats
 from cospeech.eval.conditions import Space, enroll_styles, fgd_of, generate_for, load_net
@@ -111,7 +112,7 @@ def main() -> int:
             for name, m in (("shipped", shipped), ("retrained", retrained))}
     # the retrained model again at the shipped (g_a, g_s): the training alone, without the operating point
     # that its own evaluators chose
-    sd = load_net(str(shipped.model), ("personalized",), str(shipped.model)).info.config.diffusion
+    sd = ckpt.read_info(shipped.model).config.diffusion  # its (g_a, g_s), without loading the weights
     runs["retrained_at_shipped_point"] = measure(str(retrained.model), bench, robot, human, a.seeds, say,
                                                  point=(sd.g_a, sd.g_s))
     table, at_point = compare(runs["shipped"], runs["retrained"], a.seeds), \
