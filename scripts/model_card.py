@@ -134,7 +134,8 @@ def operating_point_section(op):
                "motion's" if st.get("scale_tolerance") else "")
             + (f" and whose speech-motion r is at least {st['coupling_floor']:g} x the real motion's"
                if st.get("coupling_floor") else "")
-            + (" -- in every world, the SRA being the mean over the worlds" if worlds else "") + ".")
+            + (" -- in every world (a bound no point meets everywhere: in the most worlds), the SRA being "
+               "the mean over the worlds" if worlds else "") + ".")
     who = f"the {len(op['speakers'])} `val` mocap people"
     if worlds:
         who += " of the training world and " + ", ".join(
@@ -391,6 +392,75 @@ def diagnostics_section(dg):
             "with ours' at " + span([r["ours"]["jitter_corr"] for r in dg["rows"]], "") + ".", ""]
 
 
+def worlds_section(opw):
+    """How the (g_a, g_s) choice moves with the validation population (scripts/operating_point_worlds.py)."""
+    def point(r, g_a, g_s):
+        return next(p for p in r["points"] if (p["g_a"], p["g_s"]) == (g_a, g_s))
+
+    def spread(p, k):
+        return f"{min(p['ratios'][k]):.2f}–{max(p['ratios'][k]):.2f}"
+
+    rows = []
+    for label, r in opw.items():
+        n = len(r["worlds"])
+        everywhere = [p for p in r["points"] if p["fgd"] == n and p["scale"] == n and p["coupling"] == n]
+        ch = point(r, r["chosen"]["g_a"], r["chosen"]["g_s"])
+        rows.append([label.replace("_", ", ") + " worlds", str(r["people"]), str(r["seeds"]),
+                     f"g_a {ch['g_a']:g}, g_s {ch['g_s']:g}", f"{ch['scale']} / {ch['coupling']} of {n}",
+                     pct(ch["score"]), spread(ch, "arm_amplitude"), spread(ch, "speed"), spread(ch, "speech_r"),
+                     str(len(everywhere)), f"{max(p['scale'] for p in r['points'])} of {n}"])
+    out = ["## How the operating point depends on the validation people", "",
+           "`cospeech tune-guidance` with the shipped grid and bounds on the `val` people of the 3 tuning worlds "
+           "(seeds 0, 1, 2: the shipped record) and of 5 (seeds 0-4), for the shipped models and for the "
+           "`demo --retrain` models (each with its own evaluators). Per record: the chosen point; in how many "
+           "worlds it is at human scale / follows the speech; its mean score (human and robot SRA); the range "
+           "over the worlds of its arm amplitude, speed and speech r as ratios to the real motion's; how many "
+           "points of the grid meet every bound in every world; and the most worlds any point is at human "
+           "scale in.", "",
+           *table(["models, worlds", "people", "seeds", "chosen", "scale / coupling", "score", "arm amp ×",
+                   "speed ×", "speech r ×", "points passing everywhere", "best scale count"], rows), ""]
+    ship = {int(k.split("_")[1]): v for k, v in opw.items() if k.startswith("shipped_")}
+    if len(ship) >= 2:
+        few, many = ship[min(ship)], ship[max(ship)]
+        kept = point(many, few["chosen"]["g_a"], few["chosen"]["g_s"])
+        out += [f"With {max(ship)} worlds, the shipped models' recorded point (g_a {few['chosen']['g_a']:g}, "
+                f"g_s {few['chosen']['g_s']:g}) is at human scale in {kept['scale']} of {len(many['worlds'])} worlds "
+                f"(arm amplitude {spread(kept, 'arm_amplitude')}×, speed {spread(kept, 'speed')}×); the rule's "
+                f"choice there, (g_a {many['chosen']['g_a']:g}, g_s {many['chosen']['g_s']:g}), is in "
+                f"{point(many, many['chosen']['g_a'], many['chosen']['g_s'])['scale']} (arm amplitude "
+                f"{spread(point(many, many['chosen']['g_a'], many['chosen']['g_s']), 'arm_amplitude')}×, speed "
+                f"{spread(point(many, many['chosen']['g_a'], many['chosen']['g_s']), 'speed')}×). The "
+                "shipped point was not re-chosen: which one wins depends on how a bound missed in some world "
+                "is counted, and that was not going to be decided after the test numbers had been read.", ""]
+    return out
+
+
+def refine_velocity_section(rv):
+    """The refinement with an x̂0 velocity term against the shipped one (scripts/compare_refinements.py)."""
+    rows = []
+    for run, per in rv["metrics"].items():
+        for w, m in per.items():
+            rows.append([Path(run).name, w] + [f"{100 * m[k][0]:.1f}" if k in ("sra", "robot_sra") else f"{m[k][0]:.3f}"
+                                               for k in ("arm_amplitude_x", "speed_x", "jitter_x", "coupling_r_x",
+                                                         "fgd", "sra", "robot_sra")])
+    (old, base), (_, new) = list(rv["metrics"].items())[:2]
+    ratios = ("arm_amplitude_x", "speed_x", "jitter_x", "coupling_r_x")
+    dj = max(abs(new[w]["jitter_x"][0] - base[w]["jitter_x"][0]) for w in base)
+    dmax = max(abs(new[w][k][0] - base[w][k][0]) for w in base for k in ratios)
+    lo_old, lo_new = (min(m[w]["coupling_r_x"][0] for w in m) for m in (base, new))
+    return ["## Tried: a velocity term in the refinement (validation people)", "",
+            f"`refine.velocity_weight` adds λ_v ‖Δx̂0 − Δx0‖² to the refinement's loss (MDM's velocity term). "
+            f"One refinement at λ_v 4 (otherwise the shipped recipe, same prior and encoder) against the shipped "
+            f"one (λ_v 0), both at g_a {rv['g_a']:g}, g_s {rv['g_s']:g}, on the `{rv['split']}` people of each "
+            f"world, {rv['seeds']} seeds, the shipped instruments. Ratios to the real motion.", "",
+            *table(["run", "world", "arm amp ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %", "robot SRA %"],
+                   rows), "",
+            f"Jitter moves by at most {dj:.2f}× of the real motion's in any world (the largest change of any "
+            f"ratio: {dmax:.2f}×), so the jitter of ours does not come from the frame-to-frame errors of x̂0 "
+            f"that this term penalises; the lowest speech r is {lo_new:.2f}× with it against {lo_old:.2f}× "
+            "without. Not adopted.", ""]
+
+
 LIMITS = ["## Limits", "",
           "* Trained on the synthetic world only: its people, voices (espeak-ng) and capture domains. They are a "
           "test bed for the method, not a model of human gesture; for real people train the `paper` recipe on "
@@ -421,6 +491,10 @@ def main() -> int:
         out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
     if (d / "retrain.json").is_file():
         out += retrain_section(json.loads((d / "retrain.json").read_text()))
+    if (d / "operating_point_worlds.json").is_file():
+        out += worlds_section(json.loads((d / "operating_point_worlds.json").read_text()))
+    if (d / "refine_velocity.json").is_file():
+        out += refine_velocity_section(json.loads((d / "refine_velocity.json").read_text()))
     if (d / "val_diagnostics.json").is_file():
         out += diagnostics_section(json.loads((d / "val_diagnostics.json").read_text()))
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))

@@ -148,7 +148,15 @@ def test_choose_across_worlds_needs_every_world_and_scores_the_mean():
     assert choose_across([flat, lossy]) == (3.0, 5.0)  # mean SRA 0.66 against 0.55
     assert choose_across([flat, lossy], coupling_floor=0.7) == (3.0, 3.0)  # g_s 5 fails the floor in one world
     assert choose_across([lossy, flat], coupling_floor=0.7) == (3.0, 3.0)  # the order of the worlds is moot
-    # a floor no point passes in every world is skipped, as with one world
+    # a floor no point passes in any world is moot, as with one world
+    assert choose_across([_world((0.5, 0.7), (0.5, 0.5)), _world((0.6, 0.62), (0.5, 0.5))],
+                         coupling_floor=0.7) == (3.0, 5.0)
+    # a floor no point passes in every world keeps the points passing it in the most worlds: g_s 3 passes
+    # in two of three (g_s 5 in one), though g_s 5 has the best mean SRA
+    worlds3 = [flat, lossy, _world((0.6, 0.62), (0.5, 0.5))]
+    assert choose_across(worlds3) == (3.0, 5.0)
+    assert choose_across(worlds3, coupling_floor=0.7) == (3.0, 3.0)
+    # ... and a tie in that count goes to the score
     assert choose_across([flat, _world((0.6, 0.62), (0.5, 0.5))], coupling_floor=0.7) == (3.0, 5.0)
     # the FGD must stay at or below the prior's in every world
     assert choose_across([flat, _world((0.6, 0.62), (1, 1), fgd=(9.0, 10.5))]) == (3.0, 3.0)

@@ -246,6 +246,43 @@ def test_arm_weight_puts_weight_on_the_four_arm_bones_only():
                     null_style_prob=0.1, arm_weight=0.0)
 
 
+def test_refine_velocity_weight_defaults_to_the_priors_and_adds_the_frame_difference_term(corpus, prior_run,
+                                                                                            encoder_run):
+    from cospeech.diffusion import schedule_of
+    from cospeech.models.denoiser import parameterization_of
+    from cospeech.training.recipes.refine import refine_loss, refine_velocity_weight
+
+    cfg = refine_config(build_config(preset_name="tiny", overrides=TINY), prior=prior_run, encoder=encoder_run)
+    assert cfg.refine.velocity_weight is None
+    assert refine_velocity_weight(cfg) == cfg.diffusion.velocity_weight == 0.0  # the prior's own objective
+    own = refine_config(build_config(preset_name="tiny", overrides=[*TINY, "refine.velocity_weight=2.5"]),
+                        prior=prior_run, encoder=encoder_run)
+    assert refine_velocity_weight(own) == 2.5 and own.diffusion.velocity_weight == 0.0  # the prior's stays
+    with pytest.raises(UserError, match="refine.velocity_weight"):
+        build_config(preset_name="tiny", overrides=["refine.velocity_weight=-1"])
+    recipe = refine_recipe(cfg, corpus, prior=prior_run, encoder=encoder_run)
+    model = recipe.model.eval()
+    torch.manual_seed(0)
+    batch = torch.utils.data.default_collate([recipe.dataset[i] for i in range(8)])
+    sched, param = schedule_of(cfg), parameterization_of(cfg)
+    kw = dict(null_context_prob=0.0, null_style_prob=0.0, param=param)
+    with torch.no_grad():
+        l0, _ = refine_loss(sched, velocity_weight=0.0, **kw)(model, batch, torch.Generator().manual_seed(2))
+        l1, _ = refine_loss(sched, velocity_weight=1.0, **kw)(model, batch, torch.Generator().manual_seed(2))
+        l3, _ = refine_loss(sched, velocity_weight=3.0, **kw)(model, batch, torch.Generator().manual_seed(2))
+    assert l1 > l0  # the untrained adapter's x̂0 does not move like the target
+    torch.testing.assert_close(l3 - l0, 3 * (l1 - l0), rtol=1e-4, atol=1e-7)  # linear in λ_v, same draws
+    own_recipe = refine_recipe(own, corpus, prior=prior_run, encoder=encoder_run)
+    with torch.no_grad():
+        lo, _ = own_recipe.loss_fn(model, batch, torch.Generator().manual_seed(2))
+        lr, _ = refine_loss(sched, velocity_weight=2.5, arm_weight=own.refine.arm_weight,
+                            style_noise=own.refine.style_noise, share_refs=own.refine.share_refs,
+                            null_context_prob=own.diffusion.null_context_prob,
+                            null_style_prob=own.adapter.null_style_prob, kl_weight=own.refine.kl_weight,
+                            param=param)(model, batch, torch.Generator().manual_seed(2))
+    torch.testing.assert_close(lo, lr)  # the recipe passes refine.velocity_weight through
+
+
 def test_refine_ablations_frozen_encoder_and_scratch_vae(corpus, prior_run, encoder_run, tmp_path):
     run = tmp_path / "frozen"
     assert cospeech.cli.main(["train", "refine", "--prior", str(prior_run), "--encoder", str(encoder_run),

@@ -153,6 +153,14 @@ class RefineConfig:
     share_refs: bool = True  # one reference segment per target clip in a batch (see refine_loss)
     style_noise: float = 0.0  # Gaussian noise on s, relative to its RMS (see refine_loss)
     arm_weight: float = 1.0  # loss weight of the 4 arm bones' 12 floats vs the rest (mean weight kept 1)
+    #: λ of the x̂0 frame-difference term in the refinement's loss (see refine_loss); None = the prior's own
+    #: ``diffusion.velocity_weight``, which the refinement otherwise inherits with the rest of the objective
+    velocity_weight: float | None = None
+
+    def __post_init__(self) -> None:
+        v = self.velocity_weight
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise UserError(f"refine.velocity_weight must be a finite number >= 0 or none, got {v}")
     #: identities of the held-in splits left out of refinement, so that the operating point g_s can be
     #: chosen on people the adapter never saw (``cospeech tune-guidance``); 0 = refine on all of them
     val_speakers: int = 0

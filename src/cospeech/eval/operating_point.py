@@ -51,7 +51,10 @@ people, the coupling of world 0 stayed flat across g_s 3..7 while worlds 1
 and 2 lost half of it above g_s 3.  Every world draws its people from one
 population, so the ``val`` people of other worlds are held out just as well;
 the rule then admits a point only where it passes in every world and scores
-it by the mean over worlds.
+it by the mean over worlds.  Where no point meets a bound in every world,
+the points that meet it in the most worlds stay (with the ``val`` people of
+five worlds, no point of the shipped models' grid was at human scale in all
+five; dropping the bound instead would let one more world remove it).
 """
 
 from __future__ import annotations
@@ -198,9 +201,10 @@ def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = Non
     """The operating point (g_a, g_s) over the validation people of several corpora (module doc's rule).
 
     ``worlds``: one ``{g_a: guidance_curve(...)}`` per corpus, each with the same (g_a, g_s) grid.  A
-    point is eligible only where it is so in **every** corpus (FGD at or below that corpus's prior at its
-    g_a; then the human-scale and the coupling bound, each skipped when no point passes it everywhere);
-    the score is the mean over corpora of :func:`score_of`.  No point keeps the FGD everywhere: the one
+    point is eligible only where its FGD is at or below that corpus's prior at its g_a in **every**
+    corpus; then the human-scale and the coupling bound each keep the points that meet them in the most
+    corpora (every corpus when some point meets them everywhere; a bound no point meets anywhere is
+    moot); the score is the mean over corpora of :func:`score_of`.  No point keeps the FGD everywhere: the one
     with the lowest mean FGD.  With one corpus this is :func:`choose_pair`.
     """
     if scale_tolerance is not None and not (math.isfinite(scale_tolerance) and scale_tolerance > 0):
@@ -220,11 +224,18 @@ def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = Non
     def everywhere(test) -> Callable[[tuple[float, float]], bool]:
         return lambda k: all(test(*t[k]) for t in tables)
 
+    def in_most_worlds(test, keep: list) -> list:
+        # a bound no point meets in every world still ranks the points by how many worlds they meet it in;
+        # skipping it instead would let one more world remove the bound altogether
+        counts = {k: sum(bool(test(*t[k])) for t in tables) for k in keep}
+        best = max(counts.values(), default=0)
+        return [k for k in keep if counts[k] == best] if best else keep
+
     keep = [k for k in points if everywhere(lambda r, c: np.mean(r["fgd"]) <= float(np.mean(c["prior"]["fgd"])))(k)]
     if scale_tolerance is not None:
-        keep = list(filter(everywhere(lambda r, c: at_human_scale(r, c["real"], scale_tolerance)), keep)) or keep
+        keep = in_most_worlds(lambda r, c: at_human_scale(r, c["real"], scale_tolerance), keep)
     if coupling_floor is not None:
-        keep = list(filter(everywhere(lambda r, c: follows_speech(r, c["real"], coupling_floor)), keep)) or keep
+        keep = in_most_worlds(lambda r, c: follows_speech(r, c["real"], coupling_floor), keep)
     if not keep:
         return min(points, key=lambda k: (np.mean([np.mean(t[k][0]["fgd"]) for t in tables]), k[1], k[0]))
     return min(keep, key=lambda k: (-float(np.mean([score_of(t[k][0]) for t in tables])), k[1], k[0]))

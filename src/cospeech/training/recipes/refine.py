@@ -27,6 +27,7 @@ Loss, per target window ``x0: (B, 34, 126)``::
     s   = mean_r E_φ(R_r)                  R: (B, r, 34, 126) reference windows
     t ~ U{0..T−1}, ε ~ N(0, I), x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε
     L   = ‖ε − ε_θ(x_t, t, a; b(s), γ_ℓ(s), β_ℓ(s))‖²  (+ kl_weight · KL for a VAE E_φ)
+          (+ λ_v ‖Δx̂0 − Δx0‖², λ_v = refine.velocity_weight, or the prior's diffusion.velocity_weight)
 
 with the whole audio/seed context a replaced by the learned null context on
 ``cfg.diffusion.null_context_prob`` of the examples and s by the learned
@@ -311,6 +312,13 @@ def refine_loss(schedule: NoiseSchedule, *, null_context_prob: float, null_style
     return loss_fn
 
 
+def refine_velocity_weight(cfg: Config) -> float:
+    """λ of the refinement's x̂0 frame-difference term: ``refine.velocity_weight``, or the prior's
+    ``diffusion.velocity_weight`` when that is None (the objective the adapter then inherits)."""
+    v = cfg.refine.velocity_weight
+    return cfg.diffusion.velocity_weight if v is None else float(v)
+
+
 def _check_same(cfg: Config, other: Config, sections: tuple[str, ...], what: str) -> None:
     bad = [s for s in sections if getattr(cfg, s) != getattr(other, s)]
     if bad:
@@ -365,7 +373,7 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
     loss_fn = refine_loss(schedule_of(cfg), null_context_prob=cfg.diffusion.null_context_prob,
                           null_style_prob=cfg.adapter.null_style_prob, kl_weight=cfg.refine.kl_weight,
                           freeze_encoder=freeze_encoder, param=parameterization_of(cfg),
-                          velocity_weight=cfg.diffusion.velocity_weight, share_refs=cfg.refine.share_refs,
+                          velocity_weight=refine_velocity_weight(cfg), share_refs=cfg.refine.share_refs,
                           style_noise=cfg.refine.style_noise, arm_weight=cfg.refine.arm_weight)
     extra = {"prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,
              "encoder": SCRATCH if scratch else str(einfo.path),

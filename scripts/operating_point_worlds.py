@@ -1,0 +1,70 @@
+"""How the (g_a, g_s) choice depends on the validation people: one row per `tune-guidance` record.
+
+    .venv/bin/python scripts/operating_point_worlds.py OUT.json LABEL=GUIDANCE.json [LABEL=GUIDANCE.json ...]
+
+GUIDANCE.json: the ``guidance.json`` that ``cospeech tune-guidance`` writes beside a model (its curves on
+the ``val`` people of ``--data`` and of every ``--also-data`` world).  For each record and each (g_a, g_s)
+of its grid: in how many worlds the point keeps the FGD at or below the prior's, is at human scale and
+follows the speech (the bounds of ``cospeech.eval.operating_point``), its mean score over the worlds, its
+arm amplitude, speed and speech r per world as ratios to the real motion's, and the point the package's
+rule chooses from those curves.  Only validation people are read.
+"""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cospeech.eval.operating_point import at_human_scale, choose_across, follows_speech, score_of
+
+
+def worlds_of(rec: dict) -> tuple[list[str], list[dict]]:
+    """The record's worlds (training world first) as ``{g_a: curve}`` each, with their names."""
+    main = {float(rec["curve"]["g_a"]): rec["curve"]}
+    main.update({float(a): c for a, c in (rec.get("other_curves") or {}).items()})
+    names, curves = [rec["settings"].get("data") or "training world"], [main]
+    for name, w in (rec.get("worlds") or {}).items():
+        names.append(Path(name).name)
+        curves.append({float(a): c for a, c in w["curves"].items()})
+    return names, curves
+
+
+def summary(rec: dict) -> dict:
+    st = rec["settings"]
+    names, worlds = worlds_of(rec)
+    tables = [{(a, float(g)): (row, c) for a, c in cv.items() for g, row in c["points"].items()} for cv in worlds]
+    tests = {"fgd": lambda r, c: np.mean(r["fgd"]) <= np.mean(c["prior"]["fgd"]),
+             "scale": lambda r, c: at_human_scale(r, c["real"], st["scale_tolerance"]),
+             "coupling": lambda r, c: follows_speech(r, c["real"], st["coupling_floor"])}
+    def ratios(a: float, g: float) -> dict:  # per world: the point's motion as ratios to the real motion's
+        return {k: [float(np.mean(tb[(a, g)][0][k]) / tb[(a, g)][1]["real"][k]) for tb in tables]
+                for k in ("arm_amplitude", "speed", "speech_r")}
+
+    points = [{"g_a": a, "g_s": g, **{k: int(sum(bool(t(*tb[(a, g)])) for tb in tables)) for k, t in tests.items()},
+               "score": float(np.mean([score_of(tb[(a, g)][0]) for tb in tables])), "ratios": ratios(a, g)}
+              for a, g in sorted(tables[0])]
+    g_a, g_s = choose_across(worlds, scale_tolerance=st["scale_tolerance"], coupling_floor=st["coupling_floor"])
+    return {"worlds": names, "people": len(names) * len(rec["speakers"]), "seeds": st["seeds"],
+            "chosen": {"g_a": g_a, "g_s": g_s}, "recorded": {"g_a": rec["g_a"], "g_s": rec["g_s"]},
+            "source": rec.get("source"), "points": points}
+
+
+def main() -> int:
+    if len(sys.argv) < 3 or any("=" not in a for a in sys.argv[2:]):
+        print("usage: operating_point_worlds.py OUT.json LABEL=GUIDANCE.json [...]", file=sys.stderr)
+        return 2
+    out = {}
+    for arg in sys.argv[2:]:
+        label, path = arg.split("=", 1)
+        if not Path(path).is_file():
+            print(f"error: no such file: {path}", file=sys.stderr)
+            return 2
+        out[label] = summary(json.loads(Path(path).read_text()))
+        c = out[label]["chosen"]
+        print(f"{label}: {len(out[label]['worlds'])} worlds -> g_a {c['g_a']:g}, g_s {c['g_s']:g}", file=sys.stderr)
+    Path(sys.argv[1]).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
