@@ -75,7 +75,7 @@ def test_the_heads_identity():
                                    e2 + (ga - 1) * (e1 - e0) + (gs - 1) * (e2 - e1), rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("design", ["heads", "embedding"])
+@pytest.mark.parametrize("design", ["heads", "block", "embedding"])
 def test_student_starts_as_the_teachers_style_branch(env, design):
     teacher, _ = checkpoint.load(env / "teacher")
     student = GuidedStudent.from_teacher(teacher.denoiser, design=design)
@@ -92,9 +92,9 @@ def test_student_starts_as_the_teachers_style_branch(env, design):
     assert all(p.data_ptr() != q.data_ptr() for p, q in zip(student.prior.parameters(), teacher.prior.parameters()))
 
 
-def _perturbed_heads_student(env):
+def _perturbed_heads_student(env, design="heads"):
     teacher, _ = checkpoint.load(env / "teacher")
-    student = GuidedStudent.from_teacher(teacher.denoiser)
+    student = GuidedStudent.from_teacher(teacher.denoiser, design=design)
     with torch.no_grad():  # non-zero heads (a trained student's), so the g-dependence is not trivial
         g = torch.Generator().manual_seed(3)
         for p in student.heads.parameters():
@@ -102,8 +102,9 @@ def _perturbed_heads_student(env):
     return teacher, student
 
 
-def test_heads_student_is_exactly_affine_in_the_scales_with_one_trunk_forward(env):
-    teacher, student = _perturbed_heads_student(env)
+@pytest.mark.parametrize("design", ["heads", "block"])
+def test_heads_student_is_exactly_affine_in_the_scales_with_one_trunk_forward(env, design):
+    teacher, student = _perturbed_heads_student(env, design)
     x, t, audio, sd, s = _inputs(teacher.denoiser)
     calls = []
     hook = student.prior.blocks[0].register_forward_hook(lambda *a: calls.append(1))
@@ -139,9 +140,10 @@ def test_heads_student_is_exactly_affine_in_the_scales_with_one_trunk_forward(en
     hook.remove()
 
 
-def test_a_heads_student_generates_one_forward_per_step_affine_in_the_scales(env):
+@pytest.mark.parametrize("design", ["heads", "block"])
+def test_a_heads_student_generates_one_forward_per_step_affine_in_the_scales(env, design):
     from cospeech.generation.window import WindowGenerator
-    teacher, student = _perturbed_heads_student(env)
+    teacher, student = _perturbed_heads_student(env, design)
     style = torch.randn(student.adapter.style_dim, generator=torch.Generator().manual_seed(5))
     audio = (0.1 * np.random.default_rng(0).normal(size=36267)).astype(np.float32)
     outs = {}
@@ -158,6 +160,73 @@ def test_a_heads_student_generates_one_forward_per_step_affine_in_the_scales(env
             outs[ga] = raw(x, torch.tensor([300]))
     torch.testing.assert_close(outs[3.0], 0.5 * (outs[2.0] + outs[4.0]), rtol=0, atol=1e-5)
     assert not torch.allclose(outs[2.0], outs[4.0])
+
+
+def test_the_block_students_audio_head_has_a_block_of_its_own_and_round_trips(env, tmp_path):
+    teacher, student = _perturbed_heads_student(env, "block")
+    assert student.heads.block_a is not student.prior.blocks[-1]
+    x, t, audio, sd, s = _inputs(teacher.denoiser)
+    with torch.no_grad():
+        cond = student.condition(s, 3.0, 3.0, 3)
+        main, d_a, d_s = student.components(x, t, cond=cond, audio=audio, seed=sd)
+        for p in student.prior.blocks[-1].parameters():  # the trunk's last block moves main and Δs, not Δa
+            p.add_(0.1)
+        main2, d_a2, d_s2 = student.components(x, t, cond=cond, audio=audio, seed=sd)
+    assert torch.equal(d_a, d_a2) and not torch.equal(main, main2) and not torch.equal(d_s, d_s2)
+    cfg = checkpoint.read_info(env / "teacher").config
+    model = DistilledModel(denoiser=student, encoder=teacher.encoder)
+    checkpoint.save(tmp_path / "block.safetensors", model, kind="distilled", cfg=cfg,
+                    extra={"student": "block", "teacher_fingerprint": "sha256:0", "steps": 4})
+    loaded, _ = checkpoint.load(tmp_path / "block.safetensors")  # rebuilt from the record alone
+    assert loaded.denoiser.design == "block"
+    with torch.no_grad():
+        again = loaded.denoiser(x, t, style=s, audio=audio, seed=sd, g_a=3.0, g_s=3.0)
+    torch.testing.assert_close(again, main2 + 2.0 * d_a2 + 2.0 * d_s2, rtol=0, atol=1e-6)
+
+
+def test_guided_jump_is_one_ddim_step_of_the_teachers_composite(env):
+    from cospeech.diffusion import schedule_of
+    from cospeech.training.recipes.distill import guided_jump
+    teacher, info = checkpoint.load(env / "teacher")
+    sch, den = schedule_of(info.config), teacher.denoiser
+    x0, _, audio, sd, s = _inputs(den)
+    t = torch.tensor([0, 250, 499])
+    noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(4))
+    kw = dict(noise=noise, audio=audio, seed=sd, style=s, null=torch.tensor([False, True, False]),
+              g_a=torch.tensor([3.0, 2.0, 4.0]), g_s=torch.tensor([3.0, 5.0, 1.0]))
+    assert torch.equal(guided_jump(den, sch, x0, t, 0, **kw), sch.q_sample(x0, t, noise))  # no jump: q's sample
+    got = guided_jump(den, sch, x0, t, 40, **kw)
+    assert torch.equal(got[2], sch.q_sample(x0, t, noise)[2])  # t = T − 1 has nowhere to jump from
+    t_hi = torch.tensor([40, 290, 499])
+    x_hi = sch.q_sample(x0, t_hi, noise)
+    with torch.no_grad():
+        out = teacher_composite(den, x_hi, t_hi, audio=audio, seed=sd, style=s, null=kw["null"], g_a=kw["g_a"],
+                                g_s=kw["g_s"])
+    param = den.prior.parameterization
+    x0_hat, eps = param.to_x0(sch, out, x_hi, t_hi), param.to_eps(sch, out, x_hi, t_hi)
+    ab = sch.alpha_bar[t].reshape(-1, 1, 1).float()
+    want = ab.sqrt() * x0_hat + (1 - ab).sqrt() * eps  # deterministic DDIM from t + 40 down to t
+    torch.testing.assert_close(got[:2], want[:2], rtol=1e-4, atol=1e-4)  # √ᾱ in float32 there, float64 here
+    assert not torch.allclose(got[:2], sch.q_sample(x0, t, noise)[:2], atol=1e-3)  # off q's samples: can fail
+    for bad, msg in (("distill.trajectory_jump=-1", "trajectory_jump"), ("distill.trajectory_share=1.5",
+                                                                         "trajectory_share")):
+        with pytest.raises(UserError, match=msg):
+            build_config(preset_name="tiny", overrides=[bad])
+
+
+def test_a_trajectory_share_changes_only_the_inputs_it_draws(env):
+    base = guidance_recipe(build_config(preset_name="tiny", overrides=QUICK), None, teacher=env / "teacher")
+    traj = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.trajectory_share=1"]), None,
+                           teacher=env / "teacher")
+    zero = guidance_recipe(build_config(preset_name="tiny", overrides=[*QUICK, "distill.trajectory_share=0"]), None,
+                           teacher=env / "teacher")
+    batch = torch.utils.data.default_collate([base.dataset[i] for i in range(0, len(base.dataset), 5)])
+    with torch.no_grad():
+        lb, sb = base.loss_fn(base.model, batch, torch.Generator().manual_seed(0))
+        lz, _ = zero.loss_fn(zero.model, batch, torch.Generator().manual_seed(0))
+        lt, st = traj.loss_fn(traj.model, batch, torch.Generator().manual_seed(0))
+    assert torch.equal(lb, lz)  # share 0 draws nothing more: the run is the run without the option
+    assert not torch.equal(lb, lt) and float(st["g_s_mean"]) == float(sb["g_s_mean"])  # same scales, new x_t
 
 
 def test_stage1_heads_loss_supervises_the_three_terms(env, tmp_path):

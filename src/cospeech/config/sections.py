@@ -199,7 +199,8 @@ class DistillConfig:
     ``lr``: Adam learning rate of every stage (replaces ``train.lr``).
 
     ``student``: the student design (:mod:`cospeech.models.student`): ``"heads"`` (main + (g_a − 1)Δa
-    + (g_s − 1)Δs on one trunk) or the first run's ``"embedding"``.  Stage 1 of a "heads" student
+    + (g_s − 1)Δs on one trunk), ``"block"`` (the same with a transformer block of Δa's own) or the
+    first run's ``"embedding"``.  Stage 1 of a "heads" student
     supervises its three outputs separately: main vs the teacher's ε2 (weight 1), Δa vs ε1 − ε0 and
     Δs vs ε2 − ε1 weighted ``delta_weight`` · (g − 1)² at the run's own (g_a, g_s) (how their errors
     enter the composite there), each example's Δ error relative to its own target's size
@@ -224,6 +225,10 @@ class DistillConfig:
     #: 5 as in the second run (at 1x the audio-guidance head had learned 14 % of its target in 200 steps)
     head_lr_scale: float = 5.0
     composite_weight: float = 0.0
+    #: share of stage 1's examples whose x_t is moved onto the teacher's guided trajectory (one DDIM step of
+    #: its composite from t + ``trajectory_jump``; :func:`~cospeech.training.recipes.distill.guided_jump`)
+    trajectory_share: float = 0.0
+    trajectory_jump: int = 32
     #: the distributional stage (:mod:`cospeech.training.recipes.distill_match`) after the last round:
     #: optimizer steps (0 = none), teacher DDPM-500 samples in its pool, pool entries per batch, student
     #: samples per entry (m >= 2), the share of entries at the run's own scales, and the velocity part's
@@ -290,13 +295,15 @@ class DistillConfig:
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
                 raise UserError(f"distill.{name} must be two finite numbers lo <= hi, got {(lo, hi)}")
-        for name in ("default_share", "null_style_prob"):
+        if self.trajectory_jump < 0:
+            raise UserError(f"distill.trajectory_jump must be >= 0, got {self.trajectory_jump}")
+        for name in ("default_share", "null_style_prob", "trajectory_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UserError(f"distill.{name} must be in [0, 1], got {getattr(self, name)}")
         if self.delta_norm not in ("example", "none"):
             raise UserError(f"distill.delta_norm must be example or none, got {self.delta_norm!r}")
-        if self.student not in ("heads", "embedding"):
-            raise UserError(f"distill.student must be heads or embedding, got {self.student!r}")
+        if self.student not in ("heads", "block", "embedding"):
+            raise UserError(f"distill.student must be heads, block or embedding, got {self.student!r}")
         if not (math.isfinite(self.head_lr_scale) and self.head_lr_scale > 0):
             raise UserError(f"distill.head_lr_scale must be a finite number > 0, got {self.head_lr_scale}")
         for name in ("delta_weight", "composite_weight"):

@@ -210,8 +210,10 @@ class Denoiser(nn.Module):
 
     def hidden(self, x_t: torch.Tensor, t: torch.Tensor | int | float, *, audio: torch.Tensor | None = None,
                audio_feat: torch.Tensor | None = None, seed: torch.Tensor | None = None,
-               drop_context: torch.Tensor | None = None, style_mod: StyleModulation | None = None) -> torch.Tensor:
-        """The last block's tokens h ``(B, 34, W)`` (before ``norm_out``) for ``x_t: (B, 34, 126)`` at ``t``.
+               drop_context: torch.Tensor | None = None, style_mod: StyleModulation | None = None,
+               blocks: int | None = None) -> torch.Tensor:
+        """The last block's tokens h ``(B, 34, W)`` (before ``norm_out``) for ``x_t: (B, 34, 126)`` at ``t``;
+        with ``blocks = k``, the tokens after the first k blocks (``blocks = depth``: the same as None).
 
         Give the audio as raw ``audio: (B, 36267) @ 16 kHz`` or, inside a sampler,
         as precomputed ``audio_feat: (B, 34, audio_dim)`` (:meth:`encode_audio`).
@@ -244,7 +246,9 @@ class Denoiser(nn.Module):
         betas = style_mod.betas if style_mod is not None else []
         if gammas and len(gammas) != self.depth or betas and len(betas) != self.depth:
             raise ValueError(f"style modulation needs {self.depth} γ/β per block, got {len(gammas)}/{len(betas)}")
-        for i, blk in enumerate(self.blocks):
+        if blocks is not None and not 0 <= blocks <= self.depth:
+            raise ValueError(f"blocks must be in [0, {self.depth}], got {blocks}")
+        for i, blk in enumerate(self.blocks[:blocks]):
             h = blk(h, gammas[i] if gammas else None, betas[i] if betas else None)
         return h
 

@@ -31,6 +31,14 @@ g_s stay user inputs that extrapolate the way the teacher's do.  With the null s
 trunk runs with s∅ (main ≈ ε1) and the Δs term is dropped (its coefficient is 0: g_s is
 ignored, as by the teacher, and the student need not learn that Δs(s∅) = 0).
 
+**"block"**.  As "heads", but Δa gets a transformer block of its own: a copy of the teacher's
+last block (no style modulation: ε1 and ε0 are both null-style predictions) over the trunk's
+penultimate tokens, then a copy of LN_out and a zero-initialised Linear(W, 126).  The trunk's
+last block and the main and Δs heads are unchanged.  Why: ε1 − ε0 compares the audio branch
+with the null-context one, which a per-frame MLP on the last tokens of the *styled* trunk could
+not learn below t ≈ 300 (relative error > 0.9, docs/shipped/distill/heads/README.md).  Still one
+network forward per step, one block longer (depth + 1 blocks of compute).
+
 **"embedding"** (the first run's, kept so its checkpoints load).  A guidance embedding
 e(g_a, g_s) (:class:`GuidanceEmbedding`: sinusoidal features → Linear → SiLU → Linear, last
 layer zero) added to the adapter's input bias, the output the prior's own::
@@ -67,11 +75,13 @@ from .denoiser import Denoiser, StyleModulation, build_denoiser
 from .personalized import PersonalizedDenoiser, PersonalizedModel, check_adapter_fits
 from .style_encoder import StyleEncoder, build_style_encoder
 
-__all__ = ["DESIGNS", "GuidanceEmbedding", "GuidanceHeads", "StudentCondition", "GuidedStudent", "DistilledModel",
+__all__ = ["DESIGNS", "HEAD_DESIGNS", "BlockGuidanceHeads", "GuidanceEmbedding", "GuidanceHeads", "StudentCondition", "GuidedStudent", "DistilledModel",
            "build_distilled"]
 
 #: the student designs (module doc); a checkpoint without ``extra["student"]`` is an "embedding" one
-DESIGNS = ("heads", "embedding")
+DESIGNS = ("heads", "block", "embedding")
+#: the designs with the three outputs main, Δa, Δs (stage 1 supervises them separately)
+HEAD_DESIGNS = ("heads", "block")
 
 #: sinusoidal frequencies per guidance scale (geometric, 1/16 .. 4 rad per unit of scale)
 N_FREQS = 8
@@ -115,6 +125,24 @@ class GuidanceHeads(nn.Module):
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.delta_a(z), self.delta_s(z)
+
+
+class BlockGuidanceHeads(nn.Module):
+    """The "block" design's heads: Δa = Linear₀(LN(Block(h_{L−1}))) with its own copy of the teacher's last
+    block and LN_out (unmodulated), over the penultimate tokens ``h_{L−1}: (B, N, W)``; Δs as
+    :class:`GuidanceHeads` on ``z = LN_out(h_L)``.  Both last Linears start at zero (Δ ≡ 0 at init)."""
+
+    def __init__(self, block: nn.Module, norm: nn.Module, width: int, pose_dim: int) -> None:
+        super().__init__()
+        self.block_a = copy.deepcopy(block)
+        self.norm_a = copy.deepcopy(norm)
+        self.out_a = nn.Linear(width, pose_dim)
+        nn.init.zeros_(self.out_a.weight)
+        nn.init.zeros_(self.out_a.bias)
+        self.delta_s = GuidanceHeads._head(width, pose_dim)
+
+    def forward(self, h_pen: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.out_a(self.norm_a(self.block_a(h_pen))), self.delta_s(z)
 
 
 def _scales(g: float | torch.Tensor, b: int, device: torch.device) -> torch.Tensor:
@@ -169,6 +197,9 @@ class GuidedStudent(nn.Module):
         self.adapter = adapter
         if design == "heads":
             self.heads = guidance if guidance is not None else GuidanceHeads(prior.width, prior.pose_dim)
+        elif design == "block":
+            self.heads = guidance if guidance is not None else BlockGuidanceHeads(
+                prior.blocks[-1], prior.norm_out, prior.width, prior.pose_dim)
         else:
             self.guidance = guidance if guidance is not None else GuidanceEmbedding(prior.width)
         self.eval()
@@ -223,11 +254,19 @@ class GuidedStudent(nn.Module):
                    seed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The "heads" design's ``(main, Δa, Δs)``, each ``(B, 34, 126)``, of ONE trunk forward
         (stage 1 supervises them separately)."""
-        if self.design != "heads":
+        if self.design not in HEAD_DESIGNS:
             raise ValueError(f"a {self.design!r} student has no guidance heads")
-        h = self.prior.hidden(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=cond.style_mod)
+        if self.design == "heads":
+            h = self.prior.hidden(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=cond.style_mod)
+            z = self.prior.norm_out(h)
+            d_a, d_s = self.heads(z)
+            return self.prior.out_proj(z), d_a, d_s
+        mod, last = cond.style_mod, self.prior.depth - 1
+        h_pen = self.prior.hidden(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=mod, blocks=last)
+        h = self.prior.blocks[last](h_pen, mod.gammas[last] if mod.gammas else None,
+                                    mod.betas[last] if mod.betas else None)
         z = self.prior.norm_out(h)
-        d_a, d_s = self.heads(z)
+        d_a, d_s = self.heads(h_pen, z)
         return self.prior.out_proj(z), d_a, d_s
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor | int, *, g_a: float | torch.Tensor | None = None,

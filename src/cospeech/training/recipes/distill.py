@@ -59,7 +59,7 @@ from ...data.windows import WindowDataset
 from ...diffusion import NoiseSchedule, schedule_of
 from ...errors import UserError
 from ...models import PersonalizedDenoiser, PersonalizedModel
-from ...models.student import DistilledModel, GuidedStudent
+from ...models.student import HEAD_DESIGNS, DistilledModel, GuidedStudent
 from ...skeleton import MEAN_DIR_VEC
 from ..loop import LossFn, Recipe
 from ..state import seed_everything
@@ -72,7 +72,7 @@ GUIDANCE = "distill_guidance"
 MATCH_KEYS = "distill.match_"
 
 __all__ = ["GUIDANCE", "distill_dataset", "draw_conditions", "reference_styles", "teacher_branch_fn", "teacher_branches",
-           "teacher_composite", "guidance_loss", "guidance_recipe", "distilled_extra", "frozen"]
+           "teacher_composite", "guided_jump", "guidance_loss", "guidance_recipe", "distilled_extra", "frozen"]
 
 
 def frozen(module: nn.Module) -> nn.Module:
@@ -189,6 +189,26 @@ def teacher_composite(teacher: PersonalizedDenoiser, x_t: torch.Tensor, t: torch
     return e0 + c(g_a) * (e1 - e0) + c(g_s) * (e2 - e1)
 
 
+def guided_jump(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, x0: torch.Tensor, t: torch.Tensor,
+                jump: int, *, noise: torch.Tensor, audio: torch.Tensor, seed: torch.Tensor, style: torch.Tensor,
+                null: torch.Tensor, g_a: torch.Tensor, g_s: torch.Tensor) -> torch.Tensor:
+    """``x_t (B, 34, 126)`` on the teacher's own guided trajectory (no gradient): ``x0`` noised with
+    ``noise`` to t' = min(t + ``jump``, T − 1), then one deterministic DDIM step of the teacher's composite
+    at each example's (g_a, g_s) from t' down to t: x_t = √ᾱ_t x̂0 + √(1 − ᾱ_t) ε̂.  Noised data
+    x_t ~ q(x_t | x0) is not where a guided sampler goes (guidance sharpens x̂0), and the student is
+    evaluated along the guided path; ``jump`` 0 (or t = T − 1) returns q's sample itself."""
+    t_hi = (t + int(jump)).clamp(max=schedule.steps - 1)
+    x_hi = schedule.q_sample(x0, t_hi, noise)
+    param = teacher.prior.parameterization
+    with torch.no_grad():
+        out = teacher_composite(teacher, x_hi, t_hi, audio=audio, seed=seed, style=style, null=null, g_a=g_a,
+                                g_s=g_s)
+        x0_hat, eps = param.to_x0(schedule, out, x_hi, t_hi), param.to_eps(schedule, out, x_hi, t_hi)
+        a = schedule._gather(schedule.sqrt_alpha_bar, t, x0)
+        sg = schedule._gather(schedule.sqrt_one_minus_alpha_bar, t, x0)
+        return torch.where((t_hi == t).reshape(-1, 1, 1), x_hi, a * x0_hat + sg * eps)
+
+
 def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: DistillConfig, *, g_a: float,
                   g_s: float, weight: torch.Tensor | None = None) -> LossFn:
     """``loss_fn(distilled_model, batch, generator)`` of stage 1 (module doc).  Draws from the generator,
@@ -204,6 +224,12 @@ def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: Di
         t = schedule.sample_timesteps(b, generator, device=x0.device)
         x_t = _draw_xt(schedule, x0, t, generator)
         ga, gs, null = draw_conditions(b, generator, dc, g_a, g_s, x0.device)
+        if dc.trajectory_share > 0:  # drawn after everything else: share 0 keeps the draws of a run without it
+            on = (torch.rand(b, generator=generator, device=generator.device) < dc.trajectory_share).to(x0.device)
+            noise = torch.randn(x0.shape, generator=generator, device=generator.device, dtype=x0.dtype).to(x0.device)
+            jumped = guided_jump(teacher, schedule, x0, t, dc.trajectory_jump, noise=noise, audio=audio, seed=seed,
+                                 style=s, null=null, g_a=ga, g_s=gs)
+            x_t = torch.where(on.reshape(-1, 1, 1), jumped, x_t)
         e0, e1, e2 = teacher_branches(teacher, x_t, t, audio=audio, seed=seed, style=s, null=null)
         c = lambda g: g.reshape(-1, 1, 1).to(e0)  # noqa: E731
         target = e0 + c(ga) * (e1 - e0) + c(gs) * (e2 - e1)
@@ -260,7 +286,7 @@ def _teacher(teacher) -> tuple[PersonalizedModel, object]:
 def _head_lr(cfg: Config, student: GuidedStudent) -> dict:
     """``Recipe.lr_scale`` of a stage: the Δ heads of a "heads" student at ``distill.head_lr_scale`` x lr."""
     f = cfg.distill.head_lr_scale
-    return {"denoiser.heads.": f} if student.design == "heads" and f != 1.0 else {}
+    return {"denoiser.heads.": f} if student.design in HEAD_DESIGNS and f != 1.0 else {}
 
 
 def _weight(cfg: Config) -> torch.Tensor | None:
