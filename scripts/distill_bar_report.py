@@ -8,6 +8,7 @@ optionally with ``<bar stem>_timing.json``; DIR/training.json (optional): per ba
 seconds and stage 1's relative errors of Δa and Δs by step (from the runs' ``scalars.jsonl``).  Every number in the README comes from those files.
 """
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -25,6 +26,16 @@ def values(row: dict) -> str:
             f"{100 * row['sra']:.1f} | {row['jitter']:.4f} | {row['coupling_r']:.3f} |")
 
 
+def order(row: dict) -> tuple:
+    """Snapshot rows (``..._step<N> ...``) by N; stage rows keep their order (stable sort)."""
+    m = re.search(r"step(\d+)", row["name"])
+    return (int(m.group(1)),) if m else (0,)
+
+
+def all_pass(row: dict) -> bool:
+    return all(ok for _, ok in row["bar"].values())
+
+
 def main() -> int:
     d = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/shipped/distill/shipped_teacher")
     spec = json.loads((d / "runs.json").read_text())
@@ -39,7 +50,7 @@ def main() -> int:
     training = json.loads((d / "training.json").read_text()) if (d / "training.json").is_file() else {}
     for run in spec["runs"]:
         rows = json.loads((d / run["bar"]).read_text())
-        students = [r for r in rows if not r["name"].startswith("teacher")]
+        students = sorted((r for r in rows if not r["name"].startswith("teacher")), key=order)
         out += [f"## {run['label']}", "", run["what"], "", f"`{run['command']}`", "",
                 "| row | " + " | ".join(n for _, n in KEYS) + " |", "|---" * (len(KEYS) + 1) + "|",
                 *(f"| {r['name']} | " + " | ".join(cell(r, k) for k, _ in KEYS) + " |" for r in students), ""]
@@ -55,22 +66,31 @@ def main() -> int:
             t = json.loads(timing.read_text())
             out += ["ms per window (" + f"{t['threads']} thread): " + ", ".join(
                 f"{k} {v:.1f}" for k, v in t.items() if k != "threads") + ".", ""]
-        last = students[-1]
+        last = students[-1] if not run.get("final") else next(r for r in students if run["final"] in r["name"])
         summary.append(f"| {run['label']} | {last['name']} | " + " | ".join(cell(last, k) for k, _ in KEYS) + " |")
     out += ["## The final students side by side", "", "| run | row | " + " | ".join(n for _, n in KEYS) + " |",
             "|---" * (len(KEYS) + 2) + "|", *summary, ""]
     ddim4 = next((r for r in teacher if "undistilled" in r["name"]), None)
-    stage1 = [next(r for r in json.loads((d / run["bar"]).read_text()) if r["name"].startswith("student guidance"))
-              for run in spec["runs"]]
+    bars = [json.loads((d / run["bar"]).read_text()) for run in spec["runs"]]
+    with_stage1 = [b for b in bars if any(r["name"].startswith("student guidance") for r in b)]
+    stage1 = [next(r for r in b if r["name"].startswith("student guidance")) for b in with_stage1]
     if ddim4 is not None and "bar" in ddim4:
         lo, hi = min(r["bar"]["speed"][0] for r in stage1), max(r["bar"]["speed"][0] for r in stage1)
-        finals = [json.loads((d / run["bar"]).read_text())[-1]["bar"]["speed"][0] for run in spec["runs"]]
+        finals = [b[-1]["bar"]["speed"][0] for b in with_stage1]
         f_lo, f_hi = min(finals), max(finals)
         out += [f"Reading: the teacher's own deterministic 4-step chain keeps {ddim4['bar']['speed'][0]:.2f}x of the "
                 f"reference speed and {ddim4['bar']['arm_amplitude'][0]:.2f}x of its arm amplitude, so few "
                 f"deterministic steps are not what loses them; every student has lost them by the end of stage 1 "
                 f"(speed {lo:.2f}-{hi:.2f}x at 16 steps), whatever its Δa head or its inputs, and after the "
                 f"rounds it is {f_lo:.2f}-{f_hi:.2f}x.", ""]
+    for run, b in zip(spec["runs"], bars):
+        if b in with_stage1:
+            continue
+        snaps = sorted((r for r in b if not r["name"].startswith("teacher")), key=order)
+        passing = [r["name"].split()[1] for r in snaps if all_pass(r)]
+        out += [f"{run['label']}: " + (f"every line of the bar holds at {', '.join(passing)} of "
+                                        f"{len(snaps)} rows." if passing else "no row passes every line.")
+                + (" " + run["reading"] if run.get("reading") else ""), ""]
     (d / "README.md").write_text("\n".join(out))
     print(f"wrote {d / 'README.md'}")
     return 0
