@@ -423,13 +423,13 @@ def worlds_section(opw):
     if len(ship) >= 2:
         few, many = ship[min(ship)], ship[max(ship)]
         kept = point(many, few["chosen"]["g_a"], few["chosen"]["g_s"])
+        moved = point(many, many["chosen"]["g_a"], many["chosen"]["g_s"])
         out += [f"With {max(ship)} worlds, the shipped models' recorded point (g_a {few['chosen']['g_a']:g}, "
                 f"g_s {few['chosen']['g_s']:g}) is at human scale in {kept['scale']} of {len(many['worlds'])} worlds "
                 f"(arm amplitude {spread(kept, 'arm_amplitude')}×, speed {spread(kept, 'speed')}×); the rule's "
                 f"choice there, (g_a {many['chosen']['g_a']:g}, g_s {many['chosen']['g_s']:g}), is in "
-                f"{point(many, many['chosen']['g_a'], many['chosen']['g_s'])['scale']} (arm amplitude "
-                f"{spread(point(many, many['chosen']['g_a'], many['chosen']['g_s']), 'arm_amplitude')}×, speed "
-                f"{spread(point(many, many['chosen']['g_a'], many['chosen']['g_s']), 'speed')}×). The "
+                f"{moved['scale']} (arm amplitude {spread(moved, 'arm_amplitude')}×, speed "
+                f"{spread(moved, 'speed')}×). The "
                 "shipped point was not re-chosen: which one wins depends on how a bound missed in some world "
                 "is counted, and that was not going to be decided after the test numbers had been read.", ""]
     return out

@@ -156,14 +156,14 @@ class RefineConfig:
     #: λ of the x̂0 frame-difference term in the refinement's loss (see refine_loss); None = the prior's own
     #: ``diffusion.velocity_weight``, which the refinement otherwise inherits with the rest of the objective
     velocity_weight: float | None = None
+    #: identities of the held-in splits left out of refinement, so that the operating point g_s can be
+    #: chosen on people the adapter never saw (``cospeech tune-guidance``); 0 = refine on all of them
+    val_speakers: int = 0
 
     def __post_init__(self) -> None:
         v = self.velocity_weight
         if v is not None and not (math.isfinite(v) and v >= 0):
             raise UserError(f"refine.velocity_weight must be a finite number >= 0 or none, got {v}")
-    #: identities of the held-in splits left out of refinement, so that the operating point g_s can be
-    #: chosen on people the adapter never saw (``cospeech tune-guidance``); 0 = refine on all of them
-    val_speakers: int = 0
 
 
 @dataclass(frozen=True, kw_only=True)

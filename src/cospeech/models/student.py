@@ -256,17 +256,13 @@ class GuidedStudent(nn.Module):
         (stage 1 supervises them separately)."""
         if self.design not in HEAD_DESIGNS:
             raise ValueError(f"a {self.design!r} student has no guidance heads")
-        if self.design == "heads":
-            h = self.prior.hidden(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=cond.style_mod)
-            z = self.prior.norm_out(h)
-            d_a, d_s = self.heads(z)
-            return self.prior.out_proj(z), d_a, d_s
+        # the trunk's last block run apart, so that "block" can read the penultimate tokens h_pen
         mod, last = cond.style_mod, self.prior.depth - 1
         h_pen = self.prior.hidden(x_t, t, audio=audio, audio_feat=audio_feat, seed=seed, style_mod=mod, blocks=last)
         h = self.prior.blocks[last](h_pen, mod.gammas[last] if mod.gammas else None,
                                     mod.betas[last] if mod.betas else None)
         z = self.prior.norm_out(h)
-        d_a, d_s = self.heads(h_pen, z)
+        d_a, d_s = self.heads(z) if self.design == "heads" else self.heads(h_pen, z)
         return self.prior.out_proj(z), d_a, d_s
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor | int, *, g_a: float | torch.Tensor | None = None,

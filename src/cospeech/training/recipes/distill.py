@@ -204,9 +204,7 @@ def guided_jump(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, x0: torc
         out = teacher_composite(teacher, x_hi, t_hi, audio=audio, seed=seed, style=style, null=null, g_a=g_a,
                                 g_s=g_s)
         x0_hat, eps = param.to_x0(schedule, out, x_hi, t_hi), param.to_eps(schedule, out, x_hi, t_hi)
-        a = schedule._gather(schedule.sqrt_alpha_bar, t, x0)
-        sg = schedule._gather(schedule.sqrt_one_minus_alpha_bar, t, x0)
-        return torch.where((t_hi == t).reshape(-1, 1, 1), x_hi, a * x0_hat + sg * eps)
+        return torch.where((t_hi == t).reshape(-1, 1, 1), x_hi, schedule.q_sample(x0_hat, t, eps))
 
 
 def guidance_loss(teacher: PersonalizedDenoiser, schedule: NoiseSchedule, dc: DistillConfig, *, g_a: float,
