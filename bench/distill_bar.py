@@ -29,10 +29,8 @@ import torch
 
 from cospeech import checkpoint as ckpt
 from cospeech.benchmark.curves import ValidationBench, snapshot_row
+from cospeech.benchmark.quality import distill_bar_check
 from cospeech.config import DEFAULT_SAMPLER, DEFAULT_STEPS
-
-BAR = {"arm_amplitude": 0.10, "speed": 0.10, "fgd": 0.10, "coupling_r": 0.10}
-
 
 def seed_se(row: dict, key: str) -> float:
     """Standard error of a row's seed mean of ``key`` (s.d. over its seeds / √seeds; nan for one seed or a
@@ -42,12 +40,9 @@ def seed_se(row: dict, key: str) -> float:
 
 
 def check_bar(row: dict, ref: dict) -> dict:
-    """``{metric: (value / reference, within the bar)}`` of the issue's two-sided bar."""
-    out = {k: (row[k] / ref[k], abs(row[k] / ref[k] - 1) <= tol) for k, tol in BAR.items() if k in row}
-    if "sra" in row:
-        out["sra"] = (100 * (row["sra"] - ref["sra"]), abs(row["sra"] - ref["sra"]) <= 0.03)
-    out["jitter"] = (row["jitter"] / ref["jitter"], row["jitter"] <= 1.5 * ref["jitter"])
-    return out
+    """``{metric: (value / reference, within the bar)}`` of the issue's two-sided bar
+    (:func:`cospeech.benchmark.quality.distill_bar_check`)."""
+    return distill_bar_check(row, ref)
 
 
 def ms_per_window(run, sampler: str, steps, repeats: int, style: np.ndarray) -> float:

@@ -461,6 +461,43 @@ def refine_velocity_section(rv):
             "without. Not adopted.", ""]
 
 
+def student_section(bar, man):
+    """The shipped student against the teacher's DDPM-500 at the fresh seeds (the bar of issue #20)."""
+    from cospeech.benchmark.quality import distill_bar_check
+
+    ref = bar[0]
+    e = man["models"]["student"]
+    shipped = [r for r in bar if r["name"].endswith("step500 distilled-4")]
+    keys = [("arm_amplitude", "arm amp."), ("speed", "speed"), ("fgd", "FGD"), ("sra", "SRA"),
+            ("jitter", "jitter"), ("coupling_r", "speech r")]
+    rows = [["teacher ddpm-500 (reference)", *[pct(ref[k]) + " %" if k == "sra" else num(ref[k], ".3g")
+                                               for k, _ in keys]]]
+    for r in bar[1:]:
+        chk = distill_bar_check(r, ref)
+        name = ("**shipped `student`**, distilled-4" if r in shipped else r["name"])
+        rows.append([name, *[(f"{chk[k][0]:+.1f} pts" if k == "sra" else f"{chk[k][0]:.2f}x")
+                             + (" ✓" if chk[k][1] else " ✗") for k, _ in keys]])
+    t = e["training"]
+    stages = ", ".join(f"{s['stage']} {s['optimizer_steps']} steps" for s in t["stages"])
+    return ["## The distilled sampler (validation people)", "",
+            "`student` is `model` distilled (`cospeech train distill`, the package's defaults): its composite "
+            "guidance in one forward per step, 4 steps. Without `--sampler`, `generate`, `robot play`, the "
+            "studio and `GesturePipeline` generate with it; any other `--sampler` runs `model` itself, and "
+            "`evaluate`, `tune-guidance` and the demo's evaluation run `model` at the default sampler "
+            "(`cospeech evaluate --model student` evaluates the student). "
+            f"Stages: {stages}; {num(t['wall_hours'], '.2f')} h on 2 cores, plus the pool of 1,024 teacher "
+            "DDPM-500 windows built once before the match stage.", "",
+            f"Scored by `bench/distill_bar.py` on the `val` mocap people at noise seeds {ref['seeds'][0]}-"
+            f"{ref['seeds'][-1]} (seeds that chose nothing: the candidate was declared at seeds 0-5 before these "
+            "ran; docs/shipped/distill/shipped_teacher/), 12 s of speech each, without temporal smoothing on "
+            "either side (generation smooths both alike). The bar of issue #20: arm amplitude, speed, FGD and "
+            "speech r within ±10 % of the teacher's DDPM-500, SRA within ±3 points, jitter at most 1.5x.", "",
+            *table(["row", *[h for _, h in keys]], rows), ""]
+
+
+#: the shipped student's bar at fresh seeds, under docs/shipped/
+STUDENT_BAR = "distill/shipped_teacher/match_fresh_bar.json"
+
 LIMITS = ["## Limits", "",
           "* Trained on the synthetic world only: its people, voices (espeak-ng) and capture domains. They are a "
           "test bed for the method, not a model of human gesture; for real people train the `paper` recipe on "
@@ -487,6 +524,8 @@ def main() -> int:
     from cospeech import checkpoint
     op = checkpoint.read_info(pretrained.path("model")).extra.get("operating_point") if man["models"] else None
     out += operating_point_section(op) if op else []
+    if (d / STUDENT_BAR).is_file() and "student" in man["models"]:
+        out += student_section(json.loads((d / STUDENT_BAR).read_text()), man)
     if (d / "smoothing.json").is_file():
         out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
     if (d / "retrain.json").is_file():

@@ -28,8 +28,8 @@ from conftest import smooth_dirvec
 from test_recipes import TINY, person_clip
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-#: a 4-step start and 2 final steps: one guidance stage and one progressive round (round_2)
-QUICK = [*TINY, "distill.start_steps=4", "distill.steps=2"]
+#: a 4-step start and 2 final steps: one guidance stage and one progressive round (round_2), no match stage
+QUICK = [*TINY, "distill.start_steps=4", "distill.steps=2", "distill.match_steps=0"]
 
 
 @pytest.fixture(scope="module")
@@ -365,7 +365,7 @@ def test_rounds_of_a_distillation():
     assert DistillConfig(start_steps=32).rounds(4) == [16, 8, 4]
     assert DistillConfig(start_steps=4, steps=4).rounds() == []
     with pytest.raises(UserError, match=r"--steps 3 is not distill.start_steps 32 halved .*\(choose from 32, 16, 8, 4, 2, 1\)"):
-        DistillConfig(start_steps=32).rounds(3, "--steps")
+        DistillConfig(start_steps=32, match_steps=0).rounds(3, "--steps")
 
 
 def _argv(env, out, *extra):
@@ -486,8 +486,8 @@ def test_runs_started_before_a_key_existed_resume_only_at_its_default(tmp_path):
     from cospeech.training.loop import _check_resumable
     cfg = build_config(preset_name="tiny")
     saved = cfg.to_dict()
-    del saved["distill"]["match_repel"]  # the run predates the key: it ran with the default
-    _check_resumable(saved, cfg, tmp_path)
+    del saved["distill"]["match_repel"]  # the run predates the key: it ran with its first default, 1
+    _check_resumable(saved, build_config(preset_name="tiny", overrides=["distill.match_repel=1"]), tmp_path)
     changed = build_config(preset_name="tiny", overrides=["distill.match_repel=0.9"])
     with pytest.raises(UserError, match="distill.match_repel"):
         _check_resumable(saved, changed, tmp_path)

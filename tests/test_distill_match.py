@@ -21,7 +21,9 @@ from cospeech.training.runs import RunOptions, distill_stages, train_distill
 from test_distill import QUICK, env  # noqa: F401  (the module's teacher and corpus)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-MATCH = [*QUICK, "distill.match_steps=3", "distill.match_pool=6", "distill.match_batch=3", "distill.match_samples=2"]
+#: the stage's first form: the proper score on the teacher's pool windows (the defaults are the shipped recipe's)
+MATCH = [*QUICK, "distill.match_steps=3", "distill.match_pool=6", "distill.match_batch=3", "distill.match_samples=2",
+         "distill.match_rollout=false", "distill.match_repel=1", "distill.match_speed=0"]
 
 
 def test_energy_score_golden_value():
@@ -330,7 +332,7 @@ def test_with_a_match_stage_any_step_count_below_the_start_is_allowed():
     with pytest.raises(UserError, match="--steps 32 is more than distill.start_steps 16"):
         DistillConfig(match_steps=10).rounds(32, "--steps")
     with pytest.raises(UserError, match="not distill.start_steps 16 halved"):  # without one, the strict rule
-        DistillConfig(steps=3).rounds()
+        DistillConfig(steps=3, match_steps=0).rounds()
 
 
 ROLL = [*MATCH, "distill.match_rollout=true", "distill.match_chain=2", "distill.match_batch=4"]

@@ -44,24 +44,36 @@ class GesturePipeline:
     """A personalized gesture model, loaded once: enroll people, generate for their speech, retarget."""
 
     def __init__(self, model, info, *, sampler: str | None = None, steps: int | None = None,
-                 eta: float | None = None, device: str = "cpu") -> None:
+                 eta: float | None = None, device: str = "cpu", student=None) -> None:
         self.model, self.info, self.device = model, info, device
-        distilled = info is not None and info.kind == "distilled"
-        # sampler None: the run's own (a distilled run's: distilled at its steps; else DEFAULT_SAMPLER)
+        #: the network :meth:`generate` runs: the run's distilled student ``(module, info)`` when it ships
+        #: one and the sampler is ``distilled``, else the model itself (which also enrolls)
+        self.student = student
+        distilled = (info is not None and info.kind == "distilled") or student is not None
+        # sampler None: the run's own (a distilled run's or one shipping a student: distilled at the student's
+        # steps; else DEFAULT_SAMPLER)
         self.sampler = sampler if sampler is not None else ("distilled" if distilled else DEFAULT_SAMPLER)
         self.steps, self.eta = sampling_choice(self.sampler, steps, eta, "eta", "steps")
+        own = student[1] if student is not None else info
         if distilled and self.sampler == "distilled" and steps is None:
-            self.steps = int(info.extra["steps"])
+            self.steps = int(own.extra["steps"])
+        if self.sampler != "distilled":
+            self.student = None
 
     @classmethod
     def load(cls, model: str | None = None, **options) -> "GesturePipeline":
         """``model``: a run directory, a checkpoint or a shipped model's name (default: the shipped
-        ``model``).  ``options``: ``sampler``, ``steps``, ``eta``, ``device``."""
-        from .checkpoint import load
+        ``model``, with its distilled student).  ``options``: ``sampler``, ``steps``, ``eta``, ``device``.
+        A run that ships a student (:func:`cospeech.checkpoint.student_of`) generates with it unless
+        ``sampler`` names another; it enrolls with the run's own style encoder."""
+        from .checkpoint import load, student_of
         from .pretrained import resolve
 
-        net, info = load(resolve(model), device=options.get("device", "cpu"), kinds=("personalized", "distilled"))
-        return cls(net, info, **options)
+        device = options.get("device", "cpu")
+        net, info = load(resolve(model), device=device, kinds=("personalized", "distilled"))
+        found = student_of(info) if options.get("sampler") in (None, "distilled") else None
+        student = load(found, device=device, kinds=("distilled",)) if found is not None else None
+        return cls(net, info, student=student, **options)
 
     @property
     def g_s(self) -> float:
@@ -100,7 +112,8 @@ class GesturePipeline:
             audio, _ = speak(text, voice)
         elif not isinstance(audio, np.ndarray):
             audio = load_audio(audio)
-        gen = load_generator(self.model, style, info=self.info, device=self.device, g_a=g_a, g_s=g_s,
+        net, info = self.student if self.student is not None else (self.model, self.info)
+        gen = load_generator(net, style, info=info, device=self.device, g_a=g_a, g_s=g_s,
                              g_s_max_t=g_s_max_t, sampler=self.sampler, steps=self.steps, seed=seed, smooth=smooth,
                              sampler_options=ddim_eta_options(self.eta, self.sampler, "eta"))
         motion = gen.generate(audio)

@@ -27,6 +27,11 @@ model is tied to the mean it was trained with: consumers should use
 ``load`` also accepts a run directory (``cospeech train`` output) and then
 reads its ``model.safetensors``, and the name of a model shipped with the
 package (:mod:`cospeech.pretrained`: ``"model"``, ``"prior"``, ...).
+
+A personalized run may ship its distilled student (issue #20): ``RUN/student/``
+(``cospeech train distill --model RUN --out RUN/student``), and for the shipped
+``model`` the shipped ``student``.  :func:`student_of` finds it; generation
+then makes the ``distilled`` sampler the run's default.
 """
 
 from __future__ import annotations
@@ -54,6 +59,8 @@ VERSION = 1
 SUFFIX = ".safetensors"
 #: File name of the model checkpoint inside a run directory.
 RUN_MODEL = "model" + SUFFIX
+#: The folder of a run directory that holds the run's distilled student (:func:`student_of`).
+STUDENT_DIR = "student"
 _META_KEY = "cospeech"
 
 #: ``builder(cfg, extra) -> nn.Module`` rebuilding a freshly initialised model of a kind.
@@ -333,3 +340,34 @@ def load(path: str | os.PathLike, *, device: str | torch.device = "cpu",
                               f"({'; '.join(p for p in parts if p)})")
     model.load_state_dict(sd, strict=True)
     return model.to(device).eval(), info
+
+
+def student_of(info: CheckpointInfo | None) -> Path | None:
+    """The distilled student a personalized run ships, or None.
+
+    ``info``: the run's checkpoint info.  The shipped ``model``'s student is the shipped
+    ``student`` (hash-checked); a run directory's is ``RUN/student/model.safetensors``.  A student
+    distilled from another teacher (its ``extra["teacher_fingerprint"]`` is not ``info``'s
+    fingerprint) is a one-line :class:`UserError`: it would not gesture like this run.
+    """
+    from . import pretrained
+
+    if info is None or info.kind != "personalized" or info.path is None:
+        return None
+    path = Path(info.path)
+    if path.parent.resolve() == pretrained.root().resolve():  # one of the shipped models
+        if path.name != pretrained.file_of(pretrained.DEFAULT) or "student" not in pretrained.available():
+            return None
+        student = pretrained.path("student")
+    elif path.name == RUN_MODEL:  # a run directory's model
+        student = path.parent / STUDENT_DIR / RUN_MODEL
+        if not student.is_file():
+            return None
+    else:  # a lone checkpoint file: no run directory to ship a student in
+        return None
+    sinfo = read_info(student)
+    if sinfo.kind != "distilled" or sinfo.extra.get("teacher_fingerprint") != info.fingerprint:
+        raise UserError(f"{student} is not a student of {path} (distilled from "
+                        f"{sinfo.extra.get('teacher_fingerprint')}, the run is {info.fingerprint}): "
+                        f"re-run cospeech train distill --model {path.parent} --out {student.parent}")
+    return student

@@ -10,8 +10,10 @@ manifest::
                           "description": "...", "training": {...}}, ...}}
 
 Names (:data:`NAMES`): ``model`` (the personalized run with its tuned g_s:
-what ``--model`` defaults to), ``prior``, ``fgd``, ``judge`` and
-``judge_robot``.  :func:`path` checks a file's SHA-256 against the manifest
+what ``--model`` defaults to), ``prior``, ``fgd``, ``judge``,
+``judge_robot`` and ``student`` (``model``'s distilled 4-step student, which
+makes the ``distilled`` sampler ``model``'s default:
+:func:`cospeech.checkpoint.student_of`).  :func:`path` checks a file's SHA-256 against the manifest
 before it is used (a corrupted or replaced file is a one-line
 :class:`~cospeech.errors.UserError`); :func:`cospeech.checkpoint.load` and
 every ``--model``-style option accept these names where a path is expected
@@ -31,7 +33,7 @@ FORMAT = "cospeech-models"
 VERSION = 1
 MANIFEST = "models.json"
 #: The shipped models, in the order ``cospeech models list`` shows them.
-NAMES = ("model", "prior", "fgd", "judge", "judge_robot")
+NAMES = ("model", "prior", "fgd", "judge", "judge_robot", "student")
 #: The name ``--model`` means when it is not given.
 DEFAULT = "model"
 
@@ -71,6 +73,12 @@ def sha256_of(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def file_of(name: str) -> str | None:
+    """The file name of shipped model ``name`` in :func:`root` (None when it is not shipped)."""
+    e = manifest()["models"].get(name)
+    return None if e is None else e["file"]
 
 
 def is_name(text) -> bool:

@@ -187,6 +187,25 @@ def bar_check(row: dict, ref: dict, bar: dict = BAR) -> dict:
     return {"fgd_ratio": fgd, "sra_points": pts, "speed_ratio": speed, "amplitude_ratio": amp, "passes": bool(ok)}
 
 
+#: Issue #20's bar for a distilled sampler against its teacher's DDPM-500 (the rows of
+#: :func:`cospeech.benchmark.curves.snapshot_row`): arm amplitude, mean speed, FGD and speech-motion r within
+#: 10 % either way, SRA within 3 points either way, and a jitter share at most 1.5x the reference's.
+DISTILL_BAR = {"arm_amplitude": 0.10, "speed": 0.10, "fgd": 0.10, "coupling_r": 0.10, "sra_points": 3.0,
+               "jitter_max": 1.5}
+
+
+def distill_bar_check(row: dict, ref: dict, bar: dict = DISTILL_BAR) -> dict:
+    """``{metric: (value / reference, within the bar)}`` of :data:`DISTILL_BAR`; ``"sra"``: (row − reference
+    in points, within); ``"jitter"``: (ratio, at most ``jitter_max``).  Metrics the row lacks are left out."""
+    rel = {k: tol for k, tol in bar.items() if k not in ("sra_points", "jitter_max")}
+    out = {k: (row[k] / ref[k], abs(row[k] / ref[k] - 1) <= tol) for k, tol in rel.items() if k in row}
+    if "sra" in row:
+        pts = 100 * (row["sra"] - ref["sra"])
+        out["sra"] = (pts, abs(pts) <= bar["sra_points"] + 1e-9)
+    out["jitter"] = (row["jitter"] / ref["jitter"], row["jitter"] <= bar["jitter_max"] * ref["jitter"])
+    return out
+
+
 def setting_name(row: dict) -> str:
     """``"ddim-10"``, ``"ddim-20 η=1"``, ``"ddpm-500"`` (+ `` bf16``) of a quality row or setting."""
     eta = row.get("eta") or 0.0

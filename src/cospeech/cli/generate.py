@@ -126,13 +126,16 @@ def _write_all(outs: dict, motion: np.ndarray, audio: np.ndarray, record: dict, 
 def run(args) -> int:
     from ..checkpoint import read_info
     from ..pretrained import resolve
-    from ..generation import load_generator
+    from ..config import MODEL_SAMPLER
+    from ..generation import generation_checkpoint, load_generator
     from ..style import check_compatible, load_style
 
     from ..generation import resolve_precision
     args.model = resolve(args.model)
     precision = resolve_precision(args.precision)
     outs = _outputs(args)
+    # a run that ships a distilled student generates with it unless --sampler picks another
+    args.model = generation_checkpoint(args.model, args.sampler or MODEL_SAMPLER)
     info = read_info(args.model)
     if info.kind not in MODEL_KINDS:
         raise UserError(f"{args.model} is a {info.kind!r} checkpoint; generate needs a "

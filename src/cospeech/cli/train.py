@@ -217,16 +217,18 @@ def _register_distill(sub) -> None:
                        description="Distil a personalized run into a student that gives the composite guidance "
                                    "eps0 + g_a(eps1 - eps0) + g_s(eps2 - eps1) in ONE forward (g_a, g_s and the "
                                    "style stay inputs), then halve its deterministic DDIM steps by progressive "
-                                   "distillation from distill.start_steps (default 16) to --steps (kind 'distilled'; its "
-                                   "default sampler is 'distilled' at that step count).  Stages train into "
-                                   "RUN/guidance, RUN/round_16, ...; the command lines go to RUN/manifest.log.  "
-                                   "--set distill.match_steps=N adds a stage RUN/match_<steps> that trains the "
-                                   "student's whole chain on a pool of the teacher's DDPM-500 samples with the "
-                                   "energy score (experimental, off by default); distill.match_rollout=true trains "
-                                   "it on its own streams, distill.match_repel<1 weighs the score's spread down.")
-    p.add_argument("--model", required=True, metavar="RUN", help="the personalized teacher (run or checkpoint)")
+                                   "distillation from distill.start_steps (default 16) to --steps, then train the "
+                                   "student's whole 4-step chain on a pool of the teacher's DDPM-500 samples "
+                                   "(distill.match_steps; 0 = no such stage).  The result has kind 'distilled' "
+                                   "and its default sampler is 'distilled' at that step count.  Without --set the "
+                                   "recipe is the shipped student's.  Stages train into RUN/guidance, "
+                                   "RUN/round_8, ..., RUN/match_4; the command lines go to RUN/manifest.log.  The "
+                                   "training settings (EMA, seed) are the teacher's: --set train.* is refused.")
+    p.add_argument("--model", default=None, metavar="RUN",
+                   help="the personalized teacher (run or checkpoint; default: the shipped 'model')")
     p.add_argument("--data", default=None, metavar="CORPUS",
-                   help="corpus to distil on (default: the teacher's training corpus)")
+                   help="corpus to distil on (default: the teacher's training corpus; the shipped model's is "
+                        "'cospeech world make --preset demo --seed 0 --out CORPUS')")
     p.add_argument("--steps", type=int, default=None, metavar="N",
                    help="sampler steps of the result (default distill.steps = 4; distill.start_steps halved "
                         "a whole number of times, or any count below it with a match stage)")
@@ -237,14 +239,26 @@ def _register_distill(sub) -> None:
 def cmd_distill(args) -> int:
     import shlex
 
+    from ..checkpoint import read_info
     from ..errors import UserError
+    from ..pretrained import resolve
     from ..training.runs import train_distill
 
     if args.epochs is not None:
         raise UserError("train distill counts optimizer steps per stage: use --max-steps N or "
                         "--set distill.guidance_steps=N / distill.round_steps=N, not --epochs")
+    cfg, model = config_from_args(args), resolve(args.model)
+    # the stages train with the teacher's training settings (and distill.lr): refuse a --set train.* that
+    # would be silently ignored
+    teacher = read_info(model).config.train
+    for key in dict.fromkeys(o.split("=", 1)[0].strip() for o in args.overrides or ()):
+        name = key.split(".", 1)[1] if key.startswith("train.") else None
+        if name is not None and getattr(cfg.train, name) != (cfg.distill.lr if name == "lr" else getattr(teacher, name)):
+            used = "distill.lr" if name == "lr" else f"the teacher's {key} = {getattr(teacher, name)}"
+            raise UserError(f"train distill trains with the teacher's training settings: --set {key} would be "
+                            f"ignored ({used} is used)")
     command = shlex.join(["cospeech", *getattr(args, "argv", [])])
-    train_distill(config_from_args(args), args.out, model=args.model, data=args.data, steps=args.steps,
+    train_distill(cfg, args.out, model=model, data=args.data, steps=args.steps,
                   opts=run_options(args), command=command)
     return 0
 

@@ -210,8 +210,9 @@ class DistillConfig:
     steps: int = 4
     #: 16 -> 8 -> 4: two rounds (what the first tiny run used, issue #20; N0 = 32 was not tried)
     start_steps: int = 16
-    #: the lengths of that run (batch 128, one shared CPU core: about an hour in all)
-    guidance_steps: int = 1600
+    #: the shipped student's lengths (``docs/shipped/distill/shipped_teacher``): stage 1 at 500 steps
+    #: (batch 128) and two rounds of 350, about 18 min on 2 cores; the first tiny run used 1,600 for stage 1
+    guidance_steps: int = 500
     round_steps: int = 350
     lr: float = 1e-4
     g_a_range: tuple[float, float] = (1.0, 5.0)
@@ -232,8 +233,11 @@ class DistillConfig:
     #: the distributional stage (:mod:`cospeech.training.recipes.distill_match`) after the last round:
     #: optimizer steps (0 = none), teacher DDPM-500 samples in its pool, pool entries per batch, student
     #: samples per entry (m >= 2), the share of entries at the run's own scales, and the velocity part's
-    #: weight in the energy score's features
-    match_steps: int = 0
+    #: weight in the energy score's features.  The defaults are the shipped student's recipe, chosen on the
+    #: validation people (session 13's try 14 on the shipped teacher): without this stage every student
+    #: of the shipped teacher kept only 0.61-0.65x the teacher's DDPM-500 speed; with its 500 steps it
+    #: meets the two-sided bar at fresh seeds (``docs/shipped/distill/shipped_teacher``)
+    match_steps: int = 500
     match_pool: int = 1024
     #: consecutive windows per streamed chain of the pool (window 0 from the mean pose, as generation starts)
     match_chain: int = 4
@@ -245,12 +249,12 @@ class DistillConfig:
     match_space: str = "bones"
     #: train on the student's own streams: a batch is match_batch / match_chain whole chains of the pool,
     #: window j + 1 of each student sample seeded with that sample's own window j (not the teacher's)
-    match_rollout: bool = False
+    match_rollout: bool = True
     #: the weight ρ of the energy score's spread term (1 = the proper score; below 1 narrower samples win)
-    match_repel: float = 1.0
+    match_repel: float = 0.88
     #: weight μ of a second energy score on each window's per-frame arm speed (the quantity the
     #: speech-motion coupling correlates with the speech energy); 0 = off
-    match_speed: float = 0.0
+    match_speed: float = 0.5
     #: weight ν of a third energy score on each stream's style: the mean over its windows of the frozen
     #: E_φ's μ (the person's identity as the method's own encoder sees it); 0 = off
     match_style: float = 0.0

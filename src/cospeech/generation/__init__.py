@@ -56,11 +56,11 @@ checkpoint's guidance defaults and schedule).  Nothing here imports
 ``cospeech.training`` or ``cospeech.data``.
 """
 
-from .load import MODEL, Generator, load_generator
+from .load import MODEL, Generator, generation_checkpoint, load_generator
 from .stream import WindowStream, generate
 from .window import (PRECISIONS, HOP, WindowGenerator, WindowInfo, bf16_supported, n_frames_for, n_windows_for,
                      resolve_precision, smooth_window)
 
 __all__ = ["HOP", "MODEL", "PRECISIONS", "WindowInfo", "WindowGenerator", "WindowStream", "bf16_supported",
-           "resolve_precision", "generate", "Generator", "load_generator",
+           "resolve_precision", "generate", "Generator", "generation_checkpoint", "load_generator",
            "n_frames_for", "n_windows_for", "smooth_window"]

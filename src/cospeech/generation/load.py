@@ -7,7 +7,10 @@
 1. loads the checkpoint (``personalized``, ``prior``, ``lora`` or ``distilled``) or takes an
    in-memory module with its optional :class:`~cospeech.checkpoint.CheckpointInfo`;
    a ``distilled`` run (:mod:`cospeech.models.student`) generates with ONE forward per step
-   and defaults to the ``distilled`` sampler at its own step count (``extra["steps"]``);
+   and defaults to the ``distilled`` sampler at its own step count (``extra["steps"]``); a
+   personalized run that ships a student (:func:`cospeech.checkpoint.student_of`: the shipped
+   ``model``, or ``RUN/student/``) is loaded as that student when the sampler is the run's own
+   (``"model"``, the CLI without ``--sampler``) or ``"distilled"`` (:func:`generation_checkpoint`);
 2. refuses a checkpoint trained with its own normaliser (generation
    normalises with the package ``MEAN_DIR_VEC``);
 3. fills in the guidance defaults from the checkpoint's ``DiffusionConfig``
@@ -48,7 +51,7 @@ from ..style import Style, check_compatible, load_style
 from .stream import WindowStream, generate
 from .window import WindowGenerator
 
-__all__ = ["Generator", "MODEL", "load_generator"]
+__all__ = ["Generator", "MODEL", "generation_checkpoint", "load_generator"]
 
 #: ``g_s_max_t=MODEL`` (the default): the checkpoint's ``diffusion.g_s_max_t``.
 MODEL = "model"
@@ -130,6 +133,20 @@ def _sampling_defaults(net: Any, info: CheckpointInfo | None, overrides: dict) -
     return {}
 
 
+def generation_checkpoint(run: Any, sampler: str | None) -> Any:
+    """What generation loads for ``run`` (a run directory, checkpoint or shipped name) and ``sampler``:
+    the student the run ships (:func:`cospeech.checkpoint.student_of`) when ``sampler`` is the run's own
+    (:data:`~cospeech.config.MODEL_SAMPLER`) or ``"distilled"``, else ``run`` itself.  A module is
+    returned as it is (the caller chose the network)."""
+    from ..checkpoint import read_info, student_of
+    from ..config import MODEL_SAMPLER
+
+    if not isinstance(run, (str, os.PathLike)) or sampler not in (MODEL_SAMPLER, "distilled"):
+        return run
+    student = student_of(read_info(run))
+    return run if student is None else student
+
+
 def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None = None, device: str = "cpu",
                    kinds: tuple[str, ...] = ("personalized", "prior", "lora", "distilled"), **overrides) -> Generator:
     """Load ``run`` for generation with ``style``; see the module doc for what is decided here.
@@ -158,7 +175,7 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     if unknown:
         raise TypeError(f"load_generator() got unexpected options {', '.join(unknown)} (known: {', '.join(OPTIONS)})")
     if isinstance(run, (str, os.PathLike)):
-        net, info = load(run, device=device, kinds=kinds)
+        net, info = load(generation_checkpoint(run, overrides.get("sampler")), device=device, kinds=kinds)
     elif isinstance(run, torch.nn.Module):
         net = run
     else:

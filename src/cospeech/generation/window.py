@@ -317,7 +317,8 @@ class WindowGenerator:
                 self.style = _to_style(style, model.adapter.style_dim).to(self.device, self.dtype)
             # the style enters through the one door (PersonalizedDenoiser.style_modulation), once per call
             if self.student and self.g_s_max_t is not None:
-                raise UserError("a distilled student takes g_a and g_s, not a guidance interval g_s_max_t")
+                raise UserError("a distilled student takes g_a and g_s, not a guidance interval g_s_max_t "
+                                "(--sampler dpm_solver_pp_sde runs the teacher, which takes one)")
             if self.student:  # the trunk's b(s), γ_ℓ(s), β_ℓ(s) and g_a − 1, g_s − 1: once per call (None: s∅)
                 self.style_mod = model.condition(self.style, self.g_a, self.g_s, 1)
             else:

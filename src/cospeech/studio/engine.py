@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DEFAULT_SAMPLER, SAMPLERS, ddim_eta_options, sampling_choice
+from ..config import SAMPLERS, ddim_eta_options, sampling_choice
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES
 from .inputs import check_speech, read_speech_upload, safe_name
@@ -57,8 +57,8 @@ class Engine:
         from ..skeleton import PARENT
         from ..render.canvas import HEAD_JOINTS, HEAD_RADIUS
         return {"head": HEAD_JOINTS.tolist(), "head_radius": round(float(HEAD_RADIUS), 4), "model": self.model_name, "g_s": float(d.g_s), "g_a": float(d.g_a),
-                "g_s_max_t": d.g_s_max_t, "sampler": DEFAULT_SAMPLER, "samplers": list(SAMPLERS),
-                "steps": sampling_choice(DEFAULT_SAMPLER)[0], "voices": list(VOICES), "fps": FPS,
+                "g_s_max_t": d.g_s_max_t, "sampler": self.pipe.sampler, "samplers": list(SAMPLERS),
+                "steps": self.pipe.steps, "voices": list(VOICES), "fps": FPS,
                 "sr": SAMPLE_RATE, "parents": PARENT.tolist(),
                 "enroll_s": ENROLL_FRAMES / FPS}
 
@@ -132,9 +132,11 @@ class Engine:
                 raise UserError(f"{key} must be between {lo:g} and {hi:g}, got {v:g}")
             return v
 
-        sampler = body.get("sampler") or DEFAULT_SAMPLER
-        steps = number("steps", 1, MAX_STEPS)
-        steps, eta = sampling_choice(sampler, None if steps is None else int(steps))
+        sampler = body.get("sampler") or self.pipe.sampler  # the run's own: its student's, where it ships one
+        asked = number("steps", 1, MAX_STEPS)
+        steps, eta = sampling_choice(sampler, None if asked is None else int(asked))
+        if asked is None and sampler == self.pipe.sampler:
+            steps = self.pipe.steps  # e.g. the student's own step count
         seed = number("seed", 0, 2**31 - 1)
         return {"g_s": number("g_s", 0, 50), "g_a": number("g_a", 0, 50), "sampler": sampler, "steps": steps,
                 "eta": eta, "seed": 0 if seed is None else int(seed)}
@@ -144,12 +146,15 @@ class Engine:
         ``(label, Style)`` pair (a style not in the store, e.g. a report's)."""
         from ..generation import load_generator
 
-        common = dict(info=self.pipe.info, g_a=s["g_a"], sampler=s["sampler"], steps=s["steps"], seed=s["seed"],
+        # the distilled sampler runs the run's student (every track: the prior's is its null style s∅)
+        student = self.pipe.student if s["sampler"] == "distilled" else None
+        net, info = student if student is not None else (self.pipe.model, self.pipe.info)
+        common = dict(info=info, g_a=s["g_a"], sampler=s["sampler"], steps=s["steps"], seed=s["seed"],
                       sampler_options=ddim_eta_options(s["eta"], s["sampler"]))
         if person == PRIOR:
-            return load_generator(self.pipe.model.prior, None, **common)
+            return load_generator(net.prior if student is None else net, None, **common)
         style = person[1] if isinstance(person, tuple) else self.style_of(person)
-        return load_generator(self.pipe.model, style, g_s=s["g_s"], **common)
+        return load_generator(net, style, g_s=s["g_s"], **common)
 
     def label(self, person) -> str:
         if isinstance(person, tuple):

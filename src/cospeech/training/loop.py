@@ -72,6 +72,9 @@ RAW_SNAPSHOT_DIR = "raw"
 STATE_VERSION = 1
 #: Config fields that may differ between a run and its resumption (how long it trains, not what).
 RESUMABLE_CHANGES = ("train.epochs", "train.num_workers", "distill.guidance_steps", "distill.round_steps")
+#: Keys whose default changed after they were added: a saved config without the key ran at the value it had
+#: then (its first default), not at today's.  (The match stage's became the shipped student's recipe.)
+FIRST_DEFAULTS = {"distill.match_rollout": False, "distill.match_repel": 1.0, "distill.match_speed": 0.0}
 
 #: ``loss_fn(model, batch, generator) -> (scalar loss tensor, {name: scalar tensor or float})``.
 LossFn = Callable[[nn.Module, dict, torch.Generator], tuple[torch.Tensor, dict]]
@@ -180,10 +183,12 @@ def _flat(d: dict, prefix: str = "") -> dict:
 def _check_resumable(saved: dict, cfg: Config, run_dir: Path, ignores: tuple[str, ...] = ()) -> None:
     a, b = (_flat(json.loads(json.dumps(d))) for d in (saved, cfg.to_dict()))  # tuples == lists
     # a config section added to cospeech after the run started (e.g. ``distill``) is not a change, nor
-    # is a key added to a section since, where this config leaves it at its default (the run had it so)
+    # is a key added to a section since, where this config leaves it at the default it had when it was
+    # added (the run had it so)
     new_sections = {k.split(".")[0] for k in b} - {k.split(".")[0] for k in a}
     defaults = _flat(json.loads(json.dumps(Config().to_dict())))
-    a.update({k: v for k, v in b.items() if k not in a and k in defaults and v == defaults[k]})
+    a.update({k: v for k, v in b.items() if k not in a and k in defaults
+              and v == FIRST_DEFAULTS.get(k, defaults[k])})
     diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUMABLE_CHANGES
                   and k.split(".")[0] not in new_sections and not k.startswith(tuple(ignores)))
     if diff:
