@@ -16,22 +16,28 @@ from test_style import make_run
 from cospeech.cli import main as cli
 
 
-@pytest.fixture()
-def shipped(tmp_path, monkeypatch):
-    """A models directory with a personalized model and its prior, as the package would ship them."""
+def ship(tmp_path, monkeypatch, extra=None):
+    """A models directory with a personalized model and its prior, as the package would ship them;
+    ``extra(root, net, cfg) -> {name: entry}`` adds more files to it.  Returns ``(root, net, cfg)``."""
     root = tmp_path / "models"
     root.mkdir()
     net, cfg = make_run(tmp_path / "run", seed=0)
     shutil.copy(tmp_path / "run" / "model.safetensors", root / "model.safetensors")
     checkpoint.save(root / "prior.safetensors", net.prior, kind="prior", cfg=cfg)
+    more = extra(root, net, cfg) if extra is not None else {}
     pretrained.write_manifest(root, {"model": {"file": "model.safetensors", "description": "ours"},
-                                     "prior": {"file": "prior.safetensors", "description": "the prior"}},
+                                     "prior": {"file": "prior.safetensors", "description": "the prior"}, **more},
                               world={"preset": "test"})
     monkeypatch.setenv("COSPEECH_MODELS", str(root))
     monkeypatch.chdir(tmp_path)  # no file named like a shipped model here
     save_motion(tmp_path / "alice.npz", smooth_dirvec(160, seed=1))
     save_wav(tmp_path / "talk.wav", speech(50_000))
-    return root
+    return root, net, cfg
+
+
+@pytest.fixture()
+def shipped(tmp_path, monkeypatch):
+    return ship(tmp_path, monkeypatch)[0]
 
 
 def test_manifest_records_hash_kind_and_size(shipped):

@@ -12,15 +12,14 @@ import pytest
 import torch
 
 from cospeech import checkpoint, pretrained
-from cospeech.audio import load_audio, save_wav
+from cospeech.audio import load_audio
 from cospeech.cli import main as cli
 from cospeech.config import MODEL_SAMPLER, DistillConfig, build_config
 from cospeech.errors import UserError
 from cospeech.generation import generation_checkpoint, load_generator
-from cospeech.io import load_motion, save_motion
+from cospeech.io import load_motion
 from cospeech.models.student import DistilledModel, GuidedStudent
-from conftest import smooth_dirvec
-from test_generate_cli import speech
+from test_pretrained import ship
 from test_style import make_run
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -44,21 +43,12 @@ def save_student(path, teacher, cfg, *, fingerprint, steps=2, seed=3):
 @pytest.fixture()
 def shipped(tmp_path, monkeypatch):
     """A models directory shipping a personalized model, its prior and its student."""
-    root = tmp_path / "models"
-    root.mkdir()
-    net, cfg = make_run(tmp_path / "run", seed=0)
-    shutil.copy(tmp_path / "run" / "model.safetensors", root / "model.safetensors")
-    checkpoint.save(root / "prior.safetensors", net.prior, kind="prior", cfg=cfg)
-    fp = checkpoint.read_info(root / "model.safetensors").fingerprint
-    save_student(root / "student.safetensors", net, cfg, fingerprint=fp)
-    pretrained.write_manifest(root, {"model": {"file": "model.safetensors", "description": "ours"},
-                                     "prior": {"file": "prior.safetensors", "description": "the prior"},
-                                     "student": {"file": "student.safetensors", "description": "its student"}},
-                              world={"preset": "test"})
-    monkeypatch.setenv("COSPEECH_MODELS", str(root))
-    monkeypatch.chdir(tmp_path)
-    save_motion(tmp_path / "alice.npz", smooth_dirvec(160, seed=1))
-    save_wav(tmp_path / "talk.wav", speech(50_000))
+    def student(root, net, cfg):
+        fp = checkpoint.read_info(root / "model.safetensors").fingerprint
+        save_student(root / "student.safetensors", net, cfg, fingerprint=fp)
+        return {"student": {"file": "student.safetensors", "description": "its student"}}
+
+    root = ship(tmp_path, monkeypatch, student)[0]
     assert cli(["enroll", str(tmp_path / "alice.npz"), "--out", str(tmp_path / "a.style.npz")]) == 0
     return root
 
