@@ -201,8 +201,10 @@ def bar_rows(metrics_by_seed):
             ("TTS ≥ chance + 30", tts and mean(tts["ours"]["sra"]) >= chance + 0.30),
             ("robot ours − prior ≥ 20", rb and mean(rb["ours"]["sra"]) - mean(rb["prior"]["sra"]) >= 0.20),
             ("ceiling > ours", mean(mc["ceiling"]["sra"]) > mean(mc["ours"]["sra"])),
-            ("demo ≤ 6 min", m["demo"]["seconds"] <= 360 if clean_timing(m["demo"].get("timing")) else None),
         ]
+        if "demo" in m:  # (an `evaluate` run has no demo time)
+            checks.append(("demo ≤ 6 min", m["demo"]["seconds"] <= 360 if clean_timing(m["demo"].get("timing"))
+                           else None))
         rows.append((seed, checks))
     return rows
 
@@ -289,12 +291,32 @@ def eval_section(metrics_by_seed):
             "`cospeech demo --seed N`: the 7 unseen mocap people of world N (12 s of speech each, 5 seeds, the "
             "default sampler, the model's tuned g_a and g_s). SRA in %, mean ± s.d. over seeds; FGD ours / prior; "
             "robot: NAO-space SRA ours / prior; motion ratios to the same people's real motion.", "",
-            *table(["world", "chance", "ceiling", "prior", "ours", "wrong", "owner", "FGD", "TTS ours",
-                    "robot", "arm amp. ×", "speed ×", "jitter % ours / real", "speech r ours / real"],
-                   eval_rows(metrics_by_seed)), "",
+            *table(EVAL_HEADER, eval_rows(metrics_by_seed)), "",
             "Wall time of each `cospeech demo --seed N` (world, enrollment, videos, 5-seed evaluation): "
             + "; ".join(f"world {seed} {m['demo']['seconds']:.0f} s ({timing_note(m['demo'].get('timing'))})"
                         for seed, m in metrics_by_seed) + ".", ""]
+
+
+EVAL_HEADER = ["world", "chance", "ceiling", "prior", "ours", "wrong", "owner", "FGD", "TTS ours", "robot",
+               "arm amp. ×", "speed ×", "jitter % ours / real", "speech r ours / real"]
+
+
+def student_eval_section(metrics_by_seed):
+    """The shipped student (the default generator) on the test people: a final evaluation, reported only."""
+    rows = bar_rows(metrics_by_seed)
+    labels = [c[0] for c in rows[0][1]]
+    secs = "; ".join(f"world {seed} {m['elapsed_s']:.0f} s" for seed, m in metrics_by_seed if "elapsed_s" in m)
+    return ["## Test metrics of the default generator, the shipped `student` (unseen people)", "",
+            "`cospeech evaluate --model student --seeds 5 --max-eval-seconds 12 --only main,tts,sweep,robot` on the "
+            "same people, speech and seeds as the tables above. Ours, wrong and TTS come from the student (4 steps, "
+            "one forward each); the prior condition is the student with the null style (its distilled audio-only "
+            "guidance), everything with the `distilled` sampler. This is a final evaluation only: the student was "
+            "chosen on validation people before it ran, nothing was chosen from it, and the tables above (the "
+            "teacher at the evaluation sampler) stay the record of issue #18.", "",
+            *table(EVAL_HEADER, eval_rows(metrics_by_seed)), "",
+            *table(["check", *[f"world {seed}" for seed, _ in rows]],
+                   [[lab, *[MARK[dict(ch)[lab]] for _, ch in rows]] for lab in labels]), "",
+            *([f"Evaluation wall time (2 torch threads): {secs}.", ""] if secs else [])]
 
 
 RETRAIN_LABELS = {"arm_amplitude_x": "arm amplitude × real", "speed_x": "speed × real", "jitter_x": "jitter × real",
@@ -539,6 +561,9 @@ def main() -> int:
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
                    for f in d.glob("eval_seed*/metrics.json"))
     out += (eval_section(evals) + bar_section(evals)) if evals else ["*(no test evaluation yet)*", ""]
+    students = sorted((int(f.parent.name.removeprefix("eval_student_seed")), json.loads(f.read_text()))
+                      for f in d.glob("eval_student_seed*/metrics.json"))
+    out += student_eval_section(students) if students else []
     out += LIMITS
     (a.docs / "MODEL_CARD.md").write_text("\n".join(out))
     print(f"wrote {a.docs / 'MODEL_CARD.md'}")

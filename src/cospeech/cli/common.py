@@ -23,7 +23,9 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sampler", choices=SAMPLERS, default=None,
                    help=f"reverse process: ddpm (all training steps, the paper's), ddim, dpm_solver_pp, "
                         f"its stochastic dpm_solver_pp_sde, or distilled (a distilled run's few deterministic "
-                        f"steps) (default: the model's -- distilled for a distilled run, else {DEFAULT_SAMPLER})")
+                        f"steps) (default: the model's -- distilled for a distilled run, and where gestures are "
+                        f"generated (generate, robot play) for a run that ships its student, as the shipped model "
+                        f"does; else {DEFAULT_SAMPLER})")
     p.add_argument("--steps", type=int, default=None, metavar="N",
                    help=f"denoising steps per window for ddim / dpm_solver_pp / dpm_solver_pp_sde (default "
                         f"{DEFAULT_STEPS['ddim']} / {DEFAULT_STEPS['dpm_solver_pp']} / "

@@ -33,7 +33,7 @@ async function main() {
   $("tab-compare").onclick = () => tab("compare");
   $("gs").value = info.g_s; $("ga").value = info.g_a; $("steps").value = info.steps;
   $("sampler").innerHTML = info.samplers.map((s) => `<option${s === info.sampler ? " selected" : ""}>${s}</option>`).join("");
-  $("sampler").onchange = () => { $("steps").value = { ddpm: 500, ddim: 15, dpm_solver_pp: 10, dpm_solver_pp_sde: 15 }[$("sampler").value]; };
+  $("sampler").onchange = () => { $("steps").value = { ddpm: 500, ddim: 15, dpm_solver_pp: 10, dpm_solver_pp_sde: 15, distilled: "" }[$("sampler").value]; };  // distilled: the student's own (blank)
   $("tts-voice").innerHTML = info.voices.map((v) => `<option>${v}</option>`).join("");
   $("speech-upload").onclick = uploadSpeech;
   $("tts-btn").onclick = speak;
