@@ -483,7 +483,7 @@ def refine_velocity_section(rv):
             "without. Not adopted.", ""]
 
 
-def student_section(bar, man):
+def student_section(bar, man, repro=None):
     """The shipped student against the teacher's DDPM-500 at the fresh seeds (the bar of issue #20)."""
     from cospeech.benchmark.quality import distill_bar_check
 
@@ -514,11 +514,23 @@ def student_section(bar, man):
             "ran; docs/shipped/distill/shipped_teacher/), 12 s of speech each, without temporal smoothing on "
             "either side (generation smooths both alike). The bar of issue #20: arm amplitude, speed, FGD and "
             "speech r within ±10 % of the teacher's DDPM-500, SRA within ±3 points, jitter at most 1.5x.", "",
-            *table(["row", *[h for _, h in keys]], rows), ""]
+            *table(["row", *[h for _, h in keys]], rows), "", *(repro_lines(repro, e) if repro else [])]
+
+
+def repro_lines(r, entry) -> list[str]:
+    """The reproduction ``r`` of the shipped student by ``train distill`` with its defaults."""
+    same = r["fingerprint"] == entry["fingerprint"]
+    stages = "every stage's too" if all(r["stage_fingerprints_equal"].values()) else "not every stage's"
+    return [f"Reproduction: `{r['command']}` ({r['threads']} threads, {r['wall_s'] / 60:.0f} min of wall time, "
+            f"{r['pool_and_loading_s'] / 60:.0f} of them building the pool; {r['conditions']}) gives "
+            + ("**the shipped weights bit for bit**" if same else "other weights")
+            + f" (fingerprint `{r['fingerprint'][7:19]}…`; {stages}).", ""]
 
 
 #: the shipped student's bar at fresh seeds, under docs/shipped/
 STUDENT_BAR = "distill/shipped_teacher/match_fresh_bar.json"
+#: its reproduction by ``train distill`` with no --set, under docs/shipped/
+REPRO = "distill/shipped_teacher/repro.json"
 
 LIMITS = ["## Limits", "",
           "* Trained on the synthetic world only: its people, voices (espeak-ng) and capture domains. They are a "
@@ -547,7 +559,8 @@ def main() -> int:
     op = checkpoint.read_info(pretrained.path("model")).extra.get("operating_point") if man["models"] else None
     out += operating_point_section(op) if op else []
     if (d / STUDENT_BAR).is_file() and "student" in man["models"]:
-        out += student_section(json.loads((d / STUDENT_BAR).read_text()), man)
+        repro = json.loads((d / REPRO).read_text()) if (d / REPRO).is_file() else None
+        out += student_section(json.loads((d / STUDENT_BAR).read_text()), man, repro)
     if (d / "smoothing.json").is_file():
         out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
     if (d / "retrain.json").is_file():
