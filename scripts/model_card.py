@@ -497,7 +497,8 @@ def student_section(bar, man, repro=None):
     for r in bar[1:]:
         chk = distill_bar_check(r, ref)
         name = ("**shipped `student`**, distilled-4" if r in shipped else
-                "shipped `student`, distilled-4 bf16" if r["name"].endswith("shipped distilled-4 bf16") else r["name"])
+                "shipped `student`, distilled-4 " + r["name"].rsplit(" ", 1)[1]
+                if r["name"].startswith("student shipped distilled-4 ") else r["name"])
         rows.append([name, *[(f"{chk[k][0]:+.1f} pts" if k == "sra" else f"{chk[k][0]:.2f}x")
                              + (" ✓" if chk[k][1] else " ✗") for k, _ in keys]])
     t = e["training"]
@@ -513,8 +514,8 @@ def student_section(bar, man, repro=None):
             f"Scored by `bench/distill_bar.py` on the `val` mocap people at noise seeds {ref['seeds'][0]}-"
             f"{ref['seeds'][-1]} (seeds that chose nothing: the candidate was declared at seeds 0-5 before these "
             "ran; docs/shipped/distill/shipped_teacher/), 12 s of speech each, without temporal smoothing on "
-            "either side (generation smooths both alike). The bf16 row: `--precision auto` on a CPU with BF16 units "
-            "(this one) generates in bf16. The bar of issue #20: arm amplitude, speed, FGD and "
+            "either side (generation smooths both alike). The bf16 row is what `--precision auto` "
+            "gives on a CPU with BF16 units (this one); int8: `--precision int8`. The bar of issue #20: arm amplitude, speed, FGD and "
             "speech r within ±10 % of the teacher's DDPM-500, SRA within ±3 points, jitter at most 1.5x.", "",
             *table(["row", *[h for _, h in keys]], rows), "", *(repro_lines(repro, e) if repro else []),
             *speed_lines()]
@@ -558,8 +559,9 @@ def repro_lines(r, entry) -> list[str]:
 DOCS = Path("docs")
 #: the shipped student's bar at fresh seeds, under docs/shipped/
 STUDENT_BAR = "distill/shipped_teacher/match_fresh_bar.json"
-#: the shipped student in bf16 (``--precision auto`` on a CPU with BF16 units), against the same reference rows
-STUDENT_BF16 = "distill/shipped_teacher/student_bf16_bar.json"
+#: the shipped student in bf16 (``--precision auto`` on a CPU with BF16 units) and int8, against the same
+#: reference rows
+STUDENT_PRECISIONS = ("distill/shipped_teacher/student_bf16_bar.json", "distill/shipped_teacher/student_int8_bar.json")
 #: its reproduction by ``train distill`` with no --set, under docs/shipped/
 REPRO = "distill/shipped_teacher/repro.json"
 
@@ -594,8 +596,9 @@ def main() -> int:
     if (d / STUDENT_BAR).is_file() and "student" in man["models"]:
         repro = json.loads((d / REPRO).read_text()) if (d / REPRO).is_file() else None
         bar = json.loads((d / STUDENT_BAR).read_text())
-        if (d / STUDENT_BF16).is_file():  # the same reference rows: the bf16 student row joins the table
-            bar += [r for r in json.loads((d / STUDENT_BF16).read_text()) if r["name"].startswith("student")]
+        for f in STUDENT_PRECISIONS:  # the same reference rows: the student's row in that arithmetic joins
+            if (d / f).is_file():
+                bar += [r for r in json.loads((d / f).read_text()) if r["name"].startswith("student")]
         out += student_section(bar, man, repro)
     if (d / "smoothing.json").is_file():
         out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
