@@ -59,3 +59,16 @@ def test_version(capsys):
     with pytest.raises(SystemExit):
         main(["--version"])
     assert "cospeech" in capsys.readouterr().out
+
+
+def test_a_closed_pipe_ends_the_command_quietly():
+    """``cospeech models info model | head -1``: the reader closes the pipe before the JSON is written; the
+    command stops with 141 (128 + SIGPIPE) and no traceback instead of a BrokenPipeError."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-c", "from cospeech.cli import entrypoint; entrypoint()", "models",
+                          "info", "model"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # the reader is gone before anything is written
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141 and "Traceback" not in err, err
