@@ -32,17 +32,12 @@ from cospeech.benchmark.curves import ValidationBench, snapshot_row
 from cospeech.benchmark.quality import distill_bar_check
 from cospeech.config import DEFAULT_SAMPLER, DEFAULT_STEPS
 
+
 def seed_se(row: dict, key: str) -> float:
     """Standard error of a row's seed mean of ``key`` (s.d. over its seeds / √seeds; nan for one seed or a
     row written before rows kept their seeds)."""
     v = np.asarray(row.get("per_seed", {}).get(key, []), float)
     return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
-
-
-def check_bar(row: dict, ref: dict) -> dict:
-    """``{metric: (value / reference, within the bar)}`` of the issue's two-sided bar
-    (:func:`cospeech.benchmark.quality.distill_bar_check`)."""
-    return distill_bar_check(row, ref)
 
 
 def ms_per_window(run, sampler: str, steps, repeats: int, style: np.ndarray) -> float:
@@ -133,7 +128,7 @@ def main(argv=None) -> int:
     ref = next((r for r in rows if r["name"] == "teacher ddpm-500"), None)
     if ref is not None:
         for r in rows:
-            r["bar"] = {k: [float(v), bool(ok)] for k, (v, ok) in check_bar(r, ref).items()}
+            r["bar"] = {k: [float(v), bool(ok)] for k, (v, ok) in distill_bar_check(r, ref).items()}
         out.write_text(json.dumps(rows, indent=1))
     if a.timing:
         from cospeech.enrollment import enroll

@@ -157,3 +157,19 @@ def test_a_run_saved_before_a_default_changed_resumes_at_the_value_it_ran_with(t
         _check_resumable(saved, build_config(preset_name="tiny"), tmp_path)  # today's defaults differ
     first = [f"{k}={str(v).lower()}" for k, v in FIRST_DEFAULTS.items()]
     _check_resumable(saved, build_config(preset_name="tiny", overrides=first), tmp_path)
+
+
+def test_the_distillation_bar_is_two_sided():
+    """benchmark.quality.distill_bar_check: ±10 % on amplitude, speed, FGD and speech r, ±3 SRA points, jitter
+    at most 1.5x; a row *better* than the reference by more than the bar fails as a worse one does."""
+    from cospeech.benchmark.quality import distill_bar_check
+
+    ref = {"arm_amplitude": 0.10, "speed": 0.50, "fgd": 40.0, "coupling_r": 0.30, "sra": 0.60, "jitter": 0.05}
+    near = {"arm_amplitude": 0.109, "speed": 0.46, "fgd": 43.0, "coupling_r": 0.28, "sra": 0.629, "jitter": 0.074}
+    got = distill_bar_check(near, ref)
+    assert all(ok for _, ok in got.values()) and got["sra"][0] == pytest.approx(2.9)
+    for key, value in (("arm_amplitude", 0.089), ("speed", 0.56), ("fgd", 35.0), ("coupling_r", 0.34),
+                       ("sra", 0.64), ("sra", 0.565), ("jitter", 0.076)):
+        got = distill_bar_check({**near, key: value}, ref)
+        assert not got[key][1] and all(ok for k, (_, ok) in got.items() if k != key), (key, value)
+    assert distill_bar_check({**near, "jitter": 0.001}, ref)["jitter"][1]  # jitter is one-sided: less is fine

@@ -46,19 +46,17 @@ class GesturePipeline:
     def __init__(self, model, info, *, sampler: str | None = None, steps: int | None = None,
                  eta: float | None = None, device: str = "cpu", student=None) -> None:
         self.model, self.info, self.device = model, info, device
-        #: the network :meth:`generate` runs: the run's distilled student ``(module, info)`` when it ships
-        #: one and the sampler is ``distilled``, else the model itself (which also enrolls)
-        self.student = student
-        distilled = (info is not None and info.kind == "distilled") or student is not None
-        # sampler None: the run's own (a distilled run's or one shipping a student: distilled at the student's
-        # steps; else DEFAULT_SAMPLER)
+        # sampler None: the run's own -- distilled at the student's steps for a distilled run or one that
+        # ships a student, else DEFAULT_SAMPLER
+        own = student[1] if student is not None else info
+        distilled = own is not None and own.kind == "distilled"
         self.sampler = sampler if sampler is not None else ("distilled" if distilled else DEFAULT_SAMPLER)
         self.steps, self.eta = sampling_choice(self.sampler, steps, eta, "eta", "steps")
-        own = student[1] if student is not None else info
         if distilled and self.sampler == "distilled" and steps is None:
             self.steps = int(own.extra["steps"])
-        if self.sampler != "distilled":
-            self.student = None
+        #: the student ``(module, info)`` that :meth:`generate` runs (the model still enrolls), or None:
+        #: only the ``distilled`` sampler uses it
+        self.student = student if self.sampler == "distilled" else None
 
     @classmethod
     def load(cls, model: str | None = None, **options) -> "GesturePipeline":
