@@ -288,3 +288,66 @@ def test_loop_stops_on_non_finite_loss(toy_kind, tmp_path):
     with pytest.raises(FloatingPointError, match="non-finite"):
         train(_toy_recipe(float("nan")), cfg=cfg, run_dir=tmp_path / "run", progress=False, device="cpu")
     assert not (tmp_path / "run" / "state.pt").exists()
+
+
+def test_lr_factor_is_constant_then_falls_linearly():
+    from cospeech.training.loop import lr_factor
+    assert [lr_factor(s, 10, 0) for s in range(10)] == [1.0] * 10
+    assert [lr_factor(s, 10, 4) for s in range(10)] == [1, 1, 1, 1, 1, 1, 1.0, 0.75, 0.5, 0.25]
+    assert lr_factor(0, 3, 5) == 3 / 5  # a cooldown longer than the run starts below 1
+
+
+def test_a_cooldown_run_logs_its_rates_and_a_constant_run_branches_into_it_exactly(toy_kind, tmp_path):
+    common = ["train.batch_size=4", "train.epochs=4"]  # 3 batches per epoch: 12 steps
+    cd = build_config(preset_name="tiny", overrides=[*common, "train.cooldown_steps=4"])
+    train(_toy_recipe(), cfg=cd, run_dir=tmp_path / "cd", progress=False, device="cpu", log_every=1)
+    lrs = [r["lr"] for r in read_scalars(tmp_path / "cd")]
+    assert lrs == pytest.approx([5e-4] * 9 + [5e-4 * f for f in (0.75, 0.5, 0.25)])
+    # a constant-rate run stopped at step 6, resumed with the cooldown: the same weights as the cooldown run
+    const = build_config(preset_name="tiny", overrides=common)
+    train(_toy_recipe(), cfg=const, run_dir=tmp_path / "br", progress=False, device="cpu", max_steps=6)
+    train(_toy_recipe(), cfg=cd, run_dir=tmp_path / "br", resume=True, progress=False, device="cpu")
+    a, _ = checkpoint.load(tmp_path / "cd")
+    b, _ = checkpoint.load(tmp_path / "br")
+    assert torch.equal(a.weight, b.weight) and torch.equal(a.bias, b.bias)
+    plain, _ = checkpoint.load(_constant_run(tmp_path, common))
+    assert not torch.equal(plain.weight, a.weight)  # the cooldown changed the last steps
+
+
+def _constant_run(tmp_path, common):
+    cfg = build_config(preset_name="tiny", overrides=common)
+    train(_toy_recipe(), cfg=cfg, run_dir=tmp_path / "const", progress=False, device="cpu")
+    return tmp_path / "const"
+
+
+def test_a_cooldown_cannot_be_changed_inside_it_or_after_it_started(toy_kind, tmp_path):
+    common = ["train.batch_size=4", "train.epochs=4"]
+    const = build_config(preset_name="tiny", overrides=common)
+    train(_toy_recipe(), cfg=const, run_dir=tmp_path / "late", progress=False, device="cpu", max_steps=10)
+    cd = build_config(preset_name="tiny", overrides=[*common, "train.cooldown_steps=4"])
+    with pytest.raises(UserError, match="at step 10, after the start of a 4-step cooldown ending at step 12"):
+        train(_toy_recipe(), cfg=cd, run_dir=tmp_path / "late", resume=True, progress=False, device="cpu")
+    train(_toy_recipe(), cfg=cd, run_dir=tmp_path / "cd", progress=False, device="cpu", max_steps=10)
+    other = build_config(preset_name="tiny", overrides=[*common, "train.cooldown_steps=2"])
+    with pytest.raises(UserError, match="cools down over its last 4 steps"):
+        train(_toy_recipe(), cfg=other, run_dir=tmp_path / "cd", resume=True, progress=False, device="cpu")
+    with pytest.raises(UserError, match="train.cooldown_steps must be an integer >= 0"):
+        build_config(preset_name="tiny", overrides=["train.cooldown_steps=-1"])
+
+
+def test_a_prior_run_resumes_whatever_the_distill_section_says(corpus, tmp_path):
+    # the prior does not read ``distill``: a run saved under older distillation defaults still resumes
+    # (the shipped prior's run had match_steps 0 before the match stage became the default); its own keys do not
+    cfg = tiny_cfg("train.epochs=2")
+    train(prior_recipe(cfg, corpus), cfg=cfg, run_dir=tmp_path / "run", device="cpu", progress=False, max_steps=3)
+    state = torch.load(tmp_path / "run" / "state.pt", weights_only=True)
+    state["config"]["distill"]["match_steps"] = 123
+    torch.save(state, tmp_path / "run" / "state.pt")
+    res = train(prior_recipe(cfg, corpus), cfg=cfg, run_dir=tmp_path / "run", resume=True, device="cpu",
+                progress=False, max_steps=4)
+    assert res.steps == 4
+    state["config"]["train"]["lr"] = 1.0
+    torch.save(state, tmp_path / "run" / "state.pt")
+    with pytest.raises(UserError, match=r"cannot resume with a different config \(train.lr differ\)"):
+        train(prior_recipe(cfg, corpus), cfg=cfg, run_dir=tmp_path / "run", resume=True, device="cpu",
+              progress=False, max_steps=5)

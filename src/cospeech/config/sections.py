@@ -122,6 +122,14 @@ class TrainConfig:
     ema: float = 0.0  # 0 disables EMA
     seed: int = 0
     num_workers: int = 0
+    #: the learning rate falls linearly to 0 over the run's last ``cooldown_steps`` optimizer steps
+    #: (warmup-stable-decay); 0 keeps it constant.  A constant-rate run may be resumed with a cooldown
+    #: that starts at or after its checkpoint (the branch is exact: the steps before are the same).
+    cooldown_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.cooldown_steps, bool) or not isinstance(self.cooldown_steps, int) or self.cooldown_steps < 0:
+            raise UserError(f"train.cooldown_steps must be an integer >= 0, got {self.cooldown_steps!r}")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -4,7 +4,8 @@ A :class:`Recipe` says *what* to train: the model, its trainable parameters,
 ``loss_fn(model, batch, generator) -> (loss, scalars)``, the dataset and the
 checkpoint kind of the result.  :func:`train` does the rest:
 
-* Adam (``cfg.train.lr``, ``cfg.train.betas``), gradient-norm clipping at
+* Adam (``cfg.train.lr``, ``cfg.train.betas``; with ``cfg.train.cooldown_steps``
+  the rate falls linearly to 0 over the run's last steps, :func:`lr_factor`), gradient-norm clipping at
   ``cfg.train.grad_clip`` (0 = off), EMA of the trainable weights when
   ``cfg.train.ema > 0``; parameters not listed as trainable are frozen
   (``requires_grad=False``) for the run.
@@ -173,6 +174,35 @@ def _batch_len(batch) -> int:
     return 0
 
 
+#: The ``distill`` section: every recipe but a student's ignores it on resume (it does not read it).
+DISTILL_KEYS = "distill."
+#: Checked on its own (:func:`_check_cooldown`): a constant-rate run may branch into a cooldown.
+COOLDOWN_KEY = "train.cooldown_steps"
+
+
+def lr_factor(step: int, total: int, cooldown: int) -> float:
+    """The learning-rate multiplier of the update that makes step ``step + 1`` of a ``total``-step run:
+    1 before the last ``cooldown`` steps, then ``(total − step) / cooldown`` (1 → 1/cooldown, linear)."""
+    if cooldown <= 0 or step < total - cooldown:
+        return 1.0
+    return max(total - step, 0) / cooldown
+
+
+def _check_cooldown(saved: dict, cfg: Config, step: int, total: int, state_path: Path) -> None:
+    """A resume may change ``train.cooldown_steps`` only from 0 (constant rate) and only where the new
+    cooldown starts at or after the saved step: then the run is exactly the one trained with it throughout."""
+    old = int(saved.get("train", {}).get("cooldown_steps", 0))
+    new = cfg.train.cooldown_steps
+    if old == new:
+        return
+    if old != 0:
+        raise UserError(f"{state_path}: the run cools down over its last {old} steps; cannot resume with "
+                        f"train.cooldown_steps={new}")
+    if step > total - new:
+        raise UserError(f"{state_path}: the checkpoint is at step {step}, after the start of a {new}-step cooldown "
+                        f"ending at step {total} (start it at step {total - new} or later)")
+
+
 def _flat(d: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
@@ -273,13 +303,15 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
     if state is not None:
         if state.get("version") != STATE_VERSION or state.get("recipe") != recipe.name:
             raise UserError(f"{state_path}: not a {recipe.name!r} training state of this cospeech")
-        _check_resumable(state["config"], cfg, run_dir, recipe.ignores)
+        _check_resumable(state["config"], cfg, run_dir, (*recipe.ignores, COOLDOWN_KEY))
     elif resume and info.is_main and progress:
         print(f"cospeech: no checkpoint in {run_dir}; starting a new run", file=sys.stderr)
 
     model = recipe.model.to(dev)
     params = _select_trainable(model, recipe.trainable)
-    opt = torch.optim.Adam(_param_groups(params, tc.lr, recipe.lr_scale), lr=tc.lr, betas=tuple(tc.betas))
+    groups = _param_groups(params, tc.lr, recipe.lr_scale)
+    base_lr = [g["lr"] for g in groups]  # before a resume's optimizer state (which holds the last scaled rates)
+    opt = torch.optim.Adam(groups, lr=tc.lr, betas=tuple(tc.betas))
     ema = EMA(params, decay=tc.ema) if tc.ema > 0 else None
     gen = torch.Generator(device=dev)
     sampler = EpochBatchSampler(len(recipe.dataset), batch_size=tc.batch_size // info.world_size, seed=tc.seed,
@@ -313,6 +345,8 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
     if batch_pos >= nb:  # only after a resume on a different number of processes
         epoch, batch_pos = epoch + 1, 0
     total = tc.epochs * nb if max_steps is None else min(tc.epochs * nb, int(max_steps))
+    if state is not None:
+        _check_cooldown(state["config"], cfg, step, total, state_path)
 
     wrapped: nn.Module = _LossModule(model, recipe.loss_fn)
     if info.distributed:
@@ -365,6 +399,9 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
                 loss, scalars = wrapped(_to_device(batch, dev), gen)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
+                factor = lr_factor(step, total, tc.cooldown_steps)
+                for g, lr0 in zip(opt.param_groups, base_lr):
+                    g["lr"] = lr0 * factor
                 gnorm = (torch.nn.utils.clip_grad_norm_(list(params.values()), tc.grad_clip)
                          if tc.grad_clip > 0 else None)
                 opt.step()

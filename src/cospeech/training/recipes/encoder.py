@@ -44,7 +44,7 @@ from ...errors import UserError
 from ...enrollment import embed_recording, enrollment_windows
 from ...models.style_encoder import SpeakerClassifier, StyleEncoder, build_style_encoder
 from ...skeleton import MEAN_DIR_VEC
-from ..loop import LossFn, Recipe, StepInfo
+from ..loop import DISTILL_KEYS, LossFn, Recipe, StepInfo
 from ..state import seed_everything
 
 NAME = "encoder"
@@ -154,7 +154,7 @@ def encoder_recipe(cfg: Config, corpus=None, *, splits=SPLITS, data: SpeakerWind
              "splits": list(splits), "corpus": str(data.base.corpus.path), "windows": len(data.train),
              "val_windows": len(data.val)}
     return Recipe(name=NAME, kind="encoder", model=model, dataset=data.train,
-                  loss_fn=encoder_loss(kl_weight=cfg.warmup.kl_weight), extra=extra)
+                  loss_fn=encoder_loss(kl_weight=cfg.warmup.kl_weight), extra=extra, ignores=(DISTILL_KEYS,))
 
 
 def _loader(dataset, batch_size: int) -> DataLoader:

@@ -32,7 +32,7 @@ from ...data.windows import WindowDataset
 from ...errors import UserError
 from ...models.motion_ae import build_motion_ae
 from ...skeleton import MEAN_DIR_VEC
-from ..loop import LossFn, Recipe
+from ..loop import DISTILL_KEYS, LossFn, Recipe
 from ..state import seed_everything
 
 NAME = "fgd"
@@ -138,7 +138,8 @@ def fgd_recipe(cfg: Config, corpus, *, splits=SPLITS, arch: dict | None = None) 
     extra = {"ae": model.arch(), "splits": list(splits), "corpus": str(base.corpus.path),
              "windows": len(dataset), "velocity_weight": VELOCITY_WEIGHT}
     return Recipe(name=NAME, kind="fgd", model=model, loss_fn=fgd_loss(), dataset=dataset,
-                  collate_fn=_motion_only, extra=extra, drop_last=len(dataset) > cfg.train.batch_size)
+                  collate_fn=_motion_only, extra=extra, drop_last=len(dataset) > cfg.train.batch_size,
+                  ignores=(DISTILL_KEYS,))
 
 
 @torch.no_grad()

@@ -52,7 +52,7 @@ from ...errors import UserError
 from ...models.style_encoder import SpeakerClassifier, build_style_encoder
 from ...skeleton import DIM, MEAN_DIR_VEC
 from ...timebase import STRIDE, WINDOW, window_starts
-from ..loop import Recipe
+from ..loop import DISTILL_KEYS, Recipe
 from ..state import seed_everything
 from .encoder import encoder_loss, speaker_windows
 from .fgd import window_source
@@ -195,7 +195,7 @@ def judge_recipe(cfg: Config, corpus=None, *, space: str = "human", splits=None,
              "mean": None if data.mean is None else [float(v) for v in data.mean],
              "windows": len(data.train), "val_windows": len(data.val)}
     return Recipe(name=NAME, kind="judge", model=model, dataset=data.train, collate_fn=_collate,
-                  loss_fn=encoder_loss(kl_weight=0.0), extra=extra)
+                  loss_fn=encoder_loss(kl_weight=0.0), extra=extra, ignores=(DISTILL_KEYS,))
 
 
 def judge_inputs(dirvec: np.ndarray, *, space: str, mean: np.ndarray | None = None,

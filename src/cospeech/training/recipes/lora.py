@@ -40,7 +40,7 @@ from ...data.windows import WindowDataset
 from ...errors import UserError
 from ...models.lora import DEFAULT_TARGETS, apply_lora
 from ...skeleton import MEAN_DIR_VEC
-from ..loop import Recipe, TrainResult, train
+from ..loop import DISTILL_KEYS, Recipe, TrainResult, train
 from .prior import prior_loss_from_config
 from .refine import with_prior_sections
 
@@ -112,7 +112,7 @@ def lora_recipe(cfg: Config, corpus, *, prior, speaker: str, split: str | None =
              "prior": str(pinfo.path), "prior_fingerprint": pinfo.fingerprint,
              "corpus": str(dataset.dataset.corpus.path)}
     return Recipe(name=NAME, kind="lora", model=model, loss_fn=loss_fn, dataset=dataset,
-                  trainable=trainable, extra=extra)
+                  trainable=trainable, extra=extra, ignores=(DISTILL_KEYS,))
 
 
 def _run_name(speaker: str) -> str:

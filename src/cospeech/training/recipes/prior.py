@@ -33,7 +33,7 @@ from ...data.windows import WindowDataset
 from ...diffusion import NoiseSchedule, Parameterization, diffusion_loss, schedule_of
 from ...errors import UserError
 from ...models.denoiser import build_denoiser, parameterization_of
-from ..loop import LossFn, Recipe
+from ..loop import DISTILL_KEYS, LossFn, Recipe
 from ..state import seed_everything
 
 NAME = "prior"
@@ -91,4 +91,5 @@ def prior_recipe(cfg: Config, corpus, *, split: str = SPLIT) -> Recipe:
     model = build_denoiser(cfg)
     loss_fn = prior_loss_from_config(cfg)
     return Recipe(name=NAME, kind="prior", model=model, loss_fn=loss_fn, dataset=dataset,
-                  extra={"split": split, "corpus": str(dataset.corpus.path), "windows": len(dataset)})
+                  extra={"split": split, "corpus": str(dataset.corpus.path), "windows": len(dataset)},
+                  ignores=(DISTILL_KEYS,))

@@ -75,7 +75,7 @@ from ...models import PersonalizedModel, build_personalized
 from ...models.denoiser import parameterization_of
 from ...skeleton import ARM_COLUMNS, DIM, MEAN_DIR_VEC
 from ...timebase import motion_windows
-from ..loop import LossFn, Recipe
+from ..loop import DISTILL_KEYS, LossFn, Recipe
 from ..state import seed_everything
 from .fgd import parse_splits
 from .prior import prior_dataset
@@ -383,4 +383,4 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
              "val_speakers": held_out,
              "windows": len(dataset), "dropped_windows": dataset.dropped}
     return Recipe(name=NAME, kind="personalized", model=model, loss_fn=loss_fn, dataset=dataset,
-                  trainable=trainable, extra=extra)
+                  trainable=trainable, extra=extra, ignores=(DISTILL_KEYS,))
