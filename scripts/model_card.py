@@ -483,6 +483,75 @@ def refine_velocity_section(rv):
             "without. Not adopted.", ""]
 
 
+def prior_cooldown_section(pc):
+    """The prior trained on into a learning-rate cooldown, and the models built on it
+    (scripts/prior_cooldown_report.py; validation people only)."""
+    prow = []
+    for label, per in pc["prior"].items():
+        for w, m in per.items():
+            prow.append([label, w, f"{m['val_loss']:.4f}"] + [f"{m[k]:.2f}" for k in (
+                "arm_amplitude_ratio", "speed_ratio", "jitter_ratio", "coupling_r_ratio", "coupling_r_within_ratio")]
+                + [f"{m['fgd']:.1f}"])
+    one = next(iter(next(iter(pc["prior"].values())).values()))
+    rf = pc["refine"]
+    rrow = [[label, w] + [f"{m[k][0]:.2f}" for k in ("arm_amplitude_x", "speed_x", "jitter_x", "coupling_r_x")]
+            + [f"{m['fgd'][0]:.1f}", pct(m["sra"][0]), pct(m["robot_sra"][0])]
+            for label, per in rf["metrics"].items() for w, m in per.items()]
+    trow = []
+    for label, t in pc["tuning"].items():
+        at, n = t["at_chosen"], t["worlds"]
+        rng = {k: f"{min(v):.2f}–{max(v):.2f}" for k, v in at["ratios"].items()}
+        trow.append([label, f"g_a {t['chosen']['g_a']:g}, g_s {t['chosen']['g_s']:g}",
+                     f"{at['scale']} / {at['coupling']} / {at['fgd']} of {n}", pct(at["score"]),
+                     rng["arm_amplitude"], rng["speed"], rng["speech_r"], str(len(t["points_passing_everywhere"]))])
+    base_prior, *cooled_priors = pc["prior"].values()
+    up = [w for w in base_prior if all(p[w]["coupling_r_ratio"] > base_prior[w]["coupling_r_ratio"]
+                                      for p in cooled_priors)]
+    (base_label, base), *others = rf["metrics"].items()
+    last_label, last = others[-1]
+
+    def count(key, better):
+        return sum(better(last[w][key][0], base[w][key][0]) for w in base)
+
+    shipped = next(t for t in pc["tuning"].values() if t["model"].startswith("constant-rate"))
+    cooled = [t for t in pc["tuning"].values() if t is not shipped]
+    bar = shipped["at_chosen"]["score"]
+    good = [t for t in cooled if t["at_chosen"]["score"] >= bar and
+            t["at_chosen"]["scale"] == t["at_chosen"]["coupling"] == t["at_chosen"]["fgd"] == t["worlds"]]
+    scores = " and ".join(f"{pct(t['at_chosen']['score'])} % (g_a {t['chosen']['g_a']:g}, g_s {t['chosen']['g_s']:g})"
+                          for t in cooled)
+    verdict = ("Adopted." if good else
+               f"Not adopted: at their own operating points the cooled models score {scores}, against the "
+               f"shipped model's {pct(bar)} %: every point of theirs with a higher score misses a bound of the "
+               "rule (scale, speech coupling or FGD) in some world.")
+    return ["## Tried: a learning-rate cooldown of the prior (validation people)", "",
+            "The shipped prior trains at a constant learning rate and ships its raw weights, whose speech-motion r "
+            "swings from one snapshot to the next (learning curves above). `train.cooldown_steps` makes the rate "
+            "fall linearly to 0 over a run's last steps. The shipped prior's run was resumed at its step 9,000 "
+            "into a 3,000-step cooldown, the shipped refinement recipe trained on the cooled prior's raw weights "
+            "(1,000 steps, then on to 2,000), and `tune-guidance` chose each refinement's (g_a, g_s) with the "
+            f"shipped options. Everything on the `{pc['split']}` people of the three tuning worlds, measured "
+            f"with the {pc['instruments']}. Ratios to the real motion.", "",
+            f"The priors alone (g_a {one['g_a']:g}, {one['seeds']} seeds; r within: the speech-motion r "
+            "within each person):", "",
+            *table(["prior", "world", "val loss", "arm amp ×", "speed ×", "jitter ×", "speech r ×", "r within ×",
+                    "FGD"], prow), "",
+            f"The refinements at g_a {rf['g_a']:g}, g_s {rf['g_s']:g} ({rf['seeds']} seeds):", "",
+            *table(["model", "world", "arm amp ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %",
+                    "robot SRA %"], rrow), "",
+            "At each model's own operating point (`tune-guidance`, 2 seeds): the chosen point, in how many worlds "
+            "it is at human scale / follows the speech / keeps the FGD at most the prior's, its score (the mean "
+            "of human and robot SRA over the worlds), the range of its ratios over the worlds, and how many "
+            "points of the grid meet every bound in every world:", "",
+            *table(["model", "chosen", "scale / coupling / FGD", "score %", "arm amp ×", "speed ×", "speech r ×",
+                    "points passing everywhere"], trow), "",
+            f"The cooldown raises the prior's own speech-motion r in {len(up)} of {len(base_prior)} worlds. At g_a "
+            f"{rf['g_a']:g}, g_s {rf['g_s']:g}, the {last_label} against the shipped refinement: the SRA is higher in "
+            f"{count('sra', lambda a, b: a > b)} of {len(base)} worlds, the speech r in "
+            f"{count('coupling_r_x', lambda a, b: a > b)}, the FGD worse in {count('fgd', lambda a, b: a > b)}, "
+            f"the jitter worse in {count('jitter_x', lambda a, b: a > b)}. " + verdict, ""]
+
+
 def student_section(bar, man, repro=None):
     """The shipped student against the teacher's DDPM-500 at the fresh seeds (the bar of issue #20)."""
     from cospeech.benchmark.quality import distill_bar_check
@@ -608,6 +677,8 @@ def main() -> int:
         out += worlds_section(json.loads((d / "operating_point_worlds.json").read_text()))
     if (d / "refine_velocity.json").is_file():
         out += refine_velocity_section(json.loads((d / "refine_velocity.json").read_text()))
+    if (d / "prior_cooldown.json").is_file():
+        out += prior_cooldown_section(json.loads((d / "prior_cooldown.json").read_text()))
     if (d / "val_diagnostics.json").is_file():
         out += diagnostics_section(json.loads((d / "val_diagnostics.json").read_text()))
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
