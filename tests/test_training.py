@@ -331,6 +331,19 @@ def test_a_cooldown_cannot_be_changed_inside_it_or_after_it_started(toy_kind, tm
     other = build_config(preset_name="tiny", overrides=[*common, "train.cooldown_steps=2"])
     with pytest.raises(UserError, match="cools down over its last 4 steps"):
         train(_toy_recipe(), cfg=other, run_dir=tmp_path / "cd", resume=True, progress=False, device="cpu")
+    # a run inside its cooldown keeps its length (a longer one would raise the rate again), and finishes it
+    with pytest.raises(UserError, match="inside the run's 4-step cooldown to step 10; cannot resume it as a run of 11"):
+        train(_toy_recipe(), cfg=cd, run_dir=tmp_path / "cd", resume=True, progress=False, device="cpu", max_steps=11)
+
+    def stop(s):
+        if s.step == 9:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(_toy_recipe(), cfg=cd, run_dir=tmp_path / "mid", progress=False, device="cpu", checkpoint_every=1,
+              on_step=stop)
+    res = train(_toy_recipe(), cfg=cd, run_dir=tmp_path / "mid", resume=True, progress=False, device="cpu")
+    assert res.steps == 12 and res.steps_this_call == 3
     with pytest.raises(UserError, match="train.cooldown_steps must be an integer >= 0"):
         build_config(preset_name="tiny", overrides=["train.cooldown_steps=-1"])
 

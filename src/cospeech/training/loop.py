@@ -188,12 +188,18 @@ def lr_factor(step: int, total: int, cooldown: int) -> float:
     return max(total - step, 0) / cooldown
 
 
-def _check_cooldown(saved: dict, cfg: Config, step: int, total: int, state_path: Path) -> None:
+def _check_cooldown(saved: dict, cfg: Config, step: int, total: int, state_path: Path,
+                    saved_total: int | None = None) -> None:
     """A resume may change ``train.cooldown_steps`` only from 0 (constant rate) and only where the new
-    cooldown starts at or after the saved step: then the run is exactly the one trained with it throughout."""
+    cooldown starts at or after the saved step: then the run is exactly the one trained with it throughout.
+    Nor may a run already inside its cooldown change its length (``saved_total``, the steps it was
+    going to: its rate would jump back up)."""
     old = int(saved.get("train", {}).get("cooldown_steps", 0))
     new = cfg.train.cooldown_steps
     if old == new:
+        if new and saved_total is not None and saved_total != total and step > min(saved_total, total) - new:
+            raise UserError(f"{state_path}: the checkpoint at step {step} is inside the run's {new}-step cooldown "
+                            f"to step {saved_total}; cannot resume it as a run of {total} steps")
         return
     if old != 0:
         raise UserError(f"{state_path}: the run cools down over its last {old} steps; cannot resume with "
@@ -346,7 +352,7 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
         epoch, batch_pos = epoch + 1, 0
     total = tc.epochs * nb if max_steps is None else min(tc.epochs * nb, int(max_steps))
     if state is not None:
-        _check_cooldown(state["config"], cfg, step, total, state_path)
+        _check_cooldown(state["config"], cfg, step, total, state_path, state.get("total"))
 
     wrapped: nn.Module = _LossModule(model, recipe.loss_fn)
     if info.distributed:
@@ -372,7 +378,7 @@ def _train(recipe, cfg, run_dir, info, resume, progress, checkpoint_every, log_e
             torch.save({"version": STATE_VERSION, "recipe": recipe.name, "config": cfg.to_dict(), **pos,
                         "model": model.state_dict(), "optimizer": opt.state_dict(),
                         "ema": None if ema is None else ema.state_dict(), "rng": rng,
-                        "world_size": info.world_size}, f)
+                        "world_size": info.world_size, "total": total}, f)
         weights = ema.averaged_state(model) if ema is not None else model.state_dict()
         meta = dict(kind=recipe.kind, cfg=cfg, state=pos,
                     extra={**recipe.extra, "recipe": recipe.name, "weights": "ema" if ema else "raw"})
