@@ -372,6 +372,21 @@ def span(values, unit, fmt=".2f") -> str:
     return f"{lo:{fmt}}{unit}" if f"{lo:{fmt}}" == f"{hi:{fmt}}" else f"{lo:{fmt}}–{hi:{fmt}}{unit}"
 
 
+def _vs(r, k):
+    """Ours' per-person correlation with the real motion, and the enrollment clip's where recorded."""
+    own = num(r["ours"][f"{k}_corr"], ".2f")
+    return own if "enrollment" not in r else f"{own} (enrollment clip {num(r['enrollment'][f'{k}_corr'], '.2f')})"
+
+
+def _pooled_line(p):
+    o, e = p["ours"], p["enrollment"]
+    return [f"Over all {p['people']} people: ours' per-person amplitude, speed and jitter correlate with the real "
+            f"ones at {o['amp_corr']:.2f}, {o['speed_corr']:.2f} and {o['jitter_corr']:.2f}; the enrollment clip's "
+            f"own at {e['amp_corr']:.2f}, {e['speed_corr']:.2f} and {e['jitter_corr']:.2f}. "
+            + ("The enrollment clip tells how lively a person is; the generated motion keeps "
+               + ("little" if o["speed_corr"] < 0.5 * e["speed_corr"] else "most") + " of it (speed)."), ""]
+
+
 def diagnostics_section(dg):
     """Speech coupling within person and the robot judge's posture share (scripts/val_diagnostics.py)."""
     rows = []
@@ -393,15 +408,17 @@ def diagnostics_section(dg):
             "motion with its movement scaled ×0.6 / ×0.8 about its mean pose.", "",
             *table(["world", "people", "pooled r", "r within person", "pause ratio", "robot ceiling",
                     "robot ours", "ours, real pose", "real ×0.6 / ×0.8"], rows), "",
-            "Per-person tracking of ours (across each world's people; seed means): does a person with more / "
-            "faster / smoother real motion get more / faster / smoother generated motion, and does their arm "
+            "Per-person tracking of ours (across each world's people; seed means; in brackets the same "
+            "correlation for each person's enrollment clip, which is all the method sees of them): does a person "
+            "with more / faster / smoother real motion get more / faster / smoother generated motion, and does their arm "
             "posture carry over (slope 1: fully, 0: everyone the same; error against the spread of the real "
             "postures)?", "",
             *table(["world", "amplitude corr", "speed corr", "jitter corr", "posture slope", "posture error / spread"],
-                   [[Path(r["world"]).name, num(r["ours"]["amp_corr"], ".2f"), num(r["ours"]["speed_corr"], ".2f"),
-                     num(r["ours"]["jitter_corr"], ".2f"), num(r["ours"]["pose_slope"], ".2f"),
+                   [[Path(r["world"]).name, *(_vs(r, k) for k in ("amp", "speed", "jitter")),
+                     num(r["ours"]["pose_slope"], ".2f"),
                      f"{num(r['ours']['pose_error'], '.2f')} / {num(r['ours']['pose_spread'], '.2f')}"]
                     for r in dg["rows"]]), "",
+            *(_pooled_line(dg["pooled"]) if dg.get("pooled") else []),
             "Reading: within a person, ours' r is " + span([r["ours"]["r_within"] / r["real"]["r_within"]
                                                                for r in dg["rows"]], "×") + " the real motion's "
             "(pooled: " + span([r["ours"]["r"] / r["real"]["r"] for r in dg["rows"]], "×") + "); the real pose "

@@ -11,7 +11,8 @@ with the default sampler:
   the pooled r, the within-person ``r_within`` and the pause / speech speed ratio;
 * **per-person tracking**: across the people, the correlation of ours' per-person arm amplitude,
   speed and jitter share with the same people's real ones (does a livelier person get livelier
-  motion?), and of the arm posture: the slope of ours' per-person mean pose on the real one about
+  motion?) -- beside the same correlation of each person's enrollment clip (what an enrollment-based
+  method can know of them), also pooled over all the worlds' people -- and of the arm posture: the slope of ours' per-person mean pose on the real one about
   the people's average (1 = the posture carries over, 0 = everyone gets the same) and the rms
   posture error against the rms spread of the real postures;
 * **robot space**: the NAO-space SRA of ours as generated, and with each person's generated mean
@@ -82,7 +83,12 @@ def world_row(world: Path, nets: dict, seeds: int) -> dict:
     robot = Space(Judge(pretrained.path("judge_robot"), space="robot"), ts, stride=cfg.stride)
     real = [list(p.eval_motion) for p in ts.people]
     row = {"world": str(world), "people": len(ts.people), "robot_ceiling": robot.ceiling(),
-           "real": coupling([m for r in real for m in r], bench.audios)}
+           "real": coupling([m for r in real for m in r], bench.audios),
+           # what an enrollment-based method can know: the enrollment clip's own kinematics against the
+           # same person's evaluation motion
+           "enrollment": tracking([person_stats(r) for r in real], [person_stats([p.enroll]) for p in ts.people]),
+           "person_stats": {"real": [person_stats(r) | {"pose": None} for r in real],
+                            "enrollment": [person_stats([p.enroll]) | {"pose": None} for p in ts.people]}}
     for f in SCALES:
         scaled = [[m.mean(0) + f * (m - m.mean(0)) for m in r] for r in real]
         row[f"robot_real_x{f:g}"] = robot.score(robot.embed_sequences(scaled))["sra"]
@@ -97,11 +103,15 @@ def world_row(world: Path, nets: dict, seeds: int) -> dict:
             st = coupling([s for r in per for s in r], bench.audios)
             if styled:
                 st.update(tracking([person_stats(r) for r in real], [person_stats(g) for g in per]))
+                st.update({f"person_{k}": [person_stats(g)[k] for g in per] for k in ("amp", "speed", "jitter")})
                 st["robot_sra"] = robot.score(robot.embed_sequences(per))["sra"]
                 st["robot_sra_real_pose"] = robot.score(robot.embed_sequences(posed_like(per, real)))["sra"]
             per_seed.append(st)
-        row[name] = {k: float(np.mean([s[k] for s in per_seed])) for k in per_seed[0]}
-        row[name]["per_seed"] = {k: [float(s[k]) for s in per_seed] for k in per_seed[0]}
+        scalar = [k for k in per_seed[0] if not k.startswith("person_")]
+        row[name] = {k: float(np.mean([s[k] for s in per_seed])) for k in scalar}
+        row[name]["per_seed"] = {k: [float(s[k]) for s in per_seed] for k in scalar}
+        row[name].update({k: np.mean([s[k] for s in per_seed], axis=0).tolist()  # per person, seed means
+                          for k in per_seed[0] if k.startswith("person_")})
     return row
 
 
@@ -123,8 +133,17 @@ def main() -> int:
               f"ceiling {r['robot_ceiling']:.3f}; per person: amp corr {r['ours']['amp_corr']:.2f}, jitter corr "
               f"{r['ours']['jitter_corr']:.2f}, pose slope {r['ours']['pose_slope']:.2f}, error "
               f"{r['ours']['pose_error']:.3f} vs spread {r['ours']['pose_spread']:.3f}", flush=True)
+    real = {k: [x[k] for r in rows for x in r["person_stats"]["real"]] for k in ("amp", "speed", "jitter")}
+    pooled = {"people": len(real["speed"]),
+              "enrollment": {f"{k}_corr": float(np.corrcoef(real[k], [x[k] for r in rows
+                                                                      for x in r["person_stats"]["enrollment"]])[0, 1])
+                             for k in real},
+              "ours": {f"{k}_corr": float(np.corrcoef(real[k], [v for r in rows for v in r["ours"][f"person_{k}"]])[0, 1])
+                       for k in real}}
+    print(f"pooled over {pooled['people']} people: speed corr ours {pooled['ours']['speed_corr']:.2f}, enrollment "
+          f"clip {pooled['enrollment']['speed_corr']:.2f}", flush=True)
     a.out.write_text(json.dumps({"split": "val", "domain": "mocap", "seeds": a.seeds, "sampler": DEFAULT_SAMPLER,
-                                 "rows": rows}, indent=1))
+                                 "rows": rows, "pooled": pooled}, indent=1))
     print(f"-> {a.out}")
     return 0
 
