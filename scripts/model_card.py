@@ -569,6 +569,40 @@ def prior_cooldown_section(pc):
             f"the jitter worse in {count('jitter_x', lambda a, b: a > b)}. " + verdict, ""]
 
 
+def refine_domain_section(rd):
+    """Refinement on the clean mocap identities alone (the paper's recipe) against every identity
+    (scripts/refine_domain_report.py; validation people only)."""
+    rows = [[m, w] + [f"{v[k][0]:.2f}" for k in ("arm_amplitude_x", "speed_x", "jitter_x", "coupling_r_x")]
+            + [f"{v['fgd'][0]:.1f}", pct(v["sra"][0]), pct(v["robot_sra"][0])]
+            for m, per in rd["metrics"].items() for w, v in per.items()]
+    trow = [[name, f"g_a {t['chosen']['g_a']:g}, g_s {t['chosen']['g_s']:g}",
+             f"{t['at_chosen']['scale']} / {t['at_chosen']['coupling']} / {t['at_chosen']['fgd']} of {t['worlds']}",
+             pct(t["at_chosen"]["score"])] for name, t in rd["tuning"].items()]
+    data = "; ".join(f"{m}: {d['identities']} identities, {d['windows']:,} windows" for m, d in rd["data"].items()
+                     if m.endswith("step 1000"))
+    (every, base), *rest = rd["metrics"].items()
+    last_label, last = rest[-1]
+    sra = [100 * (last[w]["sra"][0] - base[w]["sra"][0]) for w in base]
+    jit = [last[w]["jitter_x"][0] for w in base]
+    return ["## Tried: refinement on the clean mocap identities alone (validation people)", "",
+            "The paper refines E_φ and the adapters on clean motion capture. The shipped refinement reads every "
+            "identity of the `prior` and `encoder` splits, most of them `video`-domain people (the world's "
+            "monocular 3-D reconstruction, with strong frame-wise jitter). `cospeech train refine --domain mocap` "
+            "keeps the mocap clips alone (targets and references; otherwise the shipped recipe, prior and "
+            f"encoder): {data}. Both at g_a {rd['g_a']:g}, g_s {rd['g_s']:g}, {rd['seeds']} seeds, on the "
+            f"`{rd['split']}` people of each world, the {rd['instruments']}. Ratios to the real motion.", "",
+            *table(["model", "world", "arm amp ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %",
+                    "robot SRA %"], rows), "",
+            "At each model's own operating point (`tune-guidance` with the shipped options, 2 seeds; scale / "
+            "coupling / FGD: in how many worlds the point meets each bound; score: the mean of human and robot "
+            "SRA over the worlds):", "",
+            *table(["model", "chosen", "scale / coupling / FGD", "score %"], trow), "",
+            f"On the mocap identities alone ({last_label}) the jitter falls to {min(jit):.2f}–{max(jit):.2f}× the "
+            f"real motion's, but the SRA changes by {min(sra):+.0f} to {max(sra):+.0f} points: "
+            f"{rd['data'][last_label]['identities']} identities do not teach the adapters to place a new person. "
+            "The shipped recipe keeps every identity.", ""]
+
+
 def student_section(bar, man, repro=None):
     """The shipped student against the teacher's DDPM-500 at the fresh seeds (the bar of issue #20)."""
     from cospeech.benchmark.quality import distill_bar_check
@@ -694,6 +728,8 @@ def main() -> int:
         out += worlds_section(json.loads((d / "operating_point_worlds.json").read_text()))
     if (d / "refine_velocity.json").is_file():
         out += refine_velocity_section(json.loads((d / "refine_velocity.json").read_text()))
+    if (d / "refine_domain.json").is_file():
+        out += refine_domain_section(json.loads((d / "refine_domain.json").read_text()))
     if (d / "prior_cooldown.json").is_file():
         out += prior_cooldown_section(json.loads((d / "prior_cooldown.json").read_text()))
     if (d / "val_diagnostics.json").is_file():

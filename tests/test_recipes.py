@@ -331,3 +331,21 @@ def test_lora_enrollment_data_and_training(corpus, prior_run, tmp_path):
     res = train_lora_speakers(cfg, corpus, prior=prior_run, speakers=["t0", "t2"], out=tmp_path / "many")
     assert set(res) == {"t0", "t2"}
     assert checkpoint.read_info(tmp_path / "many" / "t2").extra["speaker"] == "t2"
+
+
+def test_refine_on_one_capture_domain_keeps_only_its_clips(corpus, prior_run, encoder_run):
+    cfg = refine_config(build_config(preset_name="tiny", overrides=TINY), prior=prior_run, encoder=encoder_run,
+                        epochs=1)
+    every = refine_recipe(cfg, corpus, prior=prior_run, encoder=encoder_run)
+    mocap = refine_recipe(cfg, corpus, prior=prior_run, encoder=encoder_run, domain="mocap")
+    domain_of = {c.id: c.domain for c in mocap.dataset.base.corpus.clips()}
+    # (the fixture's video clips are too short for a reference segment: their windows are dropped later)
+    assert {domain_of[c] for c, _ in every.dataset.base.window_index()} == {"mocap", "video"}
+    assert {domain_of[c] for c, _ in mocap.dataset.base.window_index()} == {"mocap"}
+    assert mocap.dataset.base.window_index() == [w for w in every.dataset.base.window_index()
+                                                 if domain_of[w[0]] == "mocap"]
+    refs = {mocap.dataset[i]["ref_clip"] for i in range(len(mocap.dataset))}
+    assert {domain_of[c] for c in refs} == {"mocap"}  # the references too
+    assert mocap.extra["domain"] == "mocap" and every.extra["domain"] is None
+    with pytest.raises(UserError, match="no 34-frame windows in split 'prior', 'encoder' of domain 'quest'"):
+        refine_recipe(cfg, corpus, prior=prior_run, encoder=encoder_run, domain="quest")

@@ -131,6 +131,9 @@ def _register_refine(sub) -> None:
     p.add_argument("--data", required=True, metavar="CORPUS", help="corpus directory")
     p.add_argument("--split", default="prior,encoder", metavar="SPLIT[,SPLIT]",
                    help="corpus split(s) to train on (default: prior,encoder)")
+    p.add_argument("--domain", default=None, metavar="DOMAIN",
+                   help="only the clips of this capture domain, e.g. mocap (the paper's clean identities; "
+                        "default: every domain)")
     p.add_argument("--freeze-encoder", action="store_true",
                    help="train the adapter only (the 'frozen CE encoder' ablation)")
     _add_encoder_choice(p)
@@ -143,7 +146,7 @@ def cmd_refine(args) -> int:
 
     train_refine(config_from_args(args), args.data, args.out, prior=args.prior, encoder=args.encoder,
                  split=args.split, freeze_encoder=args.freeze_encoder, kind=args.kind,
-                 variational=args.variational, epochs=args.epochs, opts=run_options(args))
+                 variational=args.variational, epochs=args.epochs, domain=args.domain, opts=run_options(args))
     return 0
 
 

@@ -111,7 +111,7 @@ def train_encoder(cfg: Config, data, out, *, splits=None, kind: str | None = Non
 
 def train_refine(cfg: Config, data, out, *, prior, encoder, split: str = "prior,encoder",
                  freeze_encoder: bool = False, kind: str | None = None, variational: bool | None = None,
-                 epochs: int | None = None, opts: RunOptions = RunOptions()) -> TrainResult:
+                 epochs: int | None = None, domain: str | None = None, opts: RunOptions = RunOptions()) -> TrainResult:
     """Joint refinement of E_φ and the style adapter, prior frozen (kind "personalized").
 
     ``prior``: a prior run; ``encoder``: a CE warm-up run or "scratch".
@@ -119,7 +119,8 @@ def train_refine(cfg: Config, data, out, *, prior, encoder, split: str = "prior,
     from .recipes.refine import refine_config, refine_recipe
 
     cfg = refine_config(cfg, prior=prior, encoder=encoder, kind=kind, variational=variational, epochs=epochs)
-    recipe = refine_recipe(cfg, data, prior=prior, encoder=encoder, freeze_encoder=freeze_encoder, split=split)
+    recipe = refine_recipe(cfg, data, prior=prior, encoder=encoder, freeze_encoder=freeze_encoder, split=split,
+                           domain=domain)
     return train_run(recipe, cfg, out, opts)
 
 

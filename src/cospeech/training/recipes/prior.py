@@ -74,11 +74,12 @@ def prior_loss_from_config(cfg: Config) -> LossFn:
                       param=parameterization_of(cfg), velocity_weight=d.velocity_weight)
 
 
-def prior_dataset(corpus, *, split: str | tuple[str, ...] = SPLIT) -> WindowDataset:
-    """Windows of ``split`` with audio; UserError when the split has none."""
-    ds = WindowDataset(corpus, split=split, with_audio=True)
+def prior_dataset(corpus, *, split: str | tuple[str, ...] = SPLIT, domain: str | None = None) -> WindowDataset:
+    """Windows of ``split`` (of capture ``domain`` only, if given) with audio; UserError when there are none."""
+    ds = WindowDataset(corpus, split=split, domain=domain, with_audio=True)
     if len(ds) == 0:
         which = repr(split) if isinstance(split, str) else ", ".join(map(repr, split))
+        which += "" if domain is None else f" of domain {domain!r}"
         raise UserError(f"{ds.corpus.path}: no 34-frame windows in split {which} "
                         f"(splits: {', '.join(sorted({e['split'] for e in ds.corpus.entries})) or 'none'})")
     return ds

@@ -326,10 +326,12 @@ def _check_same(cfg: Config, other: Config, sections: tuple[str, ...], what: str
 
 
 def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder: bool = False,
-                  split: str | tuple[str, ...] = SPLITS) -> Recipe:
+                  split: str | tuple[str, ...] = SPLITS, domain: str | None = None) -> Recipe:
     """The refinement recipe for ``cfg`` (from :func:`refine_config`) on ``split`` of ``corpus``.
 
-    ``split``: a split name, a comma list or a tuple (default :data:`SPLITS`).
+    ``split``: a split name, a comma list or a tuple (default :data:`SPLITS`); ``domain``: only the
+    clips of that capture domain (e.g. ``"mocap"``: the paper refines on clean motion capture), targets
+    and references alike (default: every domain).
 
     ``prior``: a ``prior`` checkpoint or run; ``encoder``: an ``encoder``
     checkpoint or run, or ``"scratch"``; ``freeze_encoder``: train the adapter
@@ -347,13 +349,13 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
     if scratch and freeze_encoder:
         raise UserError("--freeze-encoder needs a trained --encoder (a frozen random encoder carries no style)")
     split = parse_splits(split)
-    base = prior_dataset(corpus, split=split)
+    base = prior_dataset(corpus, split=split, domain=domain)
     held_out = validation_speakers(base.corpus, cfg.refine.val_speakers) if cfg.refine.val_speakers else []
     if held_out:
         keep = [sp for sp in base.speakers if sp not in set(held_out)]
         if len(keep) < 2:
             raise UserError(f"refine.val_speakers={cfg.refine.val_speakers} leaves {len(keep)} identities to refine on")
-        base = WindowDataset(base.corpus, split=split, speakers=keep, with_audio=True)
+        base = WindowDataset(base.corpus, split=split, domain=domain, speakers=keep, with_audio=True)
     dataset = ReferenceWindowDataset(base, ref_windows=cfg.refine.ref_windows)
     if len(dataset) == 0:
         raise UserError(f"{dataset.base.corpus.path}: no window of split(s) {', '.join(split)} has a same-speaker reference "
@@ -379,7 +381,8 @@ def refine_recipe(cfg: Config, corpus, *, prior, encoder=SCRATCH, freeze_encoder
              "encoder": SCRATCH if scratch else str(einfo.path),
              "encoder_fingerprint": None if scratch else einfo.fingerprint,
              "freeze_encoder": bool(freeze_encoder), "variational": bool(cfg.style.variational),
-             "ref_windows": dataset.ref_windows, "split": list(split), "corpus": str(dataset.base.corpus.path),
+             "ref_windows": dataset.ref_windows, "split": list(split), "domain": domain,
+             "corpus": str(dataset.base.corpus.path),
              "val_speakers": held_out,
              "windows": len(dataset), "dropped_windows": dataset.dropped}
     return Recipe(name=NAME, kind="personalized", model=model, loss_fn=loss_fn, dataset=dataset,
