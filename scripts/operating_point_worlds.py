@@ -49,6 +49,17 @@ def summary(rec: dict) -> dict:
             "source": rec.get("source"), "points": points}
 
 
+def chosen_record(rec: dict) -> dict:
+    """The chosen point of one ``guidance.json`` with its per-world bounds and score (a :func:`summary` row),
+    the number of worlds, the model it tuned and the grid points that meet every bound in every world."""
+    s = summary(rec)
+    n, ch = len(s["worlds"]), s["chosen"]
+    return {"source": s["source"], "worlds": n, "chosen": ch,
+            "at_chosen": next(q for q in s["points"] if (q["g_a"], q["g_s"]) == (ch["g_a"], ch["g_s"])),
+            "points_passing_everywhere": [[q["g_a"], q["g_s"]] for q in s["points"]
+                                          if q["fgd"] == q["scale"] == q["coupling"] == n]}
+
+
 def main() -> int:
     if len(sys.argv) < 3 or any("=" not in a for a in sys.argv[2:]):
         print("usage: operating_point_worlds.py OUT.json LABEL=GUIDANCE.json [...]", file=sys.stderr)

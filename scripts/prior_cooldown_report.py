@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from operating_point_worlds import summary
+from operating_point_worlds import chosen_record
 
 from cospeech import checkpoint as ckpt
 
@@ -72,13 +72,8 @@ def main() -> int:
     tuning = {}
     for t in a.tuning:
         label, path = t.split("=", 1)
-        s = summary(json.loads(Path(path).read_text()))
-        ch = s["chosen"]
-        at = next(q for q in s["points"] if (q["g_a"], q["g_s"]) == (ch["g_a"], ch["g_s"]))
-        n = len(s["worlds"])
-        tuning[label] = {"model": refined_label(s["source"]), "worlds": n, "chosen": ch, "at_chosen": at,
-                         "points_passing_everywhere": [[q["g_a"], q["g_s"]] for q in s["points"]
-                                                       if q["fgd"] == q["scale"] == q["coupling"] == n]}
+        c = chosen_record(json.loads(Path(path).read_text()))
+        tuning[label] = {"model": refined_label(c.pop("source")), **c}
     out = {"split": "val", "domain": "mocap", "instruments": "shipped fgd, judge, judge_robot; default sampler "
            "and smoothing", "prior": priors, "refine": {"g_a": point[0], "g_s": point[1], "seeds": seeds,
                                                           "metrics": dict(sorted(refine.items(),

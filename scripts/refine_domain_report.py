@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from operating_point_worlds import summary
+from operating_point_worlds import chosen_record
 
 from cospeech import checkpoint as ckpt
 
@@ -57,10 +57,8 @@ def main() -> int:
     tuning = {}
     for t in a.tuning:
         name, path = t.split("=", 1)
-        s = summary(json.loads(Path(path).read_text()))
-        ch = s["chosen"]
-        tuning[name] = {"model": label(s["source"]), "worlds": len(s["worlds"]), "chosen": ch,
-                        "at_chosen": next(q for q in s["points"] if (q["g_a"], q["g_s"]) == (ch["g_a"], ch["g_s"]))}
+        c = chosen_record(json.loads(Path(path).read_text()))
+        tuning[name] = {"model": label(c.pop("source")), **c}
     out = {"split": rec["split"], "domain": rec["domain"], "seeds": rec["seeds"], "g_a": rec["g_a"], "g_s": rec["g_s"],
            "instruments": rec["instruments"], "metrics": metrics, "data": data, "tuning": tuning,
            "commands": json.loads(a.commands.read_text())}
