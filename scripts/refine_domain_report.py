@@ -21,9 +21,8 @@ from cospeech import checkpoint as ckpt
 
 
 def label(path: str) -> str:
-    extra = ckpt.read_info(path).extra
-    domain = extra.get("domain") or "every"
-    return f"{domain} domain, step {ckpt.read_info(path).state['step']}"
+    info = ckpt.read_info(path)
+    return f"{info.extra.get('domain') or 'every'} domain, step {info.state['step']}"
 
 
 def identities(path: str) -> dict:

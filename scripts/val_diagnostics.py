@@ -82,13 +82,15 @@ def world_row(world: Path, nets: dict, seeds: int) -> dict:
     cfg = EvalConfig(seeds=tuple(range(seeds)))
     robot = Space(Judge(pretrained.path("judge_robot"), space="robot"), ts, stride=cfg.stride)
     real = [list(p.eval_motion) for p in ts.people]
+    real_stats = [person_stats(r) for r in real]
+    enroll_stats = [person_stats([p.enroll]) for p in ts.people]
     row = {"world": str(world), "people": len(ts.people), "robot_ceiling": robot.ceiling(),
            "real": coupling([m for r in real for m in r], bench.audios),
            # what an enrollment-based method can know: the enrollment clip's own kinematics against the
            # same person's evaluation motion
-           "enrollment": tracking([person_stats(r) for r in real], [person_stats([p.enroll]) for p in ts.people]),
-           "person_stats": {"real": [person_stats(r) | {"pose": None} for r in real],
-                            "enrollment": [person_stats([p.enroll]) | {"pose": None} for p in ts.people]}}
+           "enrollment": tracking(real_stats, enroll_stats),
+           "person_stats": {"real": [x | {"pose": None} for x in real_stats],
+                            "enrollment": [x | {"pose": None} for x in enroll_stats]}}
     for f in SCALES:
         scaled = [[m.mean(0) + f * (m - m.mean(0)) for m in r] for r in real]
         row[f"robot_real_x{f:g}"] = robot.score(robot.embed_sequences(scaled))["sra"]
@@ -102,8 +104,9 @@ def world_row(world: Path, nets: dict, seeds: int) -> dict:
                                 g_s=d.g_s if styled else 0.0, cfg=cfg, seed=seed)[0] for i, p in enumerate(ts.people)]
             st = coupling([s for r in per for s in r], bench.audios)
             if styled:
-                st.update(tracking([person_stats(r) for r in real], [person_stats(g) for g in per]))
-                st.update({f"person_{k}": [person_stats(g)[k] for g in per] for k in ("amp", "speed", "jitter")})
+                ours = [person_stats(g) for g in per]
+                st.update(tracking(real_stats, ours))
+                st.update({f"person_{k}": [x[k] for x in ours] for k in ("amp", "speed", "jitter")})
                 st["robot_sra"] = robot.score(robot.embed_sequences(per))["sra"]
                 st["robot_sra_real_pose"] = robot.score(robot.embed_sequences(posed_like(per, real)))["sra"]
             per_seed.append(st)
