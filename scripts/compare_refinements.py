@@ -1,12 +1,13 @@
 """Personalized models side by side on the validation people of several worlds, at one (g_a, g_s).
 
     .venv/bin/python scripts/compare_refinements.py OUT.json MODEL [MODEL ...] --worlds W [W ...]
-        [--seeds 5] [--point 3,3]
+        [--seeds 5] [--point 3,3 | --point own]
 
 MODEL: personalized runs or checkpoints (e.g. two refinements of the same prior).  Each generates for
 the ``val`` mocap people of every world (held out of every training split; the test split is never
 read) with the package's default sampler and smoothing at ``--seeds`` noise seeds, and is measured
-with the SHIPPED instruments, as ``scripts/compare_retrain.py`` does: arm amplitude, speed, jitter and
+with the SHIPPED instruments, as ``scripts/compare_retrain.py`` does (``--point own``: each model at its
+own g_a, g_s and low-pass guidance, from its config): arm amplitude, speed, jitter and
 speech-motion r as ratios to the people's real motion, FGD, human and robot SRA (mean and s.d. over
 the seeds, per world).
 """
@@ -30,12 +31,12 @@ def main() -> int:
     p.add_argument("models", nargs="+")
     p.add_argument("--worlds", nargs="+", required=True, type=Path)
     p.add_argument("--seeds", type=int, default=5)
-    p.add_argument("--point", default="3,3", help="g_a,g_s (default 3,3)")
+    p.add_argument("--point", default="3,3", help="g_a,g_s (default 3,3), or 'own': each model's")
     a = p.parse_args()
     try:
-        g_a, g_s = (float(v) for v in a.point.split(","))
+        g_a, g_s = (None, None) if a.point == "own" else (float(v) for v in a.point.split(","))
     except ValueError:
-        print(f"error: --point: expected g_a,g_s, got {a.point!r}", file=sys.stderr)
+        print(f"error: --point: expected g_a,g_s or own, got {a.point!r}", file=sys.stderr)
         return 2
     for path in (*a.models, *a.worlds):
         if not Path(path).exists():
@@ -49,7 +50,7 @@ def main() -> int:
         human = Space(bench.judge, bench.test_set, stride=8)
         robot = Space(Judge(shipped.robot_judge, space="robot"), bench.test_set, stride=8)
         for m in a.models:
-            rows = measure(m, bench, robot, human, a.seeds, say, point=(g_a, g_s))
+            rows = measure(m, bench, robot, human, a.seeds, say, point=None if g_a is None else (g_a, g_s))
             res[m][w.name] = {k: [float(np.mean([r[k] for r in rows])), float(np.std([r[k] for r in rows], ddof=1))]
                               for k in METRICS}
     out = {"split": "val", "domain": "mocap", "seeds": a.seeds, "g_a": g_a, "g_s": g_s,

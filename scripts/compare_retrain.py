@@ -53,7 +53,7 @@ def measure(model: str, bench: ValidationBench, robot: Space, human: Space, seed
         row["fgd"] = fgd_of(bench.fgd, bench.real_latents, [windows_of([s]) for s in seqs])
         row["sra"] = human.score(human.embed_sequences(per_person))["sra"]
         row["robot_sra"] = robot.score(robot.embed_sequences(per_person))["sra"]
-        row.update(g_a=d.g_a, g_s=d.g_s, seed=seed)
+        row.update(g_a=d.g_a, g_s=d.g_s, guidance_lowpass=d.guidance_lowpass, seed=seed)
         rows.append(row)
         say(f"{Path(model).parent.name} seed {seed}: " + ", ".join(f"{k} {row[k]:.3f}" for k in METRICS))
     return rows

@@ -500,6 +500,43 @@ def refine_velocity_section(rv):
             "without. Not adopted.", ""]
 
 
+def guidance_lowpass_section(gl):
+    """Low-pass guidance against the plain composite guidance, each at its own operating point
+    (scripts/guidance_lowpass_report.py; validation people only)."""
+    runs = sorted(gl["runs"].values(), key=lambda r: r["sigma"])
+    base = next(r for r in runs if r["sigma"] == 0)
+    ch = lambda r: f"g_a {r['chosen']['g_a']:g}, g_s {r['chosen']['g_s']:g}"  # noqa: E731
+    trow = [[f"{r['sigma']:g}", ch(r), f"{r['at_chosen']['scale']} / {r['at_chosen']['coupling']} / "
+             f"{r['at_chosen']['fgd']} of {r['worlds']}", pct(r["at_chosen"]["score"]), f"{r['max_jitter_x']:.2f}",
+             "yes" if r["adopt"] else ("reference" if r is base else "no")] for r in runs]
+    rows = [[f"{r['sigma']:g}", w] + [f"{m[k][0]:.2f}" for k in ("arm_amplitude_x", "speed_x", "jitter_x",
+                                                              "coupling_r_x")]
+            + [f"{m['fgd'][0]:.1f}", pct(m["sra"][0]), pct(m["robot_sra"][0])]
+            for r in runs for w, m in r["metrics"].items()]
+    trade = "; ".join(f"σ {r['sigma']:g}: {100 * (r['at_chosen']['score'] - base['at_chosen']['score']):+.1f} points, "
+                      f"largest jitter {r['max_jitter_x']:.2f}×" for r in runs if r["sigma"] > 0)
+    verdict = (f"Against the plain guidance ({base['max_jitter_x']:.2f}×): {trade}. "
+               + ("Adopted." if any(r["adopt"] for r in runs) else
+                  "The filter buys lower jitter with rule score; no σ meets the rule, so it is not adopted "
+                  "(the option stays, default 0)."))
+    rule = gl["rule"]
+    return ["## Tried: low-pass guidance (validation people)", "",
+            "`diffusion.guidance_lowpass` σ (`--guidance-lowpass`) filters the guidance's extrapolation terms in "
+            "time with a Gaussian of σ frames: ε̂ = ε2 + (g_a − 1) LP_σ(ε1 − ε0) + (g_s − 1) LP_σ(ε2 − ε1). The "
+            "scales multiply the branches' differences at every frequency, and at the last, low-noise steps those "
+            "differences are mostly frame-to-frame detail. For each σ, `cospeech tune-guidance --guidance-lowpass σ` "
+            "chose (g_a, g_s) with the shipped rule and bounds on the validation people of the three tuning worlds "
+            "(g_a grid 2.5–4 for σ > 0: the filter lowers the amplitude); then each tuned run generated at its own "
+            f"point for the `{gl['split']}` people, {gl['seeds']} seeds, the {gl['instruments']}. Adoption rule, set "
+            f"before the tuning ran: a score at most {rule['score_slack_points']:g} point below the plain guidance's "
+            f"and the largest jitter ratio over the worlds at least {rule['jitter_gain']:g}× lower.", "",
+            *table(["σ (frames)", "chosen", "scale / coupling / FGD", "score %", "largest jitter ×", "adopted"], trow),
+            "",
+            *table(["σ", "world", "arm amp ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %", "robot SRA %"],
+                   rows), "",
+            verdict, ""]
+
+
 def prior_cooldown_section(pc):
     """The prior trained on into a learning-rate cooldown, and the models built on it
     (scripts/prior_cooldown_report.py; validation people only)."""
@@ -730,6 +767,8 @@ def main() -> int:
         out += refine_velocity_section(json.loads((d / "refine_velocity.json").read_text()))
     if (d / "refine_domain.json").is_file():
         out += refine_domain_section(json.loads((d / "refine_domain.json").read_text()))
+    if (d / "guidance_lowpass.json").is_file():
+        out += guidance_lowpass_section(json.loads((d / "guidance_lowpass.json").read_text()))
     if (d / "prior_cooldown.json").is_file():
         out += prior_cooldown_section(json.loads((d / "prior_cooldown.json").read_text()))
     if (d / "val_diagnostics.json").is_file():

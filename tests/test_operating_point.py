@@ -281,6 +281,22 @@ def test_tune_guidance_chooses_g_a_with_g_s(runs, capsys):
     assert curves[1.0]["prior"]["speed"] != curves[3.0]["prior"]["speed"]
 
 
+def test_tune_guidance_chooses_under_a_low_pass_guidance_and_writes_it(runs, capsys):
+    """--guidance-lowpass: the curve is measured with that σ (other motion than without) and the tuned
+    run generates with it (its config)."""
+    out, plain = runs["root"] / "tuned_lp", runs["root"] / "tuned_plain"
+    assert _tune(runs, out, "--grid", "4", "--guidance-lowpass", "1.5", "--quiet") == 0
+    assert _tune(runs, plain, "--grid", "4", "--quiet") == 0
+    rec, ref = (json.loads((d / "guidance.json").read_text()) for d in (out, plain))
+    assert rec["settings"]["guidance_lowpass"] == 1.5 and ref["settings"]["guidance_lowpass"] == 0.0
+    assert checkpoint.read_info(out).config.diffusion.guidance_lowpass == 1.5
+    assert checkpoint.read_info(plain).config.diffusion.guidance_lowpass == 0.0
+    assert rec["curve"]["points"]["4"]["speed"] != ref["curve"]["points"]["4"]["speed"]
+    assert rec["curve"]["real"] == ref["curve"]["real"]  # the real motion is never filtered
+    assert _tune(runs, runs["root"] / "bad_lp", "--grid", "4", "--guidance-lowpass", "-1") == 2
+    assert "--guidance-lowpass must be a σ in frames" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("extra, msg", [
     (["--g-a-grid", "1,1"], "distinct and >= 0"),
     (["--scale-tolerance", "0"], "> 0"),

@@ -44,6 +44,20 @@ def add_g_s_max_t_arg(p: argparse.ArgumentParser, *flags: str) -> None:
                         "weight 1 above T), or 'none' for every step (default: the model's)")
 
 
+def add_lowpass_arg(p: argparse.ArgumentParser) -> None:
+    """``--guidance-lowpass SIGMA``: the low-pass guidance of the teacher (read by :func:`lowpass_from_args`)."""
+    p.add_argument("--guidance-lowpass", dest="guidance_lowpass", type=float, default=None, metavar="SIGMA",
+                   help="low-pass the guidance's extrapolation terms in time, a Gaussian of SIGMA frames "
+                        "(0 = none; default: the model's)")
+
+
+def lowpass_from_args(args) -> dict:
+    """``{}`` (the model's) when ``--guidance-lowpass`` is absent, else ``{"guidance_lowpass": σ}`` (checked)."""
+    from ..config import check_lowpass
+    v = getattr(args, "guidance_lowpass", None)
+    return {} if v is None else {"guidance_lowpass": check_lowpass(v, "--guidance-lowpass")}
+
+
 def add_smooth_arg(p: argparse.ArgumentParser) -> None:
     """``--smooth SIGMA``: σ in frames of each sampled window's temporal smoothing (read by :func:`smooth_from_args`)."""
     from ..config import DEFAULT_SMOOTH

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..config import parse_number_list
 from ..errors import UserError
-from .common import (add_g_s_max_t_arg, add_sampling_args, add_smooth_arg, g_s_max_t_from_args, model_sampling,
+from .common import (add_g_s_max_t_arg, add_lowpass_arg, lowpass_from_args, add_sampling_args, add_smooth_arg, g_s_max_t_from_args, model_sampling,
                      output_dir, sampling_from_args, smooth_from_args)
 
 
@@ -64,6 +64,7 @@ def register(sub) -> None:
     p.add_argument("--gs", type=float, default=None, help="style guidance of ours (default: the model's)")
     p.add_argument("--ga", type=float, default=None, help="audio guidance (default: the model's)")
     add_g_s_max_t_arg(p, "--gs-max-t")
+    add_lowpass_arg(p)
     p.add_argument("--sweep", default="4,5,6,7", metavar="G,G,...", help="g_s values of the sweep (default 4,5,6,7)")
     p.add_argument("--split", default="test", help="corpus split of the test speakers (default test)")
     p.add_argument("--primary", default="mocap", help="test set of the TTS/robot/ablation/encoder numbers")
@@ -111,6 +112,7 @@ def run(args) -> int:
     domains = tuple(dict.fromkeys(("mocap", "quest", args.primary)))
     cfg = EvalConfig(seeds=tuple(range(args.seeds)), sampler=sampler, steps=steps, eta=eta, g_a=args.ga, g_s=args.gs,
                      g_s_max_t=g_s_max_t_from_args(args).get("g_s_max_t", "model"), **smooth_from_args(args),
+                     **lowpass_from_args(args),
                      sweep=parse_number_list(args.sweep, "--sweep"), split=args.split, domains=domains, primary=args.primary,
                      max_eval_seconds=args.max_eval_seconds, tts_sentences=args.tts_sentences, device=args.device)
     metrics = run_evaluation(models, args.data, only=args.only, config=cfg, progress=not args.quiet)

@@ -30,7 +30,7 @@ import numpy as np
 from .. import FPS, SAMPLE_RATE, __version__
 from ..config import ddim_eta_options
 from ..errors import UserError
-from .common import (add_g_s_max_t_arg, add_sampling_args, add_smooth_arg, g_s_max_t_from_args, model_sampling,
+from .common import (add_g_s_max_t_arg, add_lowpass_arg, lowpass_from_args, add_sampling_args, add_smooth_arg, g_s_max_t_from_args, model_sampling,
                      output_path, sampling_from_args, smooth_from_args)
 
 #: ``--precision`` choices (a torch-free copy of :data:`cospeech.generation.PRECISIONS`: the CLI starts without torch).
@@ -61,6 +61,7 @@ def register(subparsers) -> None:
     p.add_argument("--gs", type=float, default=None, help="style guidance g_s (default: the model's)")
     p.add_argument("--ga", type=float, default=None, help="audio guidance g_a (default: the model's)")
     add_g_s_max_t_arg(p, "--gs-max-t")
+    add_lowpass_arg(p)
     add_sampling_args(p)
     add_smooth_arg(p)
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
@@ -161,14 +162,14 @@ def run(args) -> int:
     t0 = time.perf_counter()
     gen = load_generator(args.model, style, device=args.device, g_a=args.ga, g_s=args.gs, sampler=sampler,
                          steps=steps, seed=args.seed, precision=precision, compile=args.compile,
-                         sampler_options=options, **max_t, **smooth)
+                         sampler_options=options, **max_t, **smooth, **lowpass_from_args(args))
     motion, ginfo = gen.generate(audio, progress=not args.quiet, return_info=True)
     secs = time.perf_counter() - t0
     record = {"cospeech_version": __version__, "model": str(info.path), "model_kind": info.kind,
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "g_s_max_t": ginfo["g_s_max_t"], "smooth": ginfo["smooth"], "sampler": sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
+              "g_s_max_t": ginfo["g_s_max_t"], "guidance_lowpass": ginfo["guidance_lowpass"], "smooth": ginfo["smooth"], "sampler": sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
               "seed": args.seed,
               **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (

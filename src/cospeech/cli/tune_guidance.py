@@ -27,7 +27,7 @@ from pathlib import Path
 
 from .. import pretrained
 from ..errors import UserError
-from .common import add_sampling_args, model_sampling, output_dir, sampling_from_args
+from .common import add_lowpass_arg, add_sampling_args, lowpass_from_args, model_sampling, output_dir, sampling_from_args
 
 DESCRIPTION = ("Choose the style-guidance scale g_s of a personalized run on validation people (the corpus's 'val' "
                "split; else identities that refinement left out, refine.val_speakers), and write a copy of the "
@@ -58,6 +58,7 @@ def register(subparsers) -> None:
     add_sampling_args(p)
     p.add_argument("--max-eval-seconds", type=float, default=None, metavar="S",
                    help="cap each person's evaluation speech (default: the whole last clip)")
+    add_lowpass_arg(p)
     p.add_argument("--quiet", action="store_true", help="no output but errors")
     p.set_defaults(func=run)
 
@@ -96,7 +97,7 @@ def run(args) -> int:
                         grid=grid, seeds=args.seeds, sampler=sampler, steps=steps, eta=eta,
                         max_eval_seconds=args.max_eval_seconds, g_a_grid=g_a_grid,
                         scale_tolerance=args.scale_tolerance, coupling_floor=args.coupling_floor,
-                        also_data=args.also_data, say=say)
+                        also_data=args.also_data, say=say, **lowpass_from_args(args))
     if not args.quiet:
         chose_a = f"g_a = {res['g_a']:g} (previous {res['previous_g_a']:g}), " if g_a_grid is not None else ""
         print(f"{out}: {chose_a}g_s = {res['g_s']:g} (rule score {100 * score_of(res['row']):.1f} %; previous g_s "

@@ -21,11 +21,11 @@ from .sampling import (DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_SMOOTH, DEFAULT_STE
                        ddim_eta_options, sampling_choice)
 from .sections import (MAX_SMOOTH, PRESETS, AdapterConfig, AudioEncoderConfig, Config, DenoiserConfig,
                        DiffusionConfig, DistillConfig, LoRAConfig, RefineConfig, StyleEncoderConfig, TrainConfig,
-                       WarmupConfig, check_g_s_max_t, check_smooth, preset)
+                       WarmupConfig, check_g_s_max_t, check_lowpass, check_smooth, preset)
 
 __all__ = ["AdapterConfig", "AudioEncoderConfig", "Config", "DEFAULT_ETA", "DEFAULT_SAMPLER", "DEFAULT_SMOOTH",
            "DEFAULT_STEPS", "DenoiserConfig", "DiffusionConfig", "DistillConfig", "LoRAConfig", "MAX_SMOOTH",
            "MODEL_SAMPLER", "PRESETS", "RefineConfig", "SAMPLERS", "StyleEncoderConfig", "TrainConfig",
-           "WarmupConfig", "build_config", "check_g_s_max_t", "check_smooth", "config_from_dict",
+           "WarmupConfig", "build_config", "check_g_s_max_t", "check_lowpass", "check_smooth", "config_from_dict",
            "ddim_eta_options", "load_config_file", "parse_number_list", "parse_override", "preset",
            "sampling_choice"]

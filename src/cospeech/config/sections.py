@@ -41,7 +41,9 @@ class DiffusionConfig:
     denoising step when ``g_s_max_t`` is None, else ``g_s`` for timesteps
     t <= ``g_s_max_t`` (0-based index in ``[0, steps − 1]``, 0 = least noise)
     and 1 above it (the plain style-conditional branch: guidance in a limited
-    interval, Kynkäänniemi et al. 2024).  See :mod:`cospeech.diffusion.guidance`.
+    interval, Kynkäänniemi et al. 2024).  ``guidance_lowpass`` σ > 0 (frames):
+    the extrapolation terms are low-passed in time, ε̂ = ε2 + (g_a − 1) LP_σ(ε1 − ε0)
+    + (w_s − 1) LP_σ(ε2 − ε1); 0 = none.  See :mod:`cospeech.diffusion.guidance`.
     """
     steps: int = 500
     beta_start: float = 1e-4
@@ -56,6 +58,7 @@ class DiffusionConfig:
     g_a: float = 1.15  # audio guidance
     g_s: float = 6.0  # style guidance
     g_s_max_t: int | None = None  # style guidance interval: g_s for t <= g_s_max_t, 1 above; None = every t
+    guidance_lowpass: float = 0.0  # σ (frames) of the low-pass guidance; 0 = the plain combination
 
     def __post_init__(self) -> None:
         if self.prediction not in ("eps", "x0", "v", "edm"):
@@ -65,6 +68,7 @@ class DiffusionConfig:
         if not self.velocity_weight >= 0:
             raise UserError(f"diffusion.velocity_weight must be >= 0, got {self.velocity_weight}")
         check_g_s_max_t(self.g_s_max_t, self.steps, "diffusion.g_s_max_t")
+        check_lowpass(self.guidance_lowpass, "diffusion.guidance_lowpass")
 
 
 #: the largest temporal smoothing σ :class:`WindowGenerator` takes, frames (3σ must fit in a 34-frame window)
@@ -77,6 +81,18 @@ def check_smooth(value: Any, what: str = "smooth") -> float:
         v = float(value)
     except (TypeError, ValueError):
         raise UserError(f"{what} must be a number of frames (σ of the temporal smoothing), got {value!r}") from None
+    if isinstance(value, bool) or not (math.isfinite(v) and 0.0 <= v <= MAX_SMOOTH):
+        raise UserError(f"{what} must be a σ in frames between 0 and {MAX_SMOOTH:g}, got {value!r}")
+    return v
+
+
+def check_lowpass(value: Any, what: str = "guidance_lowpass") -> float:
+    """``value`` as the low-pass guidance σ in frames: a finite number in ``[0, MAX_SMOOTH]``, else a
+    one-line UserError naming ``what``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise UserError(f"{what} must be a σ in frames (0 = none), got {value!r}") from None
     if isinstance(value, bool) or not (math.isfinite(v) and 0.0 <= v <= MAX_SMOOTH):
         raise UserError(f"{what} must be a σ in frames between 0 and {MAX_SMOOTH:g}, got {value!r}")
     return v

@@ -28,7 +28,21 @@ index in ``[0, T-1]``, Kynkäänniemi et al. 2024)::
     w_s(t) = 1    for t >  g_s_max_t   (high noise: the plain style-conditional branch,
                                         ε0 + g_a (ε1 − ε0) + (ε2 − ε1))
 
-The default scales (g_a, g_s, g_s_max_t) live in
+**Low-pass guidance** (``lowpass`` σ > 0, in frames of the time axis, dim 1 of
+``x_t: (B, T, D)``): the same combination with the two *extrapolation* terms
+filtered in time by a Gaussian of s.d. σ, the plain conditional prediction ε2 kept
+as it is::
+
+    ε̂ = ε2 + (g_a − 1) LP_σ(ε1 − ε0) + (w_s(t) − 1) LP_σ(ε2 − ε1)
+
+(for σ = 0 this is the expression above, rearranged).  Guidance amplifies the
+branches' differences at every frequency; at the last, low-noise steps those
+differences are mostly frame-to-frame detail, which the scales multiply into
+jitter.  LP_σ keeps the gesture band (a constant difference passes exactly;
+edges are replicated) and the unguided model's own detail.  σ = 0 (the
+default) runs the difference form above, bit for bit as without it.
+
+The default scales (g_a, g_s, g_s_max_t, lowpass) live in
 ``cospeech.config.DiffusionConfig``; this module takes them as arguments.
 The branches may output ε or another parameterization (x̂0, v, EDM): the
 weights of ε0, ε1, ε2 sum to one, so the combination commutes with the
@@ -37,6 +51,7 @@ affine conversion to ε (:func:`cospeech.diffusion.as_eps_model`).
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import torch
@@ -47,7 +62,7 @@ Tensor = torch.Tensor
 #: ``branch_fn(x_stacked (K*B, ...), t_stacked (K*B,)) -> out_stacked (K*B, ...)``.
 BranchFn = Callable[[Tensor, Tensor], Tensor]
 
-__all__ = ["BranchFn", "composite_guidance"]
+__all__ = ["BranchFn", "composite_guidance", "temporal_lowpass"]
 
 
 def _scale(g: float | Tensor) -> float | Tensor:
@@ -63,14 +78,33 @@ def _per_example(g: float | Tensor | None, x_t: Tensor) -> float | Tensor | None
     return g.to(x_t.device, x_t.dtype).reshape((-1,) + (1,) * (x_t.dim() - 1))
 
 
+def temporal_lowpass(d: Tensor, sigma: float) -> Tensor:
+    """``d: (B, T, D)`` filtered along T by a Gaussian of s.d. ``sigma`` frames (radius ceil(3σ), edges
+    replicated, weights summing to one: a constant passes exactly); ``sigma = 0`` returns ``d`` itself."""
+    if sigma == 0:
+        return d
+    if not (sigma > 0 and math.isfinite(sigma)):
+        raise ValueError(f"the low-pass sigma must be a finite number of frames >= 0, got {sigma}")
+    if d.dim() != 3:
+        raise ValueError(f"temporal_lowpass needs (B, T, D), got shape {tuple(d.shape)}")
+    r = int(math.ceil(3 * sigma))
+    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, device=d.device, dtype=d.dtype) / sigma) ** 2)
+    b, n, c = d.shape
+    x = d.transpose(1, 2).reshape(b * c, 1, n)
+    x = torch.nn.functional.pad(x, (r, r), mode="replicate")
+    y = torch.nn.functional.conv1d(x, (k / k.sum()).view(1, 1, -1))
+    return y.reshape(b, c, n).transpose(1, 2)
+
+
 def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Tensor | None, *,
-                       g_s_max_t: int | None = None) -> EpsModel:
+                       g_s_max_t: int | None = None, lowpass: float = 0.0) -> EpsModel:
     """``model_fn(x_t, t) = ε0 + g_a(ε1 − ε0) [+ w_s(t)(ε2 − ε1)]`` from ONE call of ``branch_fn``.
 
     ``g_s``: the style guidance scale, with 3 branches [ε0; ε1; ε2]; None: 2
     branches [ε0; ε1] (no style: ε0 + g_a(ε1 − ε0)).  ``g_s_max_t``: the
     guidance interval of the style term (see the module doc; None = g_s at
-    every step).  ``g_a``/``g_s`` may also be ``(B,)`` tensors, one scale per
+    every step).  ``lowpass``: σ in frames of the low-pass guidance (see the module doc; 0 = none;
+    needs ``x_t: (B, T, D)``).  ``g_a``/``g_s`` may also be ``(B,)`` tensors, one scale per
     example (guidance distillation trains on many scales in one batch).  ``x_t: (B, ...)``, ``t: (B,)`` long (a scalar is
     broadcast) -> ``(B, ...)`` in ``branch_fn``'s output dtype;
     ``branch_fn`` gets ``(K*B, ...)`` stacked branch-major and must return
@@ -80,6 +114,9 @@ def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Te
     g_a, g_s = _scale(g_a), (None if g_s is None else _scale(g_s))
     if g_s_max_t is not None and g_s is None:
         raise ValueError("g_s_max_t needs the style branch (g_s is None)")
+    lowpass = float(lowpass)
+    if not (lowpass >= 0 and math.isfinite(lowpass)):
+        raise ValueError(f"lowpass must be a finite sigma in frames >= 0, got {lowpass}")
 
     def model_fn(x_t: Tensor, t: Tensor) -> Tensor:
         b = x_t.shape[0]
@@ -94,6 +131,8 @@ def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Te
             raise ValueError(f"branch_fn returned shape {tuple(raw.shape)}, "
                              f"expected {tuple(x_stacked.shape)} ({k} branches x batch {b})")
         e = raw.reshape((k, b) + tuple(x_t.shape[1:]))
+        if lowpass > 0:
+            return _lowpass_combination(e, ga, gs, tb, g_s_max_t, lowpass)
         out = e[0] + ga * (e[1] - e[0])
         if k == 3:
             d = e[2] - e[1]
@@ -107,3 +146,15 @@ def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Te
 
     model_fn.branches = k  # type: ignore[attr-defined]  # for inspection / logs
     return model_fn
+
+
+def _lowpass_combination(e: Tensor, ga, gs, tb: Tensor, g_s_max_t: int | None, sigma: float) -> Tensor:
+    """ε̂ = ε_last + (g_a − 1) LP(ε1 − ε0) [+ (w_s(t) − 1) LP(ε2 − ε1)] from the stacked branches ``e: (K, B, T, D)``."""
+    out = e[-1] + (ga - 1) * temporal_lowpass(e[1] - e[0], sigma)
+    if e.shape[0] == 3:
+        ws = gs
+        if g_s_max_t is not None:  # weight 1 above the interval: no style extrapolation there
+            low = (tb <= int(g_s_max_t)).reshape((-1,) + (1,) * (e.dim() - 2)).to(e.device, e.dtype)
+            ws = low * gs + (1 - low)
+        out = out + (ws - 1) * temporal_lowpass(e[2] - e[1], sigma)
+    return out

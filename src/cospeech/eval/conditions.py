@@ -176,10 +176,12 @@ def generate_for(net: Net, audios: list[np.ndarray], *, style: np.ndarray | None
     ``style=None`` or ``g_s = 0``: audio guidance only (the style branch is
     not evaluated).  Noise seed ``seed`` for every segment (common random
     numbers across conditions).  ``tick()`` after each segment.  The style-guidance interval is
-    ``cfg.g_s_max_t`` (default ``"model"``: the model's; :func:`cospeech.generation.load_generator`).
+    ``cfg.g_s_max_t`` and the low-pass guidance ``cfg.guidance_lowpass`` (default ``"model"``: the
+    model's; :func:`cospeech.generation.load_generator`).
     """
     gen = load_generator(net.module, style, info=net.info, device=cfg.device, g_a=g_a,
-                         g_s=g_s if style is not None else 0.0, g_s_max_t=cfg.g_s_max_t, smooth=cfg.smooth, sampler=cfg.sampler,
+                         g_s=g_s if style is not None else 0.0, g_s_max_t=cfg.g_s_max_t,
+                         guidance_lowpass=cfg.guidance_lowpass, smooth=cfg.smooth, sampler=cfg.sampler,
                          steps=cfg.steps, seed=seed,
                          precision=cfg.precision, sampler_options=ddim_eta_options(cfg.eta, cfg.sampler, "eta"))
     seqs, secs, wins = [], 0.0, 0

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DEFAULT_SAMPLER, DEFAULT_SMOOTH, check_smooth, sampling_choice
+from ..config import DEFAULT_SAMPLER, DEFAULT_SMOOTH, check_lowpass, check_smooth, sampling_choice
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, STRIDE, WINDOW, audio_start, motion_windows
 from ..tts import DEFAULT_TTS_VOICES
@@ -72,7 +72,9 @@ class EvalConfig:
     ``DEFAULT_ETA``: SDE-DPM-Solver++(2M), 15 steps, by default).  ``g_a``/``g_s``: guidance of "ours" (None: the model's
     config, by default ``DiffusionConfig``'s, the paper's).  ``g_s_max_t``: the style
     guidance interval (g_s only at timesteps t <= g_s_max_t, 1 above; None: every step; ``"model"``:
-    the model's ``diffusion.g_s_max_t``), for every styled condition.  ``sweep``: the g_s values of the
+    the model's ``diffusion.g_s_max_t``), for every styled condition.  ``guidance_lowpass``: σ in frames of
+    the low-pass guidance (0: none; ``"model"``: the model's ``diffusion.guidance_lowpass``), for every
+    guided condition.  ``sweep``: the g_s values of the
     trade-off plot.  ``primary``: the test set (domain) of the TTS, robot,
     stats, ablation and encoder-selection headline numbers.  ``tts_*``:
     the TTS condition's voices and text (``SentenceGenerator(tts_text_seed)
@@ -90,6 +92,7 @@ class EvalConfig:
     g_a: float | None = None
     g_s: float | None = None
     g_s_max_t: int | None | str = "model"
+    guidance_lowpass: float | str = "model"
     sweep: tuple[float, ...] = (4.0, 5.0, 6.0, 7.0)
     split: str = "test"
     domains: tuple[str, ...] = ("mocap", "quest")
@@ -120,6 +123,8 @@ class EvalConfig:
                 or (isinstance(self.g_s_max_t, int) and not isinstance(self.g_s_max_t, bool) and self.g_s_max_t >= 0)):
             raise UserError(f"g_s_max_t must be a timestep index, None or 'model', got {self.g_s_max_t!r}")
         check_smooth(self.smooth, "smooth")
+        if self.guidance_lowpass != "model":
+            check_lowpass(self.guidance_lowpass, "guidance_lowpass")
         if self.primary not in self.domains:
             raise UserError(f"primary test set {self.primary!r} is not among the domains {list(self.domains)}")
         if self.stride < 1 or not self.sweep or not self.tts_voices or self.tts_sentences < 1:

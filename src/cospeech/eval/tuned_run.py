@@ -58,12 +58,13 @@ def plot_curve(curve: dict, chosen: float, path: Path) -> None:
 
 def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speakers: list[str],
                     settings: dict, g_a: float | None = None, other_curves: dict | None = None,
-                    other_worlds: dict | None = None) -> Path:
+                    other_worlds: dict | None = None, guidance_lowpass: float | None = None) -> Path:
     """Copy the personalized run ``source`` to ``out`` with ``diffusion.g_s = g_s`` (see the module doc).
 
     ``g_a``: also set ``diffusion.g_a`` (None keeps the run's); ``curve`` is the chosen g_a's
     :func:`~.operating_point.guidance_curve`, ``other_curves`` ``{"<g_a>": curve}`` the other g_a tried;
-    ``other_worlds`` ``{corpus: {"speakers", "curves": {"<g_a>": curve}}}`` the other corpora of the choice.
+    ``other_worlds`` ``{corpus: {"speakers", "curves": {"<g_a>": curve}}}`` the other corpora of the choice;
+    ``guidance_lowpass``: also set ``diffusion.guidance_lowpass`` (None keeps the run's).
     """
     sd, info = ckpt.load_state(source)
     if info.kind != "personalized":
@@ -74,7 +75,9 @@ def write_tuned_run(source, out: str | Path, *, g_s: float, curve: dict, speaker
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a directory")
     d = info.config.diffusion
-    cfg = replace(info.config, diffusion=replace(d, g_s=float(g_s), g_a=d.g_a if g_a is None else float(g_a)))
+    cfg = replace(info.config, diffusion=replace(d, g_s=float(g_s), g_a=d.g_a if g_a is None else float(g_a),
+                                                 guidance_lowpass=d.guidance_lowpass if guidance_lowpass is None
+                                                 else float(guidance_lowpass)))
     record = {"g_s": float(g_s), "previous_g_s": float(d.g_s), "speakers": list(speakers),
               "curve": curve, "settings": settings, "source": str(info.path), "source_fingerprint": info.fingerprint}
     if other_worlds:

@@ -24,7 +24,8 @@ from ..errors import UserError
 def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds: int = 2,
                   sampler: str, steps: int | None, eta: float, max_eval_seconds: float | None = None,
                   g_a_grid=None, scale_tolerance: float | None = None, coupling_floor: float | None = None,
-                  also_data=(), say: Callable[[str], None] = lambda m: None) -> dict:
+                  also_data=(), guidance_lowpass: float | None = None,
+                  say: Callable[[str], None] = lambda m: None) -> dict:
     """Tune g_s of the personalized run ``model`` on the corpus ``data``; write the tuned run to ``out``.
 
     ``fgd`` / ``judge`` / ``robot_judge``: the FGD autoencoder and the
@@ -34,7 +35,9 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
     clip).  ``g_a_grid``: g_a values to choose from with g_s (None: keep
     the run's); ``scale_tolerance``: the human-scale bound τ of the rule; ``coupling_floor``: its
     speech-coupling bound κ.  ``also_data``: more corpora whose ``val`` people join the choice (each
-    needs >= 2 of them; their curves are recorded under ``"worlds"``).
+    needs >= 2 of them; their curves are recorded under ``"worlds"``).  ``guidance_lowpass``: σ in
+    frames of the low-pass guidance to choose (g_a, g_s) under, written into the tuned run's config
+    (None: the run's own).
     ``say``: progress lines.  Returns ``{"g_a", "g_s", "row" (the chosen
     point of the curve), "previous_g_a", "previous_g_s", "seconds"}``.
     """
@@ -62,7 +65,8 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
             raise UserError(f"--also-data {other}: needs >= 2 '{VAL_DOMAIN}' people in split '{VAL_SPLIT}'")
         sets[str(other)] = validation_people(c, max_eval_seconds=max_eval_seconds)
     speakers = [p.name for p in sets[str(data)].people]
-    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=sampler, steps=steps, eta=eta)
+    lowpass = net.info.config.diffusion.guidance_lowpass if guidance_lowpass is None else float(guidance_lowpass)
+    cfg = EvalConfig(seeds=tuple(range(seeds)), sampler=sampler, steps=steps, eta=eta, guidance_lowpass=lowpass)
     run_g_a = net.info.config.diffusion.g_a
     g_as = [run_g_a] if g_a_grid is None else [float(a) for a in g_a_grid]
     say(f"{sum(len(ts.people) for ts in sets.values())} validation people in {len(sets)} corpora, g_s in "
@@ -82,12 +86,14 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
     settings = {"grid": list(grid), "seeds": seeds, "sampler": sampler, "steps": steps, "eta": eta,
                 "g_a": g_a, "g_a_grid": None if g_a_grid is None else g_as, "scale_tolerance": scale_tolerance,
                 "coupling_floor": coupling_floor, "also_data": [str(d) for d in also_data],
-                "max_eval_seconds": max_eval_seconds, "seconds": round(time.time() - t0, 1)}
+                "max_eval_seconds": max_eval_seconds, "guidance_lowpass": lowpass,
+                "seconds": round(time.time() - t0, 1)}
     others = None if g_a_grid is None else {f"{a:g}": c for a, c in curves.items() if a != g_a}
     extra = {name: {"speakers": [p.name for p in sets[name].people],
                     "curves": {f"{a:g}": c for a, c in w.items()}} for name, w in worlds.items() if name != str(data)}
     write_tuned_run(model, Path(out), g_s=g_s, g_a=None if g_a_grid is None else g_a, curve=curves[g_a],
-                    other_curves=others, speakers=speakers, settings=settings, other_worlds=extra)
+                    other_curves=others, speakers=speakers, settings=settings, other_worlds=extra,
+                    guidance_lowpass=lowpass)
     return {"g_a": g_a, "g_s": g_s, "row": curves[g_a]["points"][f"{g_s:g}"], "previous_g_a": run_g_a,
             "previous_g_s": net.info.config.diffusion.g_s, "seconds": time.time() - t0}
 

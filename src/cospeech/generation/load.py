@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from ..checkpoint import CheckpointInfo, load
-from ..config import DEFAULT_SMOOTH, DiffusionConfig, check_g_s_max_t, check_smooth
+from ..config import DEFAULT_SMOOTH, DiffusionConfig, check_g_s_max_t, check_lowpass, check_smooth
 from ..diffusion import schedule_of
 from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser, PersonalizedModel
@@ -56,8 +56,8 @@ __all__ = ["Generator", "MODEL", "generation_checkpoint", "load_generator"]
 #: ``g_s_max_t=MODEL`` (the default): the checkpoint's ``diffusion.g_s_max_t``.
 MODEL = "model"
 #: keyword arguments :func:`load_generator` passes on to :class:`~cospeech.generation.WindowGenerator`
-OPTIONS = ("sampler", "steps", "seed", "g_a", "g_s", "g_s_max_t", "schedule", "sampler_options", "precision",
-           "compile", "smooth")
+OPTIONS = ("sampler", "steps", "seed", "g_a", "g_s", "g_s_max_t", "guidance_lowpass", "schedule", "sampler_options",
+           "precision", "compile", "smooth")
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,9 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     paper symbols of ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1)); ``g_s_max_t``
     (the style term's guidance interval: g_s only at timesteps
     t <= g_s_max_t, weight 1 above; None = g_s at every step; :data:`MODEL`
-    = the checkpoint's); ``sampler`` (default ``"ddpm"``; for a distilled run ``"distilled"``
+    = the checkpoint's); ``guidance_lowpass`` (σ in frames of the low-pass guidance, 0 = none;
+    None or :data:`MODEL` = the checkpoint's ``diffusion.guidance_lowpass``; a distilled student takes
+    none); ``sampler`` (default ``"ddpm"``; for a distilled run ``"distilled"``
     at its steps; ``"model"``: the run's own default, see :func:`_sampling_defaults`), ``steps``,
     ``seed``, ``sampler_options``, ``precision``, ``compile``, ``schedule``
     (default: the checkpoint's training schedule), ``smooth`` (σ in frames of
@@ -195,6 +197,10 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     max_t = overrides.get("g_s_max_t", MODEL)
     opts["g_s_max_t"] = check_g_s_max_t(diff.g_s_max_t if isinstance(max_t, str) and max_t == MODEL else max_t,
                                         opts["schedule"].steps, "g_s_max_t")
+    lp = overrides.get("guidance_lowpass", MODEL)
+    student = isinstance(net, (DistilledModel, GuidedStudent))
+    opts["guidance_lowpass"] = (0.0 if student else diff.guidance_lowpass) if lp is None or (
+        isinstance(lp, str) and lp == MODEL) else check_lowpass(lp, "guidance_lowpass")
     opts["smooth"] = DEFAULT_SMOOTH if overrides.get("smooth") is None else check_smooth(overrides["smooth"])
     opts["device"] = device
 

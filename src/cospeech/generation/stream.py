@@ -44,12 +44,14 @@ class WindowStream:
 
     def __init__(self, model: Denoiser | PersonalizedDenoiser, *, style: Any = None, sampler: str = "ddpm",
                  steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
-                 g_s_max_t: int | None = None, seed: int = 0, prefix: Any = None, device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
+                 g_s_max_t: int | None = None, guidance_lowpass: float = 0.0, seed: int = 0, prefix: Any = None,
+                 device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
                  compile: bool = False, smooth: float = 0.0,
                  callback: Callable[[WindowInfo], None] | None = None) -> None:
         self.generator = WindowGenerator(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
-                                         g_s_max_t=g_s_max_t, seed=seed, device=device, schedule=schedule,
+                                         g_s_max_t=g_s_max_t, guidance_lowpass=guidance_lowpass, seed=seed,
+                                         device=device, schedule=schedule,
                                          sampler_options=sampler_options, precision=precision,
                                          compile=compile, smooth=smooth)
         self.callback = callback
@@ -106,7 +108,7 @@ class WindowStream:
             "sampler": g.sampler, "steps": g.forwards_per_window, "branches": g.branches, "precision": g.precision,
             "compiled": g.compiled,
             "guidance": "composite" if g.styled else "audio", "g_a": g.g_a, "g_s": g.g_s,
-            "g_s_max_t": g.g_s_max_t, "smooth": g.smooth,
+            "g_s_max_t": g.g_s_max_t, "guidance_lowpass": g.guidance_lowpass, "smooth": g.smooth,
             "device": str(g.device), "n_windows": len(self._log), "window_seconds": secs,
             "forwards": [w.forwards for w in self._log], "total_forwards": sum(w.forwards for w in self._log),
             "total_seconds": float(sum(secs)), "frames": self.frames_out, "audio_seconds": audio_s,
@@ -149,7 +151,7 @@ class WindowStream:
 
 def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any = None, sampler: str = "ddpm",
              steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
-             g_s_max_t: int | None = None, seed: int = 0, prefix: Any = None,
+             g_s_max_t: int | None = None, guidance_lowpass: float = 0.0, seed: int = 0, prefix: Any = None,
              device: str | torch.device = "cpu", progress: bool = False,
              callback: Callable[[WindowInfo], None] | None = None, return_info: bool = False,
              schedule: NoiseSchedule | None = None,
@@ -168,7 +170,8 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     None: the audio guidance only, null style).  ``g_a``, ``g_s``: None =
     the :class:`~cospeech.config.DiffusionConfig` defaults; ``g_s_max_t``:
     apply g_s only at timesteps t <= g_s_max_t (weight 1 above; None: every
-    step), see :class:`WindowGenerator`.  ``sampler``/``steps``:
+    step), see :class:`WindowGenerator`; ``guidance_lowpass``: σ in frames of the low-pass
+    guidance (0 = none).  ``sampler``/``steps``:
     ``"ddpm"`` (500 steps) or ``"ddim"``/``"dpm_solver_pp"`` with ``steps``.
     ``seed``: noise seed (same inputs -> bit-identical output).  ``prefix``:
     (4, 126) dirvecs seeding window 0 (default: the mean pose, the paper's
@@ -200,7 +203,7 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
 
     try:
         stream = WindowStream(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
-                              g_s_max_t=g_s_max_t, seed=seed,
+                              g_s_max_t=g_s_max_t, guidance_lowpass=guidance_lowpass, seed=seed,
                               prefix=prefix, device=device, schedule=schedule, sampler_options=sampler_options,
                               precision=precision, compile=compile, smooth=smooth, callback=on_window)
         motion = np.concatenate([stream.push(audio), stream.flush()])

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DiffusionConfig, check_g_s_max_t, check_smooth
+from ..config import DiffusionConfig, check_g_s_max_t, check_lowpass, check_smooth
 from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, as_eps_model, composite_guidance, sample, schedule_of
 from ..diffusion.schedule import EpsModel
 from ..errors import UserError
@@ -221,6 +221,9 @@ class WindowGenerator:
         g_s_max_t: the style term's guidance interval: g_s for denoising
             steps at timesteps t <= g_s_max_t (0-based, ``< schedule.steps``),
             weight 1 above (the plain style branch); None: g_s at every step.
+        guidance_lowpass: σ in frames of the low-pass guidance (the guidance's
+            extrapolation terms filtered in time; 0 = none; see
+            :mod:`cospeech.diffusion.guidance`).  Not an input of a distilled student.
         seed: non-negative int; window k's noise comes from a generator
             seeded with ``SeedSequence([seed, k])``.
         device: where the model runs.
@@ -256,11 +259,12 @@ class WindowGenerator:
     def __init__(self, model: Denoiser | PersonalizedDenoiser | GuidedStudent, *, style: Any = None,
                  sampler: str = "ddpm",
                  steps: int | None = None, g_a: float | None = None, g_s: float | None = None,
-                 g_s_max_t: int | None = None, seed: int = 0,
+                 g_s_max_t: int | None = None, guidance_lowpass: float = 0.0, seed: int = 0,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
                  compile: bool = False, smooth: float = 0.0) -> None:
         self.smooth = check_smooth(smooth)
+        self.guidance_lowpass = check_lowpass(guidance_lowpass)
         if precision not in PRECISIONS:
             raise UserError(f"unknown precision {precision!r} (choose from {', '.join(PRECISIONS)})")
         if precision == "int8" and (torch.device(device).type != "cpu" or compile):
@@ -319,6 +323,9 @@ class WindowGenerator:
             if self.student and self.g_s_max_t is not None:
                 raise UserError("a distilled student takes g_a and g_s, not a guidance interval g_s_max_t "
                                 "(--sampler dpm_solver_pp_sde runs the teacher, which takes one)")
+            if self.student and self.guidance_lowpass:
+                raise UserError("a distilled student takes g_a and g_s, not a low-pass guidance "
+                                "(--sampler dpm_solver_pp_sde runs the teacher, which takes one)")
             if self.student:  # the trunk's b(s), γ_ℓ(s), β_ℓ(s) and g_a − 1, g_s − 1: once per call (None: s∅)
                 self.style_mod = model.condition(self.style, self.g_a, self.g_s, 1)
             else:
@@ -372,7 +379,8 @@ class WindowGenerator:
         if self.student:
             return self._student_model_fn(audio_feat, seed)
         guided = composite_guidance(self.branch_fn(audio_feat, seed), self.g_a, self.g_s if self.styled else None,
-                                    g_s_max_t=self.g_s_max_t if self.styled else None)
+                                    g_s_max_t=self.g_s_max_t if self.styled else None,
+                                    lowpass=self.guidance_lowpass)
         return as_eps_model(guided, self.schedule, self.prior.parameterization)
 
     def _student_model_fn(self, audio_feat: torch.Tensor, seed: torch.Tensor) -> EpsModel:

@@ -278,6 +278,9 @@ def _teacher(teacher) -> tuple[PersonalizedModel, object]:
         raise UserError(f"{info.path}: the teacher must be a personalized (not distilled) run")
     if not np.array_equal(info.mean_dir_vec, MEAN_DIR_VEC):
         raise UserError(f"{info.path}: the teacher was trained with another normaliser (mean_dir_vec)")
+    if info.config.diffusion.guidance_lowpass:  # the stages distil the plain composite guidance
+        raise UserError(f"{info.path}: the teacher's diffusion.guidance_lowpass "
+                        f"({info.config.diffusion.guidance_lowpass:g}) is not distilled; distil a teacher with 0")
     return frozen(model), info
 
 
