@@ -11,12 +11,11 @@ g_a, g_s and σ; the ``val`` people of each world, the shipped instruments, with
 adopt σ only if its chosen point scores at most 1 point below the shipped one's and its largest
 jitter ratio over the worlds is at least 0.3 lower.
 """
-import argparse
 import json
 import sys
 from pathlib import Path
 
-from operating_point_worlds import chosen_record
+from operating_point_worlds import chosen_record, report_args, write_record
 
 from cospeech import checkpoint as ckpt
 
@@ -27,30 +26,20 @@ JITTER_GAIN = 0.3
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("out", type=Path)
-    p.add_argument("--commands", type=Path, required=True)
-    p.add_argument("--compare", type=Path, required=True)
-    p.add_argument("--tuning", nargs="+", required=True)
-    a = p.parse_args()
-    if any("=" not in t for t in a.tuning):
-        print("error: --tuning takes RUN=GUIDANCE.json", file=sys.stderr)
+    parsed = report_args(__doc__, "compare")
+    if parsed is None:
         return 2
-    for f in (a.commands, a.compare, *(t.split("=", 1)[1] for t in a.tuning)):
-        if not Path(f).is_file():
-            print(f"error: no such file: {f}", file=sys.stderr)
-            return 2
+    a, pairs = parsed
     cmp = json.loads(a.compare.read_text())
     if cmp.get("g_a") is not None:
         print("error: --compare must be measured with --point own (each run at its own point)", file=sys.stderr)
         return 2
     runs = {}
-    for t in a.tuning:
-        run, path = t.split("=", 1)
+    for run, path in pairs:
         if run not in cmp["metrics"]:
             print(f"error: {run} is not among the compared runs ({', '.join(cmp['metrics'])})", file=sys.stderr)
             return 2
-        c = chosen_record(json.loads(Path(path).read_text()))
+        c = chosen_record(json.loads(path.read_text()))
         sigma = ckpt.read_info(run).config.diffusion.guidance_lowpass
         m = {Path(w).name: v for w, v in cmp["metrics"][run].items()}
         runs[run] = {"sigma": sigma, **{k: v for k, v in c.items() if k != "source"},
@@ -65,10 +54,7 @@ def main() -> int:
     out = {"split": cmp["split"], "domain": cmp["domain"], "seeds": cmp["seeds"], "instruments": cmp["instruments"],
            "rule": {"score_slack_points": SCORE_SLACK, "jitter_gain": JITTER_GAIN}, "runs": runs,
            "commands": json.loads(a.commands.read_text())}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=1))
-    print(f"wrote {a.out}", file=sys.stderr)
-    return 0
+    return write_record(a.out, out)
 
 
 if __name__ == "__main__":

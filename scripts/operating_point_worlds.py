@@ -60,6 +60,43 @@ def chosen_record(rec: dict) -> dict:
                                           if q["fgd"] == q["scale"] == q["coupling"] == n]}
 
 
+def report_args(doc: str, record: str):
+    """A trial report's command line: ``OUT.json --commands CMDS.json --<record> FILE --tuning LABEL=GUIDANCE.json
+    ...``; returns ``(args, [(label, path), ...])``, or None after a one-line error (the caller exits 2)."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("out", type=Path)
+    p.add_argument("--commands", type=Path, required=True)
+    p.add_argument(f"--{record}", type=Path, required=True)
+    p.add_argument("--tuning", nargs="+", required=True)
+    a = p.parse_args()
+    pairs = tuning_inputs(a.tuning, (a.commands, getattr(a, record)))
+    return None if pairs is None else (a, pairs)
+
+
+def write_record(path: Path, record: dict) -> int:
+    """Write a trial's JSON record (its folder made) and say so on stderr; returns the exit status 0."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=1))
+    print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def tuning_inputs(tuning: list[str], files) -> list[tuple[str, Path]] | None:
+    """The ``LABEL=GUIDANCE.json`` pairs of a report's ``--tuning``, after checking that they and ``files``
+    exist; None after a one-line error on stderr (the caller exits 2)."""
+    if any("=" not in t for t in tuning):
+        print("error: --tuning takes LABEL=GUIDANCE.json", file=sys.stderr)
+        return None
+    pairs = [(t.split("=", 1)[0], Path(t.split("=", 1)[1])) for t in tuning]
+    for f in (*files, *(q for _, q in pairs)):
+        if not Path(f).is_file():
+            print(f"error: no such file: {f}", file=sys.stderr)
+            return None
+    return pairs
+
+
 def main() -> int:
     if len(sys.argv) < 3 or any("=" not in a for a in sys.argv[2:]):
         print("usage: operating_point_worlds.py OUT.json LABEL=GUIDANCE.json [...]", file=sys.stderr)

@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from operating_point_worlds import chosen_record
+from operating_point_worlds import chosen_record, write_record
 
 from cospeech import checkpoint as ckpt
 
@@ -79,10 +79,7 @@ def main() -> int:
                                                           "metrics": dict(sorted(refine.items(),
                                                                                  key=lambda kv: _order(kv[0])))},
            "tuning": tuning, "commands": json.loads(a.commands.read_text())}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=1))
-    print(f"wrote {a.out}", file=sys.stderr)
-    return 0
+    return write_record(a.out, out)
 
 
 if __name__ == "__main__":

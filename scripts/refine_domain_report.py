@@ -10,12 +10,11 @@ CMDS.json: ``{what: command line}`` as run.  Each model is labelled from its own
 domain its refinement read (``cospeech train refine --domain``; every domain when it has none), the
 number of identities and windows, and its step.
 """
-import argparse
 import json
 import sys
 from pathlib import Path
 
-from operating_point_worlds import chosen_record
+from operating_point_worlds import chosen_record, report_args, write_record
 
 from cospeech import checkpoint as ckpt
 
@@ -37,34 +36,21 @@ def identities(path: str) -> dict:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("out", type=Path)
-    p.add_argument("--commands", type=Path, required=True)
-    p.add_argument("--refine", type=Path, required=True)
-    p.add_argument("--tuning", nargs="+", required=True)
-    a = p.parse_args()
-    if any("=" not in t for t in a.tuning):
-        print("error: --tuning takes LABEL=GUIDANCE.json", file=sys.stderr)
+    parsed = report_args(__doc__, "refine")
+    if parsed is None:
         return 2
-    for f in (a.commands, a.refine, *(t.split("=", 1)[1] for t in a.tuning)):
-        if not Path(f).is_file():
-            print(f"error: no such file: {f}", file=sys.stderr)
-            return 2
+    a, pairs = parsed
     rec = json.loads(a.refine.read_text())
     metrics = {label(m): {Path(w).name: v for w, v in per.items()} for m, per in rec["metrics"].items()}
     data = {label(m): identities(m) for m in rec["metrics"]}
     tuning = {}
-    for t in a.tuning:
-        name, path = t.split("=", 1)
-        c = chosen_record(json.loads(Path(path).read_text()))
+    for name, path in pairs:
+        c = chosen_record(json.loads(path.read_text()))
         tuning[name] = {"model": label(c.pop("source")), **c}
     out = {"split": rec["split"], "domain": rec["domain"], "seeds": rec["seeds"], "g_a": rec["g_a"], "g_s": rec["g_s"],
            "instruments": rec["instruments"], "metrics": metrics, "data": data, "tuning": tuning,
            "commands": json.loads(a.commands.read_text())}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=1))
-    print(f"wrote {a.out}", file=sys.stderr)
-    return 0
+    return write_record(a.out, out)
 
 
 if __name__ == "__main__":

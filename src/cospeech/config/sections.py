@@ -80,22 +80,15 @@ def check_smooth(value: Any, what: str = "smooth") -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise UserError(f"{what} must be a number of frames (σ of the temporal smoothing), got {value!r}") from None
+        raise UserError(f"{what} must be a number of frames (a Gaussian's σ), got {value!r}") from None
     if isinstance(value, bool) or not (math.isfinite(v) and 0.0 <= v <= MAX_SMOOTH):
         raise UserError(f"{what} must be a σ in frames between 0 and {MAX_SMOOTH:g}, got {value!r}")
     return v
 
 
 def check_lowpass(value: Any, what: str = "guidance_lowpass") -> float:
-    """``value`` as the low-pass guidance σ in frames: a finite number in ``[0, MAX_SMOOTH]``, else a
-    one-line UserError naming ``what``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise UserError(f"{what} must be a σ in frames (0 = none), got {value!r}") from None
-    if isinstance(value, bool) or not (math.isfinite(v) and 0.0 <= v <= MAX_SMOOTH):
-        raise UserError(f"{what} must be a σ in frames between 0 and {MAX_SMOOTH:g}, got {value!r}")
-    return v
+    """``value`` as the low-pass guidance σ in frames: the same range as a smoothing σ (:func:`check_smooth`)."""
+    return check_smooth(value, what)
 
 
 def check_g_s_max_t(value: Any, steps: int, what: str = "g_s_max_t") -> int | None:
