@@ -757,22 +757,16 @@ def main() -> int:
             if (d / f).is_file():
                 bar += [r for r in json.loads((d / f).read_text()) if r["name"].startswith("student")]
         out += student_section(bar, man, repro)
-    if (d / "smoothing.json").is_file():
-        out += smoothing_section(json.loads((d / "smoothing.json").read_text()))
-    if (d / "retrain.json").is_file():
-        out += retrain_section(json.loads((d / "retrain.json").read_text()))
-    if (d / "operating_point_worlds.json").is_file():
-        out += worlds_section(json.loads((d / "operating_point_worlds.json").read_text()))
-    if (d / "refine_velocity.json").is_file():
-        out += refine_velocity_section(json.loads((d / "refine_velocity.json").read_text()))
-    if (d / "refine_domain.json").is_file():
-        out += refine_domain_section(json.loads((d / "refine_domain.json").read_text()))
-    if (d / "guidance_lowpass.json").is_file():
-        out += guidance_lowpass_section(json.loads((d / "guidance_lowpass.json").read_text()))
-    if (d / "prior_cooldown.json").is_file():
-        out += prior_cooldown_section(json.loads((d / "prior_cooldown.json").read_text()))
-    if (d / "val_diagnostics.json").is_file():
-        out += diagnostics_section(json.loads((d / "val_diagnostics.json").read_text()))
+    # the optional sections, each from its own record, in this order
+    for name, section in (("smoothing.json", smoothing_section), ("retrain.json", retrain_section),
+                          ("operating_point_worlds.json", worlds_section),
+                          ("refine_velocity.json", refine_velocity_section),
+                          ("refine_domain.json", refine_domain_section),
+                          ("guidance_lowpass.json", guidance_lowpass_section),
+                          ("prior_cooldown.json", prior_cooldown_section),
+                          ("val_diagnostics.json", diagnostics_section)):
+        if (d / name).is_file():
+            out += section(json.loads((d / name).read_text()))
     evals = sorted((int(f.parent.name.removeprefix("eval_seed")), json.loads(f.read_text()))
                    for f in d.glob("eval_seed*/metrics.json"))
     out += (eval_section(evals) + bar_section(evals)) if evals else ["*(no test evaluation yet)*", ""]

@@ -78,21 +78,30 @@ def _per_example(g: float | Tensor | None, x_t: Tensor) -> float | Tensor | None
     return g.to(x_t.device, x_t.dtype).reshape((-1,) + (1,) * (x_t.dim() - 1))
 
 
-def temporal_lowpass(d: Tensor, sigma: float) -> Tensor:
-    """``d: (B, T, D)`` filtered along T by a Gaussian of s.d. ``sigma`` frames (radius ceil(3σ), edges
-    replicated, weights summing to one: a constant passes exactly); ``sigma = 0`` returns ``d`` itself."""
-    if sigma == 0:
-        return d
+def _gaussian(sigma: float, device=None, dtype=torch.float64) -> Tensor:
+    """The (2r+1,) Gaussian of s.d. ``sigma`` frames, r = ceil(3σ), weights summing to one, computed in ``dtype``."""
     if not (sigma > 0 and math.isfinite(sigma)):
         raise ValueError(f"the low-pass sigma must be a finite number of frames >= 0, got {sigma}")
+    r = int(math.ceil(3 * sigma))
+    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, device=device, dtype=dtype) / sigma) ** 2)
+    return k / k.sum()
+
+
+def temporal_lowpass(d: Tensor, sigma: float, kernel: Tensor | None = None) -> Tensor:
+    """``d: (B, T, D)`` filtered along T by a Gaussian of s.d. ``sigma`` frames (radius ceil(3σ), edges
+    replicated, weights summing to one: a constant passes exactly); ``sigma = 0`` returns ``d`` itself.
+    ``kernel``: that Gaussian in ``d``'s device and dtype, built once by the caller (:func:`composite_guidance`
+    does, per device and dtype)."""
+    if sigma == 0:
+        return d
+    k = _gaussian(sigma, d.device, d.dtype) if kernel is None else kernel
     if d.dim() != 3:
         raise ValueError(f"temporal_lowpass needs (B, T, D), got shape {tuple(d.shape)}")
-    r = int(math.ceil(3 * sigma))
-    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, device=d.device, dtype=d.dtype) / sigma) ** 2)
+    r = (k.numel() - 1) // 2
     b, n, c = d.shape
     x = d.transpose(1, 2).reshape(b * c, 1, n)
     x = torch.nn.functional.pad(x, (r, r), mode="replicate")
-    y = torch.nn.functional.conv1d(x, (k / k.sum()).view(1, 1, -1))
+    y = torch.nn.functional.conv1d(x, k.view(1, 1, -1))
     return y.reshape(b, c, n).transpose(1, 2)
 
 
@@ -117,6 +126,7 @@ def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Te
     lowpass = float(lowpass)
     if not (lowpass >= 0 and math.isfinite(lowpass)):
         raise ValueError(f"lowpass must be a finite sigma in frames >= 0, got {lowpass}")
+    kernels: dict = {}  # the low-pass Gaussian, built once per (device, dtype) rather than at every step
 
     def model_fn(x_t: Tensor, t: Tensor) -> Tensor:
         b = x_t.shape[0]
@@ -132,7 +142,10 @@ def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Te
                              f"expected {tuple(x_stacked.shape)} ({k} branches x batch {b})")
         e = raw.reshape((k, b) + tuple(x_t.shape[1:]))
         if lowpass > 0:
-            return _lowpass_combination(e, ga, gs, tb, g_s_max_t, lowpass)
+            key = (e.device, e.dtype)
+            if key not in kernels:
+                kernels[key] = _gaussian(lowpass, e.device, e.dtype)
+            return _lowpass_combination(e, ga, gs, tb, g_s_max_t, lowpass, kernels[key])
         out = e[0] + ga * (e[1] - e[0])
         if k == 3:
             d = e[2] - e[1]
@@ -148,13 +161,14 @@ def composite_guidance(branch_fn: BranchFn, g_a: float | Tensor, g_s: float | Te
     return model_fn
 
 
-def _lowpass_combination(e: Tensor, ga, gs, tb: Tensor, g_s_max_t: int | None, sigma: float) -> Tensor:
+def _lowpass_combination(e: Tensor, ga, gs, tb: Tensor, g_s_max_t: int | None, sigma: float,
+                         kernel: Tensor) -> Tensor:
     """ε̂ = ε_last + (g_a − 1) LP(ε1 − ε0) [+ (w_s(t) − 1) LP(ε2 − ε1)] from the stacked branches ``e: (K, B, T, D)``."""
-    out = e[-1] + (ga - 1) * temporal_lowpass(e[1] - e[0], sigma)
+    out = e[-1] + (ga - 1) * temporal_lowpass(e[1] - e[0], sigma, kernel)
     if e.shape[0] == 3:
         ws = gs
         if g_s_max_t is not None:  # weight 1 above the interval: no style extrapolation there
             low = (tb <= int(g_s_max_t)).reshape((-1,) + (1,) * (e.dim() - 2)).to(e.device, e.dtype)
             ws = low * gs + (1 - low)
-        out = out + (ws - 1) * temporal_lowpass(e[2] - e[1], sigma)
+        out = out + (ws - 1) * temporal_lowpass(e[2] - e[1], sigma, kernel)
     return out
