@@ -72,9 +72,10 @@ def world_section(w):
 
 def smoothing_note(rows) -> str:
     """The temporal smoothing the rows were generated with (rows from before it existed had none)."""
-    sig = sorted({r.get("smooth", 0.0) for r in rows})
+    sig = sorted({r.get("smooth", 0.0) for r in rows}, key=str)
     return ("no temporal smoothing (measured before it existed)" if sig == [0.0] else
-            "temporal smoothing σ " + ", ".join(f"{x:g}" for x in sig) + " frames")
+            "temporal smoothing " + ", ".join(f"σ {x:g} frames" if isinstance(x, (int, float)) else
+                                              "matched to each person's enrolled jitter" for x in sig))
 
 
 def curves_section(c):
@@ -174,13 +175,50 @@ def smoothing_section(sm):
                      for k, b, how in sm["bars"])
     n = len(sm.get("worlds") or [sm.get("world")])
     return ["## Temporal smoothing (validation people)", "",
-            f"Every sampled window is smoothed in time with a Gaussian of σ frames before the cross-fade "
-            f"(`cospeech.config.DEFAULT_SMOOTH`, `--smooth`). `scripts/choose_smoothing.py` on the "
+            f"A sampled window is smoothed in time with a Gaussian of σ frames before the cross-fade; the fixed σ "
+            f"(`cospeech.config.DEFAULT_SMOOTH`, `--smooth SIGMA`) is the default where nothing is known of the "
+            f"person's own jitter (the prior, a raw embedding; a person's style: the matched smoothing below). "
+            f"`scripts/choose_smoothing.py` on the "
             f"`{sm['split']}` {sm['domain']} people of {n} world(s) ({sm['seeds']} seeds, the shipped model at "
             f"its g_a and g_s, and the shipped prior): ratios to their real motion. Rule: the largest smallest "
             f"relative margin to the bars on ours ({bars}), over every bar and every world.", "",
             *table(["σ", "world", "arm amp. ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %",
                     "prior jitter ×", "prior FGD", "margin", ""], rows), ""]
+
+
+def matched_smoothing_section(rec):
+    """The choice of c of the matched smoothing on the validation people (scripts/choose_matched_smoothing.py)."""
+    def rows_of(r, seeds, mark=""):
+        label = f"c {r['jitter_factor']:g}" if r["jitter_factor"] else f"fixed σ {r['smooth']:g}"
+        return [[f"{label}" if i == 0 else "", str(seeds) if i == 0 else "", f"`{Path(name).name}`",
+                 num(c["arm_amplitude_ratio"], ".3f"), num(c["speed_ratio"], ".3f"), num(c["jitter_ratio"], ".2f"),
+                 num(c["coupling_r_ratio"], ".3f"), num(c["fgd"]), pct(c["sra"]), f"{c['margin']:+.3f}",
+                 mark if i == 0 else ""] for i, (name, c) in enumerate(r["worlds"].items())]
+
+    rows = rows_of(rec["fixed"], rec["seeds"])
+    for r in rec["rows"]:
+        rows += rows_of(r, rec["seeds"], "**chosen**" if r["jitter_factor"] == rec["chosen"] else "")
+    conf = rec.get("confirm")
+    if conf:
+        rows += rows_of(conf["fixed"], conf["seeds"]) + rows_of(conf["chosen"], conf["seeds"], "confirmed"
+                                                                if conf["holds"] else "not confirmed")
+    grid = ", ".join(f"{g:g}" for g in rec["grid"])
+    chosen = (f"c = {rec['chosen']:g} (`cospeech.config.JITTER_MATCH_FACTOR`): smallest margin "
+              f"{next(r for r in rec['rows'] if r['jitter_factor'] == rec['chosen'])['margin']:+.3f} against the "
+              f"fixed σ's {rec['fixed']['margin']:+.3f}" + (f"; at {conf['seeds']} seeds {conf['chosen']['margin']:+.3f} "
+                                                             f"against {conf['fixed']['margin']:+.3f}" if conf else "")
+              if rec["chosen"] is not None else "no c beats the fixed σ: the fixed σ stays")
+    return ["## Matched smoothing (validation people)", "",
+            "The default smoothing of a person's generated windows (`--smooth match`): each window gets the "
+            f"smallest σ of ({grid}) frames whose jitter share (Hann-tapered window) is at most c × the jitter "
+            "share of the person's enrollment motion (the style file's `jitter`; `cospeech.generation.smoothing`). "
+            f"Without it (the prior, a raw embedding) the fixed σ {rec['fixed_smooth']:g} above. "
+            f"`scripts/choose_matched_smoothing.py` on the `{rec['split']}` {rec['domain']} people of "
+            f"{len(rec['worlds'])} worlds (the shipped model at its g_a and g_s): ratios to their real motion. "
+            f"Rule, written down before this grid ran (the window estimate and the σ grid had been picked on a first "
+            f"scratch look at the same validation people): {rec['rule']}. Chosen: {chosen}.", "",
+            *table(["smoothing", "seeds", "world", "arm amp. ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %",
+                    "margin", ""], rows), ""]
 
 
 #: issue #18's bar on the test people, per world: (label, test(row) -> bool)
@@ -286,11 +324,24 @@ def timing_note(t):
             + ("" if clean_timing(t) else ": other jobs shared the CPUs, so this is not the fresh-machine figure"))
 
 
+def eval_smoothing(metrics_by_seed) -> str:
+    """How the evaluated windows were smoothed (from the metrics' config)."""
+    cfgs = {(m["config"].get("smooth", 0.0), m["config"].get("jitter_factor")) for _, m in metrics_by_seed}
+    if len(cfgs) != 1:
+        return "smoothing differing between the worlds"
+    smooth, c = cfgs.pop()
+    if smooth == "match":
+        return (f"each person's windows smoothed to their enrolled jitter (matched smoothing, c {c:g}), the prior's "
+                "with the fixed σ")
+    return f"every window smoothed with a fixed σ {smooth:g}" if smooth else "no temporal smoothing"
+
+
 def eval_section(metrics_by_seed):
     return ["## Test metrics (unseen people, shipped models, not retrained)", "",
             "`cospeech demo --seed N`: the 7 unseen mocap people of world N (12 s of speech each, 5 seeds, the "
-            "default sampler, the model's tuned g_a and g_s). SRA in %, mean ± s.d. over seeds; FGD ours / prior; "
-            "robot: NAO-space SRA ours / prior; motion ratios to the same people's real motion.", "",
+            f"default sampler, the model's tuned g_a and g_s; {eval_smoothing(metrics_by_seed)}). SRA in %, mean ± "
+            "s.d. over seeds; FGD ours / prior; robot: NAO-space SRA ours / prior; motion ratios to the same "
+            "people's real motion.", "",
             *table(EVAL_HEADER, eval_rows(metrics_by_seed)), "",
             "Wall time of each `cospeech demo --seed N` (world, enrollment, videos, 5-seed evaluation): "
             + "; ".join(f"world {seed} {m['demo']['seconds']:.0f} s ({timing_note(m['demo'].get('timing'))})"
@@ -758,7 +809,8 @@ def main() -> int:
                 bar += [r for r in json.loads((d / f).read_text()) if r["name"].startswith("student")]
         out += student_section(bar, man, repro)
     # the optional sections, each from its own record, in this order
-    for name, section in (("smoothing.json", smoothing_section), ("retrain.json", retrain_section),
+    for name, section in (("smoothing.json", smoothing_section), ("smoothing_match.json", matched_smoothing_section),
+                          ("retrain.json", retrain_section),
                           ("operating_point_worlds.json", worlds_section),
                           ("refine_velocity.json", refine_velocity_section),
                           ("refine_domain.json", refine_domain_section),

@@ -211,8 +211,10 @@ def test_api_checks_the_style_and_accepts_raw_embeddings(env):
     audio = speech(20_000)
     s = load_style(env / "alice.style.npz")
     a = load_generator(env / "run", s, sampler="ddim", steps=2).generate(audio)
-    b = load_generator(env / "run", s.embedding, sampler="ddim", steps=2).generate(audio)
-    assert a.shape == (18, 126) and np.array_equal(a, b)
+    b = load_generator(env / "run", s.embedding, sampler="ddim", steps=2, reference_jitter=s.jitter).generate(audio)
+    assert a.shape == (18, 126) and np.array_equal(a, b)  # a raw embedding with the style's enrolled jitter
+    c = load_generator(env / "run", s.embedding, sampler="ddim", steps=2).generate(audio)
+    assert not np.array_equal(a, c)  # without it: the fixed σ
     with pytest.raises(UserError, match="another model"):
         load_generator(env / "other", s, sampler="ddim", steps=2).generate(audio)
     net, _ = checkpoint.load(env / "other")

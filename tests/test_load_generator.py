@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from cospeech import checkpoint
-from cospeech.config import DEFAULT_SMOOTH, DiffusionConfig, build_config
+from cospeech.config import DEFAULT_SMOOTH, JITTER_MATCH_FACTOR, DiffusionConfig, build_config
 from cospeech.diffusion import schedule_of
 from cospeech.enrollment import enroll_style
 from cospeech.errors import UserError
@@ -84,7 +84,7 @@ def test_the_checkpoint_interval_reaches_the_sampler(env):
     """A run whose config has diffusion.g_s_max_t generates exactly what generate() does with that
     interval, and not what it does without one."""
     audio = speech(N)
-    gen = load_generator(env / "interval", env / "interval.style.npz", seed=3, **FAST)
+    gen = load_generator(env / "interval", env / "interval.style.npz", seed=3, smooth=DEFAULT_SMOOTH, **FAST)
     net, info = checkpoint.load(env / "interval")
     s = load_style(env / "interval.style.npz").embedding
     kw = dict(style=s, g_s=4.0, seed=3, schedule=schedule_of(info.config), smooth=DEFAULT_SMOOTH, **FAST)
@@ -92,7 +92,8 @@ def test_the_checkpoint_interval_reaches_the_sampler(env):
     assert np.array_equal(out, generate(net.denoiser, audio, g_s_max_t=300, **kw))
     assert not np.allclose(out, generate(net.denoiser, audio, **kw), atol=1e-4)
     assert np.array_equal(load_generator(env / "interval", env / "interval.style.npz", seed=3, g_s_max_t=None,
-                                         **FAST).generate(audio), generate(net.denoiser, audio, **kw))
+                                         smooth=DEFAULT_SMOOTH, **FAST).generate(audio),
+                          generate(net.denoiser, audio, **kw))
     motion, ginfo = gen.generate(audio, return_info=True)
     assert ginfo["g_s_max_t"] == 300 and np.array_equal(motion, out)
     # the stream of the same generator gives the same frames
@@ -101,20 +102,32 @@ def test_the_checkpoint_interval_reaches_the_sampler(env):
 
 
 def test_the_loader_smooths_by_default_and_takes_an_override(env):
-    """Generation from a run smooths each window with DEFAULT_SMOOTH (chosen on the validation people);
-    smooth=0 is the raw sampler, and the CLI's --smooth reaches the generator; a bad value is one line."""
+    """Generation from a run smooths each window: matched to the style's enrolled jitter (its cap
+    JITTER_MATCH_FACTOR x the style's jitter) where the style carries one, else with DEFAULT_SMOOTH (both chosen
+    on the validation people); smooth=0 is the raw sampler, a number fixes σ, and the CLI's --smooth reaches the
+    generator; a bad value is one line."""
     audio = speech(N)
     net, info = checkpoint.load(env / "plain")
-    s = load_style(env / "plain.style.npz").embedding
+    style = load_style(env / "plain.style.npz")
+    s = style.embedding
     kw = dict(style=s, seed=2, schedule=schedule_of(info.config), **FAST)
-    assert DEFAULT_SMOOTH > 0
+    assert DEFAULT_SMOOTH > 0 and 0 < style.jitter < 1
     gen = load_generator(env / "plain", env / "plain.style.npz", seed=2, **FAST)
-    assert gen.options["smooth"] == DEFAULT_SMOOTH
-    assert np.array_equal(gen.generate(audio), generate(net.denoiser, audio, smooth=DEFAULT_SMOOTH, **kw))
+    cap = JITTER_MATCH_FACTOR * style.jitter
+    assert gen.options["smooth"] == 0.0 and gen.options["jitter_cap"] == pytest.approx(cap, rel=1e-12)
+    assert np.array_equal(gen.generate(audio), generate(net.denoiser, audio, jitter_cap=cap, **kw))
+    fixed = load_generator(env / "plain", s, seed=2, **FAST)  # a raw embedding: nothing known of the person
+    assert fixed.options["smooth"] == DEFAULT_SMOOTH and fixed.options["jitter_cap"] is None
+    assert np.array_equal(fixed.generate(audio), generate(net.denoiser, audio, smooth=DEFAULT_SMOOTH, **kw))
+    assert load_generator(env / "plain", s, reference_jitter=style.jitter, **FAST).options["jitter_cap"] == \
+        pytest.approx(cap, rel=1e-12)
+    assert load_generator(env / "plain", style, smooth=1.5, **FAST).options["jitter_cap"] is None
+    assert load_generator(env / "plain", style, jitter_factor=1.0, **FAST).options["jitter_cap"] == \
+        pytest.approx(style.jitter, rel=1e-12)
     raw = load_generator(env / "plain", env / "plain.style.npz", seed=2, smooth=0, **FAST).generate(audio)
     assert np.array_equal(raw, generate(net.denoiser, audio, **kw))
-    assert not np.allclose(raw, gen.generate(audio), atol=1e-4)
-    with pytest.raises(UserError, match="smooth must be a σ in frames between 0 and 5") as e:
+    assert not np.allclose(raw, fixed.generate(audio), atol=1e-4)
+    with pytest.raises(UserError, match="smooth must be 'match' or a σ in frames between 0 and 5") as e:
         load_generator(env / "plain", smooth=-1)
     assert "\n" not in str(e.value)
     from cospeech.cli import build_parser
@@ -122,17 +135,20 @@ def test_the_loader_smooths_by_default_and_takes_an_override(env):
     args = argparse.Namespace(model=str(env / "plain"), style=str(env / "plain.style.npz"), sampler="ddim",
                               steps=2, precision="fp32", compile=False, eta=0.0, g_a=None, g_s=None, seed=0,
                               device="cpu", g_s_max_t=None, smooth=None)
-    assert _source_factory(args)().generator.smooth == DEFAULT_SMOOTH
-    args.smooth = 1.5
-    assert _source_factory(args)().generator.smooth == 1.5
+    g = _source_factory(args)().generator
+    assert g.smooth == 0.0 and g.jitter_cap == pytest.approx(cap, rel=1e-12)
+    args.smooth = "1.5"
+    g = _source_factory(args)().generator
+    assert g.smooth == 1.5 and g.jitter_cap is None
     ev = build_parser().parse_args(["evaluate", "--data", "d", "--out", "o", "--smooth", "0"])
-    assert ev.smooth == 0.0
+    assert ev.smooth == "0"
 
 
 def test_g_s_zero_drops_the_style_and_kinds_are_checked(env):
     audio = speech(N)
     zero = load_generator(env / "plain", env / "plain.style.npz", g_s=0.0, **FAST)
     assert zero.style is None and zero.g_s == 0.0
+    assert zero.options["jitter_cap"] is None  # the style's jitter goes with it: the prior's smoothing
     assert np.array_equal(zero.generate(audio), load_generator(env / "plain", **FAST).generate(audio))
     with pytest.raises(UserError, match="a style needs a personalized model"):
         load_generator(env / "prior.safetensors", env / "plain.style.npz")

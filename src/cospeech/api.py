@@ -92,14 +92,15 @@ class GesturePipeline:
 
     def generate(self, audio=None, *, text: str | None = None, voice: str = "en-us", style=None,
                  g_s: float | None = None, g_a: float | None = None, g_s_max_t: int | None | str = "model",
-                 seed: int = 0, smooth: float | None = None) -> Generation:
+                 seed: int = 0, smooth: float | str | None = None) -> Generation:
         """Gestures for ``audio`` (a path, or 16 kHz float samples) or for ``text`` spoken by the offline
         TTS ``voice``; with ``style`` (a Style, a style file or None for the prior's motion).
 
         ``g_s``, ``g_a``: the guidance of ε̂ = ε0 + g_a(ε1 − ε0) + g_s(ε2 − ε1) (None: the model's);
         ``g_s_max_t``: apply g_s only at denoising timesteps t <= g_s_max_t (weight 1 above; None: at
-        every step; ``"model"``: the model's ``diffusion.g_s_max_t``); ``smooth``: σ in frames of each
-        window's temporal smoothing (None: :data:`cospeech.config.DEFAULT_SMOOTH`; 0: none)."""
+        every step; ``"model"``: the model's ``diffusion.g_s_max_t``); ``smooth``: each window's
+        temporal smoothing (None or ``"match"``: matched to the style's enrolled jitter, else
+        :data:`cospeech.config.DEFAULT_SMOOTH`; a number: that σ in frames, 0: none)."""
         from .audio import load_audio
         from .generation import load_generator
 

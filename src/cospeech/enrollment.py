@@ -37,7 +37,8 @@ from .skeleton import MEAN_DIR_VEC
 from .style import Style, model_fingerprint, utc_timestamp
 from .timebase import ENROLL_FRAMES, ENROLL_WINDOWS, motion_windows
 
-__all__ = ["embed_recording", "enroll", "enroll_style", "enrollment_start", "enrollment_windows"]
+__all__ = ["embed_recording", "enroll", "enroll_style", "enrollment_jitter", "enrollment_span", "enrollment_start",
+           "enrollment_windows"]
 
 
 def enrollment_windows(dirvec: np.ndarray, start: int = 0) -> np.ndarray:
@@ -46,13 +47,7 @@ def enrollment_windows(dirvec: np.ndarray, start: int = 0) -> np.ndarray:
     Raises :class:`UserError` when the recording is shorter than 144 frames
     (9.6 s at 15 Hz) from ``start``.
     """
-    dirvec = np.asarray(dirvec)
-    have = len(dirvec) - start
-    if have < ENROLL_FRAMES:
-        raise UserError(f"enrollment needs {ENROLL_FRAMES} frames ({ENROLL_FRAMES / FPS:.1f} s at "
-                        f"{FPS} Hz) but the recording has {max(have, 0)} ({max(have, 0) / FPS:.1f} s)")
-    seg = dirvec[start:start + ENROLL_FRAMES]
-    w = motion_windows(seg)
+    w = motion_windows(enrollment_span(dirvec, start))
     assert len(w) == ENROLL_WINDOWS
     return w
 
@@ -89,6 +84,24 @@ def enroll(model: PersonalizedModel | StyleEncoder, dirvec: np.ndarray, *, start
     device = next(encoder.parameters()).device
     s = embed_recording(encoder, torch.from_numpy(np.ascontiguousarray(windows, np.float32)).to(device))
     return s.detach().cpu().numpy().astype(np.float32)
+
+
+def enrollment_jitter(dirvec: np.ndarray, start: int = 0) -> float:
+    """Jitter share (0..1) of frames ``[start, start + 144)`` of ``dirvec`` (T, 126) @ 15 Hz: the share of
+    the enrolled motion's power above 2 Hz (:func:`cospeech.eval.metrics.jitter_share`), which the matched
+    smoothing caps a generated window by (:mod:`cospeech.generation.smoothing`)."""
+    from .eval.metrics import jitter_share
+    return jitter_share(enrollment_span(dirvec, start))
+
+
+def enrollment_span(dirvec: np.ndarray, start: int = 0) -> np.ndarray:
+    """Frames ``[start, start + 144)`` of ``dirvec``; a :class:`UserError` when fewer remain."""
+    dirvec = np.asarray(dirvec)
+    have = len(dirvec) - start
+    if have < ENROLL_FRAMES:
+        raise UserError(f"enrollment needs {ENROLL_FRAMES} frames ({ENROLL_FRAMES / FPS:.1f} s at "
+                        f"{FPS} Hz) but the recording has {max(have, 0)} ({max(have, 0) / FPS:.1f} s)")
+    return dirvec[start:start + ENROLL_FRAMES]
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -179,4 +192,4 @@ def enroll_style(model: Any, recording: Any, *, start_s: float | None = None,
             "speaker": speaker if speaker is not None else rec.speaker, "encoder": _encoder_info(net),
             "model": str(info.path) if info is not None else None, "cospeech_version": __version__,
             "created": utc_timestamp(), "enroll_seconds": round(dt, 6)}
-    return Style(s, fp, prov)
+    return Style(s, fp, prov, jitter=enrollment_jitter(rec.dirvec, start))

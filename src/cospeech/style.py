@@ -15,6 +15,11 @@ personalized model maps 9.6 s of their motion to
                               "frames": [start, end) at 15 Hz, "seconds": [..],
                               "speaker", "encoder": {"kind", "variational", "embed_dim"},
                               "model", "cospeech_version", "created", ...}
+    jitter             float64 ()  optional: the jitter share of the enrolled motion
+                              (:func:`cospeech.eval.metrics.jitter_share` of its 144 frames), which
+                              the matched smoothing caps each generated window by
+                              (:mod:`cospeech.generation.smoothing`); a file without it is
+                              smoothed with the fixed σ
 
 s only means something to the model that produced it (E_φ and the adapter
 are trained together), so :func:`check_compatible` refuses a style file
@@ -25,7 +30,9 @@ Style arithmetic is linear in embedding space: :func:`interpolate` gives
 [0, 1] extrapolates, away from the styles the adapter was trained on) and
 :func:`mix` the weighted mean ``Σ w_i s_i / Σ w_i`` (weights may be negative,
 e.g. ``a + b − c`` as weights 1, 1, −1).  The mean of dissimilar styles has a
-smaller norm than either; ``cospeech style info`` prints ‖s‖.
+smaller norm than either; ``cospeech style info`` prints ‖s‖.  The enrolled
+jitter shares combine by the same weights in log space (a geometric mean),
+clipped to [1e-6, 1]; None when any source lacks one.
 
 Generation with a style: :func:`cospeech.generation.load_generator`.
 """
@@ -70,13 +77,15 @@ class Style:
 
     ``embedding``: (D,) float32 (D = 256); ``model_fingerprint``: the
     personalized checkpoint's fingerprint; ``provenance``: JSON-serialisable
-    dict (see the module doc); ``path``: the file it was read from, if any.
+    dict (see the module doc); ``path``: the file it was read from, if any;
+    ``jitter``: the jitter share (0..1) of the enrolled motion, or None.
     """
 
     embedding: np.ndarray
     model_fingerprint: str
     provenance: dict = field(default_factory=dict)
     path: Path | None = None
+    jitter: float | None = None
 
     def __post_init__(self):
         e = np.asarray(self.embedding)
@@ -87,6 +96,11 @@ class Style:
         if not (isinstance(self.model_fingerprint, str) and self.model_fingerprint.startswith("sha256:")):
             raise StyleError(f"model fingerprint must be 'sha256:<hex>', got {self.model_fingerprint!r}")
         object.__setattr__(self, "embedding", e.astype(np.float32))
+        if self.jitter is not None:
+            j = self.jitter
+            if isinstance(j, bool) or not isinstance(j, (int, float, np.floating)) or not 0.0 <= float(j) <= 1.0:
+                raise StyleError(f"style jitter must be a jitter share between 0 and 1 (or None), got {j!r}")
+            object.__setattr__(self, "jitter", float(j))
 
     @property
     def norm(self) -> float:
@@ -116,7 +130,8 @@ def save_style(path: str | os.PathLike, style: Style) -> Path:
     with atomic_write(path) as f:
         np.savez(f, format=np.array(FORMAT), version=np.array(VERSION, dtype=np.int64),
                  embedding=style.embedding, model_fingerprint=np.array(style.model_fingerprint),
-                 provenance=np.array(prov))
+                 provenance=np.array(prov),
+                 **({} if style.jitter is None else {"jitter": np.array(style.jitter, dtype=np.float64)}))
     return path
 
 
@@ -149,7 +164,12 @@ def load_style(path: str | os.PathLike) -> Style:
     if not isinstance(prov, dict):
         raise StyleError(f"{path}: corrupt style file (provenance is not a JSON object)")
     try:
-        return Style(data["embedding"], str(data["model_fingerprint"]), prov, path)
+        jitter = None
+        if "jitter" in data:
+            if data["jitter"].shape != () or not np.issubdtype(data["jitter"].dtype, np.floating):
+                raise StyleError(f"jitter must be a float scalar, got {data['jitter'].dtype} {data['jitter'].shape}")
+            jitter = float(data["jitter"])
+        return Style(data["embedding"], str(data["model_fingerprint"]), prov, path, jitter)
     except StyleError as e:
         raise StyleError(f"{path}: corrupt style file ({e})") from None
 
@@ -202,10 +222,20 @@ def _same_model(styles: Sequence[Style]) -> str:
     return fp
 
 
-def _derived(kind: str, embedding: np.ndarray, fp: str, first: Style, **extra) -> Style:
+def _combined_jitter(styles: Sequence[Style], w: np.ndarray) -> float | None:
+    """The sources' jitter shares by weights ``w`` (summing to 1) in log space, clipped to [1e-6, 1]."""
+    if any(s.jitter is None for s in styles):
+        return None
+    if np.count_nonzero(w) == 1:  # a source itself (w = 0 or 1 of an interpolation): its jitter exactly
+        return styles[int(np.flatnonzero(w)[0])].jitter
+    logs = np.log(np.clip([s.jitter for s in styles], 1e-6, 1.0))
+    return float(np.clip(np.exp(float(np.dot(w, logs))), 1e-6, 1.0))
+
+
+def _derived(kind: str, embedding: np.ndarray, fp: str, first: Style, jitter: float | None, **extra) -> Style:
     prov = {"kind": kind, **extra, "speaker": None, "encoder": first.provenance.get("encoder"),
             "model": first.provenance.get("model"), "cospeech_version": __version__, "created": utc_timestamp()}
-    return Style(embedding.astype(np.float32), fp, prov)
+    return Style(embedding.astype(np.float32), fp, prov, jitter=jitter)
 
 
 def interpolate(a: Style, b: Style, w: float) -> Style:
@@ -218,7 +248,7 @@ def interpolate(a: Style, b: Style, w: float) -> Style:
         raise StyleError(f"interpolation weight must be a finite number, got {w!r}")
     fp = _same_model([a, b])
     e = (1.0 - w) * a.embedding.astype(np.float64) + w * b.embedding.astype(np.float64)
-    return _derived("interpolation", e, fp, a, w=float(w), formula="(1 - w) * a + w * b", a=_ref(a), b=_ref(b))
+    return _derived("interpolation", e, fp, a, _combined_jitter([a, b], np.array([1.0 - w, w])), w=float(w), formula="(1 - w) * a + w * b", a=_ref(a), b=_ref(b))
 
 
 def mix(styles: Sequence[Style], weights: Sequence[float] | None = None) -> Style:
@@ -233,5 +263,5 @@ def mix(styles: Sequence[Style], weights: Sequence[float] | None = None) -> Styl
         raise StyleError(f"mix weights must be finite with a non-zero sum, got {w.tolist()}")
     fp = _same_model(styles)
     e = sum(wi * s.embedding.astype(np.float64) for wi, s in zip(w, styles)) / w.sum()
-    return _derived("mix", e, fp, styles[0], weights=w.tolist(),
+    return _derived("mix", e, fp, styles[0], _combined_jitter(styles, w / w.sum()), weights=w.tolist(),
                     formula="sum(w_i * s_i) / sum(w_i)", sources=[_ref(s) for s in styles])

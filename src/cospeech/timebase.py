@@ -20,6 +20,9 @@ HOP = WINDOW - SEED_FRAMES
 AUDIO_WINDOW = round(WINDOW / FPS * SAMPLE_RATE)  # 36,267 samples
 ENROLL_WINDOWS = 12
 ENROLL_FRAMES = (ENROLL_WINDOWS - 1) * STRIDE + WINDOW  # 144 frames = 9.6 s
+#: the frequency above which a motion's power counts as jitter, Hz (real co-speech motion of the
+#: synthetic world keeps 2 % of its power above it; gesture strokes last 0.3-1 s)
+JITTER_CUTOFF_HZ = 2.0
 
 
 def resample_motion(x: np.ndarray, fps_in: float, fps_out: float = FPS, *, unit_vectors: bool | None = None) -> np.ndarray:

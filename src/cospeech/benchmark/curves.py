@@ -37,7 +37,7 @@ import torch
 from .. import checkpoint as ckpt
 from ..config import DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_STEPS
 from ..errors import UserError
-from ..eval.conditions import Space, enroll_styles, fgd_of, generate_for, load_net
+from ..eval.conditions import Space, enroll_jitters, enroll_styles, fgd_of, generate_for, load_net
 from ..eval.metrics import gesture_amplitude, jitter_share, mean_speed, speech_motion_coupling
 from ..eval.operating_point import VAL_DOMAIN, VAL_SPLIT
 from ..eval.protocol import EvalConfig, build_test_set, windows_of
@@ -153,12 +153,14 @@ def val_loss(net, bench: ValidationBench) -> float | None:
 
 def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: float | None = None,
                  g_a: float | None = None, sampler: str | None = None, steps: int | None = None,
-                 smooth: float | None = None, first_seed: int = 0, precision: str = "fp32") -> dict:
+                 smooth: float | str | None = None, first_seed: int = 0, precision: str = "fp32",
+                 jitter_factor: float | None = None) -> dict:
     """Every curve metric of one checkpoint (module doc), at seeds ``first_seed .. first_seed + seeds − 1``
     (a later call with the next seeds extends a row: rows of disjoint seeds pool by their ``per_seed``
     lists); ``g_a``/``g_s`` None: the checkpoint's own;
     ``sampler``/``steps`` None: the package default (a ``distilled`` run: its own sampler and steps);
-    ``smooth``: σ in frames of the generated windows' temporal smoothing (None: the package default);
+    ``smooth``: the generated windows' temporal smoothing, σ in frames or ``"match"`` (a styled run matched
+    to each person's enrollment jitter, at ``jitter_factor`` c; None: the package defaults);
     ``precision``: the forwards' arithmetic (:data:`~cospeech.generation.PRECISIONS`)."""
     info = ckpt.read_info(path)
     kind = info.kind
@@ -168,14 +170,17 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
     if steps is None and sampler != "ddpm":
         steps = int(info.extra["steps"]) if kind == "distilled" and sampler == "distilled" else DEFAULT_STEPS[sampler]
     cfg = EvalConfig(seeds=tuple(range(first_seed, first_seed + seeds)), sampler=sampler, steps=steps, eta=DEFAULT_ETA[sampler],
-                     precision=precision, **({} if smooth is None else {"smooth": smooth}))
+                     precision=precision, **({} if smooth is None else {"smooth": smooth}),
+                     **({} if jitter_factor is None else {"jitter_factor": float(jitter_factor)}))
     diff = net.info.config.diffusion
     styled = kind in ("personalized", "distilled")
     gs = (diff.g_s if g_s is None else g_s) if styled else 0.0
     ga = diff.g_a if g_a is None else float(g_a)
     styles = enroll_styles(net, bench.test_set) if styled else None
+    jitters = enroll_jitters(bench.test_set)
     row: dict = {"kind": kind, "weights": net.info.extra.get("weights"), "val_loss": val_loss(net, bench),
                  "g_a": ga, "g_s": gs, "sampler": sampler, "steps": cfg.steps, "smooth": cfg.smooth,
+                 "jitter_factor": cfg.jitter_factor,
                  "precision": precision, "seeds": list(cfg.seeds)}
     # the judge's prototypes of the validation people: once, not once per seed
     space = Space(bench.judge, bench.test_set, stride=cfg.stride) if bench.judge is not None and styled else None
@@ -184,7 +189,7 @@ def snapshot_row(path: Path, bench: ValidationBench, *, seeds: int = 1, g_s: flo
         seqs = []
         for i, p in enumerate(bench.test_set.people):
             seqs += generate_for(net, p.eval_audio, style=styles[i] if styled else None, g_a=ga, g_s=gs,
-                                 cfg=cfg, seed=seed)[0]
+                                 cfg=cfg, seed=seed, jitter=float(jitters[i]) if styled else None)[0]
         st = _motion_stats(seqs, bench.audios)
         if bench.fgd is not None:
             st["fgd"] = fgd_of(bench.fgd, bench.real_latents, [windows_of([s]) for s in seqs])

@@ -119,6 +119,8 @@ def _generate(ctx: QualityContext, sampler: str, steps: int | None, seed: int, p
                      eta=eta)
     seqs, secs, wins = [], 0.0, 0
     for i, p in enumerate(ctx.test_set.people):
+        # no person's jitter: every sampler gets the same fixed DEFAULT_SMOOTH, so that the smoothing
+        # (which matched smoothing would tune to each sampler's own jitter) does not hide their differences
         s, dt, nw = generate_for(ctx.net, p.eval_audio, style=ctx.styles[i], g_a=ctx.g_a, g_s=ctx.g_s, cfg=cfg,
                                  seed=seed)
         seqs.append(s)

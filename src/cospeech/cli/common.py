@@ -59,18 +59,21 @@ def lowpass_from_args(args) -> dict:
 
 
 def add_smooth_arg(p: argparse.ArgumentParser) -> None:
-    """``--smooth SIGMA``: σ in frames of each sampled window's temporal smoothing (read by :func:`smooth_from_args`)."""
+    """``--smooth match|SIGMA``: each sampled window's temporal smoothing (read by :func:`smooth_from_args`)."""
     from ..config import DEFAULT_SMOOTH
-    p.add_argument("--smooth", type=float, default=None, metavar="SIGMA",
-                   help=f"σ in frames (15 Hz) of the Gaussian temporal smoothing of every generated window, "
-                        f"0 = none (default {DEFAULT_SMOOTH:g}, chosen on the validation people)")
+    p.add_argument("--smooth", default=None, metavar="match|SIGMA",
+                   help="temporal smoothing of every generated window: 'match' (the default) caps each window's "
+                        "jitter at a multiple of the person's enrolled motion's (a style without it, or none: "
+                        f"σ {DEFAULT_SMOOTH:g}), or a Gaussian σ in frames (15 Hz) for every window, 0 = none; "
+                        "chosen on the validation people")
 
 
 def smooth_from_args(args) -> dict:
-    """``{}`` (the package default) when ``--smooth`` is absent, else ``{"smooth": σ}`` (checked, UserError if bad)."""
-    from ..config import check_smooth
+    """``{}`` (the package default) when ``--smooth`` is absent, else ``{"smooth": "match" or σ}`` (checked,
+    UserError if bad)."""
+    from ..config import check_smoothing
     v = getattr(args, "smooth", None)
-    return {} if v is None else {"smooth": check_smooth(v, "--smooth")}
+    return {} if v is None else {"smooth": check_smoothing(v, "--smooth")}
 
 
 def g_s_max_t_from_args(args) -> dict:

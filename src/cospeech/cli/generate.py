@@ -169,7 +169,8 @@ def run(args) -> int:
               "model_fingerprint": info.fingerprint, "style": str(style.path) if style else None,
               "style_speaker": style.speaker if style else None, "prior_only": bool(args.prior_only),
               "guidance": ginfo["guidance"], "g_a": ginfo["g_a"], "g_s": ginfo["g_s"],
-              "g_s_max_t": ginfo["g_s_max_t"], "guidance_lowpass": ginfo["guidance_lowpass"], "smooth": ginfo["smooth"], "sampler": sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
+              "g_s_max_t": ginfo["g_s_max_t"], "guidance_lowpass": ginfo["guidance_lowpass"], "smooth": ginfo["smooth"],
+              "jitter_cap": ginfo["jitter_cap"], "style_jitter": style.jitter if style else None, "sampler": sampler, "steps": ginfo["steps"], "eta": eta, "precision": precision,
               "seed": args.seed,
               **speech}
     label = ("lora" if info.kind == "lora" else "prior") if style is None else (

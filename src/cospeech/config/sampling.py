@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 from ..errors import UserError
-from .sections import DistillConfig
+from .sections import MAX_SMOOTH, DistillConfig, check_smooth
 
 
 #: The reverse processes every command offers.
@@ -25,19 +25,45 @@ DEFAULT_SAMPLER = "dpm_solver_pp_sde"
 #: ``DistillConfig.steps``; a distilled run's own step count is its default (``generation.load_generator``).
 DEFAULT_STEPS = {"ddpm": None, "ddim": 15, "dpm_solver_pp": 10, "dpm_solver_pp_sde": 15,
                  "distilled": DistillConfig.steps}
-#: σ (frames at 15 Hz) of the Gaussian temporal smoothing of every sampled window, where a run is
-#: loaded for generation (:func:`cospeech.generation.load_generator`: ``generate``, ``robot``, ``evaluate``,
-#: ``tune-guidance``, the demo, the benchmarks; ``--smooth`` overrides it, 0 turns it off).  Chosen on the
-#: validation people of the three worlds that chose (g_a, g_s), with the shipped models
-#: (docs/shipped/smoothing.json, ``scripts/choose_smoothing.py``): 0.6 is the only σ of the grid that keeps
-#: every motion bar in every world (0.55: world 0's jitter 2.04 x real; 0.65 and up: world 1's speed
-#: under 0.75 x).  (g_a, g_s) were chosen at 0.55; on those people SRA and FGD do not move with σ.
+#: σ (frames at 15 Hz) of the fixed Gaussian temporal smoothing of every sampled window, where a run is
+#: loaded for generation (:func:`cospeech.generation.load_generator`) and nothing is known of the
+#: person's own jitter (the prior; a raw embedding; a style file that does not carry it); with a
+#: person's enrollment jitter the default is :data:`MATCH_SMOOTH`.  ``--smooth SIGMA`` fixes σ for
+#: every window, 0 turns it off.  Chosen on the validation people of the three worlds that chose (g_a, g_s), with the
+#: shipped models (docs/shipped/smoothing.json, ``scripts/choose_smoothing.py``): 0.6 is the only σ of the
+#: grid that keeps every motion bar in every world (0.55: world 0's jitter 2.04 x real; 0.65 and up:
+#: world 1's speed under 0.75 x).  (g_a, g_s) were chosen at 0.55; on those people SRA and FGD do not move with σ.
 DEFAULT_SMOOTH = 0.6
+#: ``smooth=MATCH_SMOOTH`` (the default where the person's enrollment jitter is known, ``--smooth match``):
+#: each window smoothed with the smallest σ of :data:`MATCH_SMOOTH_GRID` whose jitter share is at most
+#: :data:`JITTER_MATCH_FACTOR` x the jitter share of the person's enrollment motion
+#: (:mod:`cospeech.generation.smoothing`).
+MATCH_SMOOTH = "match"
+#: the σ (frames) a matched window may get, ascending; 0 first: a window as smooth as its person stays as sampled
+MATCH_SMOOTH_GRID = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
+#: c of the matched smoothing's cap, c x the enrollment motion's jitter share.  Chosen on the validation
+#: people of the three tuning worlds (docs/shipped/smoothing.json, ``scripts/choose_smoothing.py``): the
+#: largest smallest margin to the motion bars over every bar and world of the grid 1.5-2.5, above the best
+#: fixed σ's; the window estimate (Hann-tapered, 34 frames) runs about 1.5x the sequence's, so c 2.25 lets a
+#: window about 1.5x its person's jitter.
+JITTER_MATCH_FACTOR = 2.25
 #: DDIM's η when none is given (the other samplers take none: 0).
 DEFAULT_ETA = {"ddpm": 0.0, "ddim": 1.0, "dpm_solver_pp": 0.0, "dpm_solver_pp_sde": 0.0, "distilled": 0.0}
 #: ``sampler=MODEL_SAMPLER``: the run's own default (a distilled run: ``distilled`` at its steps; any
 #: other: :data:`DEFAULT_SAMPLER`), resolved when the run is loaded.
 MODEL_SAMPLER = "model"
+
+
+def check_smoothing(value, what: str = "smooth") -> float | str:
+    """``value`` as a smoothing choice: :data:`MATCH_SMOOTH` or a fixed σ in frames
+    (:func:`~cospeech.config.sections.check_smooth`); anything else is a one-line UserError naming ``what``."""
+    if isinstance(value, str) and value.strip().lower() == MATCH_SMOOTH:
+        return MATCH_SMOOTH
+    try:
+        return check_smooth(value, what)
+    except UserError:
+        raise UserError(f"{what} must be {MATCH_SMOOTH!r} or a σ in frames between 0 and {MAX_SMOOTH:g}, "
+                        f"got {value!r}") from None
 
 
 def sampling_choice(sampler: str, steps: int | None = None, eta: float | None = None,

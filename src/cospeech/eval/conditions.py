@@ -30,7 +30,7 @@ from torch import nn
 
 from ..checkpoint import load
 from ..config import ddim_eta_options
-from ..enrollment import enroll
+from ..enrollment import enroll, enrollment_jitter
 from ..errors import UserError
 from ..generation import load_generator, n_frames_for, n_windows_for
 from .protocol import EvalConfig, EvalModels, TestSet, windows_of
@@ -169,17 +169,26 @@ def enroll_styles(net: Net, test_set: TestSet) -> np.ndarray:
     return np.stack([enroll(net.module, p.enroll, mean_dir_vec=mean) for p in test_set.people])
 
 
+def enroll_jitters(test_set: TestSet) -> np.ndarray:
+    """The enrollment motion's jitter share of every candidate, ``(|C|,)`` (what the matched smoothing of
+    a style's generation caps each window by; model-free: the same for every model)."""
+    return np.array([enrollment_jitter(p.enroll) for p in test_set.people])
+
+
 def generate_for(net: Net, audios: list[np.ndarray], *, style: np.ndarray | None, g_a: float, g_s: float,
-                 cfg: EvalConfig, seed: int, tick=None) -> tuple[list[np.ndarray], float, int]:
+                 cfg: EvalConfig, seed: int, tick=None, jitter: float | None = None) -> tuple[list[np.ndarray], float, int]:
     """Motion for each 16 kHz speech segment -> (sequences (T_k, 126), seconds, windows generated).
 
     ``style=None`` or ``g_s = 0``: audio guidance only (the style branch is
     not evaluated).  Noise seed ``seed`` for every segment (common random
     numbers across conditions).  ``tick()`` after each segment.  The style-guidance interval is
     ``cfg.g_s_max_t`` and the low-pass guidance ``cfg.guidance_lowpass`` (default ``"model"``: the
-    model's; :func:`cospeech.generation.load_generator`).
+    model's; :func:`cospeech.generation.load_generator`).  ``jitter``: the enrollment jitter share of the
+    person generated for (the style's owner, :func:`enroll_jitters`), for ``cfg.smooth = "match"``; None
+    (the prior: no person): the fixed :data:`~cospeech.config.DEFAULT_SMOOTH`.
     """
     gen = load_generator(net.module, style, info=net.info, device=cfg.device, g_a=g_a,
+                         reference_jitter=jitter, jitter_factor=cfg.jitter_factor,
                          g_s=g_s if style is not None else 0.0, g_s_max_t=cfg.g_s_max_t,
                          guidance_lowpass=cfg.guidance_lowpass, smooth=cfg.smooth, sampler=cfg.sampler,
                          steps=cfg.steps, seed=seed,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UserError
+from ..timebase import JITTER_CUTOFF_HZ  # noqa: F401  (re-exported: one value for the package)
 
 
 def jerk(x: np.ndarray) -> float:
@@ -52,10 +53,6 @@ def gesture_amplitude(x: np.ndarray, columns=None, *, window: int = 34, stride: 
     starts = range(0, len(x) - window + 1, stride) if len(x) >= window else [0]
     return float(np.mean([x[a:a + window].std(axis=0).mean() for a in starts]))
 
-
-#: the frequency above which :func:`jitter_share` counts motion power, Hz (real co-speech motion of the
-#: synthetic world keeps 2 % of its power above it; gesture strokes last 0.3-1 s)
-JITTER_CUTOFF_HZ = 2.0
 
 
 def jitter_share(x: np.ndarray, columns=None, *, fps: float = 15.0, cutoff_hz: float = JITTER_CUTOFF_HZ) -> float:

@@ -69,7 +69,7 @@ from ..data.holdout import VAL_SPLIT as HELD_IN_SPLIT
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, WINDOW
 from ..skeleton import ARM_COLUMNS
-from .conditions import Net, Space, enroll_styles, fgd_of, generate_for
+from .conditions import Net, Space, enroll_jitters, enroll_styles, fgd_of, generate_for
 from .metrics import gesture_amplitude, mean_speed, speech_motion_coupling
 from .protocol import EvalConfig, Span, TestSet, build_test_set, person_from_spans, windows_of
 from .scorers import FGDScorer, Judge
@@ -137,7 +137,7 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     if robot_judge is not None:
         spaces["robot_sra"] = Space(robot_judge, ts, stride=stride)
     real = fgd.latents(np.concatenate([p.eval_windows(stride) for p in ts.people]))
-    styles = enroll_styles(net, ts)
+    styles, jitters = enroll_styles(net, ts), enroll_jitters(ts)
     real_seqs = [m for p in ts.people for m in p.eval_motion]
     audios = [a for p in ts.people for a in p.eval_audio]
     out = {"chance": ts.chance, "g_a": float(g_a), "real": _motion_of(real_seqs, audios), "prior": None,
@@ -146,7 +146,8 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
         row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd", "arm_amplitude", "speed", "speech_r")}
         for seed in cfg.seeds:
             seqs = [generate_for(net, p.eval_audio, style=styles[i] if g else None, g_a=g_a, g_s=g, cfg=cfg,
-                                 seed=seed)[0] for i, p in enumerate(ts.people)]
+                                 seed=seed, jitter=float(jitters[i]) if g else None)[0]
+                    for i, p in enumerate(ts.people)]
             for k, sp in spaces.items():
                 row[k].append(sp.score(sp.embed_sequences(seqs))["sra"])
             row["fgd"].append(fgd_of(fgd, real, [windows_of(s, stride) for s in seqs]))
@@ -269,3 +270,32 @@ def choose_smoothing(rows: Sequence[dict], bars: Sequence[tuple[str, float, str]
         raise UserError("every smoothing σ must be measured on the same (non-empty) set of worlds")
     best = max(rows, key=lambda r: (min(bar_margin(w, bars) for w in r["worlds"].values()), -float(r["smooth"])))
     return float(best["smooth"])
+
+
+#: how far (SRA points, the mean over the worlds) matched smoothing may fall below the fixed σ's
+MATCH_SRA_TOLERANCE = 1.0
+
+
+def choose_jitter_factor(rows: Sequence[dict], fixed: dict, bars: Sequence[tuple[str, float, str]] = MOTION_BARS,
+                         sra_tolerance: float = MATCH_SRA_TOLERANCE) -> float | None:
+    """c of the matched smoothing (``rows``: ``{"jitter_factor": c, "worlds": {name: ratios of ours, "sra"}}``)
+    against the fixed σ (``fixed``: one such row without ``jitter_factor``): the c whose smallest margin over
+    every bar and world is largest (a tie goes to the larger c: less smoothing), if that margin beats the fixed
+    σ's and its mean SRA over the worlds is at most ``sra_tolerance`` points below the fixed σ's; else None
+    (keep the fixed σ)."""
+    if not rows:
+        raise UserError("no jitter factor to choose from")
+    names = set(fixed["worlds"])
+    if not names or any(set(r["worlds"]) != names for r in rows):
+        raise UserError("every jitter factor must be measured on the fixed σ's (non-empty) set of worlds")
+
+    def margin(r: dict) -> float:
+        return min(bar_margin(w, bars) for w in r["worlds"].values())
+
+    def sra(r: dict) -> float:
+        return 100.0 * float(np.mean([w["sra"] for w in r["worlds"].values()]))
+
+    best = max(rows, key=lambda r: (margin(r), float(r["jitter_factor"])))
+    if margin(best) > margin(fixed) and sra(best) >= sra(fixed) - sra_tolerance:
+        return float(best["jitter_factor"])
+    return None

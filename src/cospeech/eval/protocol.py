@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DEFAULT_SAMPLER, DEFAULT_SMOOTH, check_lowpass, check_smooth, sampling_choice
+from ..config import DEFAULT_SAMPLER, JITTER_MATCH_FACTOR, MATCH_SMOOTH, check_lowpass, check_smoothing, sampling_choice
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, STRIDE, WINDOW, audio_start, motion_windows
 from ..tts import DEFAULT_TTS_VOICES
@@ -81,9 +81,11 @@ class EvalConfig:
     .paragraph(tts_sentences)``, the same text for every voice).  ``precision``:
     the denoiser's arithmetic (``fp32``, ``bf16`` or ``int8``: see
     :class:`~cospeech.generation.WindowGenerator`).  ``eta``: DDIM's η (0 =
-    deterministic; 1 with every step = DDPM's ancestral noise).  ``smooth``: σ in frames of the
-    temporal smoothing of every generated window (:class:`~cospeech.generation.WindowGenerator`;
-    the real motion is never smoothed).
+    deterministic; 1 with every step = DDPM's ancestral noise).  ``smooth``: the temporal smoothing of
+    every generated window: ``"match"`` (default; a personalized condition matched to the jitter of the
+    style's owner's enrollment motion, the prior the fixed :data:`~cospeech.config.DEFAULT_SMOOTH`) or
+    a fixed σ in frames for every condition (:func:`cospeech.generation.load_generator`; the real
+    motion is never smoothed); ``jitter_factor``: c of the matched cap, c x the enrollment jitter share.
     """
 
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -106,7 +108,8 @@ class EvalConfig:
     device: str = "cpu"
     precision: str = "fp32"
     eta: float | None = None
-    smooth: float = DEFAULT_SMOOTH
+    smooth: float | str = MATCH_SMOOTH
+    jitter_factor: float = JITTER_MATCH_FACTOR
 
     def __post_init__(self):
         # None = the sampler's default (cospeech.config.DEFAULT_STEPS / DEFAULT_ETA), filled in here so
@@ -122,7 +125,10 @@ class EvalConfig:
         if not (self.g_s_max_t is None or self.g_s_max_t == "model"
                 or (isinstance(self.g_s_max_t, int) and not isinstance(self.g_s_max_t, bool) and self.g_s_max_t >= 0)):
             raise UserError(f"g_s_max_t must be a timestep index, None or 'model', got {self.g_s_max_t!r}")
-        check_smooth(self.smooth, "smooth")
+        object.__setattr__(self, "smooth", check_smoothing(self.smooth, "smooth"))
+        if isinstance(self.jitter_factor, bool) or not (isinstance(self.jitter_factor, (int, float))
+                                                       and 0 < self.jitter_factor < 100):
+            raise UserError(f"jitter_factor must be a number between 0 and 100, got {self.jitter_factor!r}")
         if self.guidance_lowpass != "model":
             check_lowpass(self.guidance_lowpass, "guidance_lowpass")
         if self.primary not in self.domains:

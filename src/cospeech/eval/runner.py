@@ -45,7 +45,7 @@ from .. import FPS, SAMPLE_RATE, __version__
 from ..config import DiffusionConfig
 from ..errors import UserError
 from ..timebase import WINDOW
-from .conditions import Space, enroll_styles, fgd_of, generate_for, load_models
+from .conditions import Space, enroll_jitters, enroll_styles, fgd_of, generate_for, load_models
 from .protocol import (ABLATIONS, DEFAULT_SECTIONS, SECTIONS, EvalConfig, EvalModels, build_test_set, sweep_key,
                        windows_of)
 from .sra import derangement
@@ -152,6 +152,8 @@ class _Evaluation:
         self.gen_domains = self.human or ([P] if "robot" in want else [])
         self.styles = {d: enroll_styles(L.model, self.sets[d])
                        for d in set(self.gen_domains) | ({P} if "tts" in want else set())}
+        # each person's enrollment jitter (the matched smoothing of their generated windows), model-free
+        self.jitters = {d: enroll_jitters(ts) for d, ts in self.sets.items()}
         say("prototypes and real-motion embeddings")
         judged = set(self.human) | ({P} if want & {"tts", "ablation"} else set())
         self.spaces = {d: Space(L.judge, self.sets[d], stride=cfg.stride) for d in judged} if L.judge else {}
@@ -217,9 +219,9 @@ class _Evaluation:
             M["ablation"] = {n: {"sra": [], "fgd": []} for n in self.abl_names}
         return M
 
-    def _gen(self, net, audios, style, g_s, seed):
+    def _gen(self, net, audios, style, g_s, seed, jitter):
         return generate_for(net, audios, style=style, g_a=self.g_a, g_s=g_s, cfg=self.cfg, seed=seed,
-                            tick=self.bar.update)
+                            tick=self.bar.update, jitter=jitter)
 
     def _human_scores(self, d, seqs, owner=None) -> dict:
         r = dict(self.spaces[d].score(self.spaces[d].embed_sequences(seqs), owner)) if d in self.spaces else {}
@@ -235,9 +237,12 @@ class _Evaluation:
             net = self.L.prior if name == "prior" else self.L.model
             owner = perm if name == "wrong" else None
             st = self.styles[d][perm] if name == "wrong" else self.styles[d]
+            jt = self.jitters[d][perm] if name == "wrong" else self.jitters[d]  # a style comes with its owner's
             seqs, secs, wins = [], 0.0, 0
             for i, p in enumerate(ts.people):
-                s, dt, nw = self._gen(net, p.eval_audio, None if name == "prior" else st[i], gs or 0.0, seed)
+                prior = name == "prior"
+                s, dt, nw = self._gen(net, p.eval_audio, None if prior else st[i], gs or 0.0, seed,
+                                      None if prior else float(jt[i]))
                 seqs.append(s)
                 secs, wins = secs + dt, wins + nw
             r = self._human_scores(d, seqs, owner) if d in self.human else {}
@@ -261,10 +266,11 @@ class _Evaluation:
     def tts(self, seed: int, k: int) -> None:
         """Ours and wrong style on the TTS speech of every voice; macro-average over voices (seed index k)."""
         ts, perm, sp, T = self.sets[self.P], self.perms[self.P], self.spaces[self.P], self.M["main"]["tts"]
-        S = self.styles[self.P]
+        S, J = self.styles[self.P], self.jitters[self.P]
         for v, audio in self.tts_audio.items():
             self.bar.set_postfix_str(f"seed {seed} tts {v}")
-            ours = [self._gen(self.L.model, [audio], S[i], self.g_s, seed)[0] for i in range(len(ts.people))]
+            ours = [self._gen(self.L.model, [audio], S[i], self.g_s, seed, float(J[i]))[0]
+                    for i in range(len(ts.people))]
             # every person hears the same speech with the same noise, so person i's wrong-style motion
             # (style perm[i]) IS person perm[i]'s ours, bit for bit: reuse it rather than generate it again
             wrong = [ours[j] for j in perm]
@@ -280,17 +286,19 @@ class _Evaluation:
 
     def ablation(self, seed: int) -> None:
         """Each ablation variant on the primary set: its own styles (LoRA: none, its per-user network)."""
-        ts = self.sets[self.P]
+        ts, J = self.sets[self.P], self.jitters[self.P]
         for name in self.abl_run:
             self.bar.set_postfix_str(f"seed {seed} ablation {name}")
             v = self.L.ablation.get(name, self.L.model)
             if isinstance(v, dict):  # per-user LoRA: audio guidance only
-                seqs = [self._gen(v[p.name], p.eval_audio, None, 0.0, seed)[0] for p in ts.people]
+                seqs = [self._gen(v[p.name], p.eval_audio, None, 0.0, seed, float(J[i]))[0]
+                        for i, p in enumerate(ts.people)]
             else:
                 if (name, self.P) not in self.styles:
                     self.styles[(name, self.P)] = enroll_styles(v, ts)
                 st = self.styles[(name, self.P)]
-                seqs = [self._gen(v, p.eval_audio, st[i], self.g_s, seed)[0] for i, p in enumerate(ts.people)]
+                seqs = [self._gen(v, p.eval_audio, st[i], self.g_s, seed, float(J[i]))[0]
+                        for i, p in enumerate(ts.people)]
             r = self._human_scores(self.P, seqs)
             for key in ("sra", "fgd"):
                 self.M["ablation"][name][key].append(r[key])

@@ -21,9 +21,14 @@
    (a style is then refused);
 5. checks a :class:`~cospeech.style.Style` against the model's fingerprint,
    and drops the style when g_s = 0 (ε̂ = ε0 + g_a(ε1 − ε0) + 0·(ε2 − ε1): the
-   style branch is not evaluated and the result is exactly the ``style=None`` one);
-6. fills in the temporal smoothing of the sampled windows
-   (:data:`cospeech.config.DEFAULT_SMOOTH`, chosen on the validation people).
+   style branch is not evaluated and the result is exactly the ``style=None`` one: the style's
+   jitter is dropped with it);
+6. fills in the temporal smoothing of the sampled windows: matched to the person
+   (:data:`cospeech.config.MATCH_SMOOTH`: each window's jitter share capped at
+   :data:`~cospeech.config.JITTER_MATCH_FACTOR` x the enrolled motion's, the
+   :class:`~cospeech.style.Style`'s ``jitter``), or where that is unknown (no style, a raw
+   embedding without ``reference_jitter``) the fixed :data:`cospeech.config.DEFAULT_SMOOTH`;
+   both chosen on the validation people.
 
 The :class:`Generator` it returns holds the network and the
 :class:`~cospeech.generation.WindowGenerator` options; :meth:`Generator.generate`
@@ -41,7 +46,8 @@ import numpy as np
 import torch
 
 from ..checkpoint import CheckpointInfo, load
-from ..config import DEFAULT_SMOOTH, DiffusionConfig, check_g_s_max_t, check_lowpass, check_smooth
+from ..config import (DEFAULT_SMOOTH, JITTER_MATCH_FACTOR, MATCH_SMOOTH, DiffusionConfig, check_g_s_max_t,
+                      check_lowpass, check_smoothing)
 from ..diffusion import schedule_of
 from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser, PersonalizedModel
@@ -57,7 +63,7 @@ __all__ = ["Generator", "MODEL", "generation_checkpoint", "load_generator"]
 MODEL = "model"
 #: keyword arguments :func:`load_generator` passes on to :class:`~cospeech.generation.WindowGenerator`
 OPTIONS = ("sampler", "steps", "seed", "g_a", "g_s", "g_s_max_t", "guidance_lowpass", "schedule", "sampler_options",
-           "precision", "compile", "smooth")
+           "precision", "compile", "smooth", "reference_jitter", "jitter_factor")
 
 
 @dataclass(frozen=True)
@@ -169,8 +175,12 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     none); ``sampler`` (default ``"ddpm"``; for a distilled run ``"distilled"``
     at its steps; ``"model"``: the run's own default, see :func:`_sampling_defaults`), ``steps``,
     ``seed``, ``sampler_options``, ``precision``, ``compile``, ``schedule``
-    (default: the checkpoint's training schedule), ``smooth`` (σ in frames of
-    each window's temporal smoothing; None = :data:`~cospeech.config.DEFAULT_SMOOTH`, 0 = none).  A bad value is a
+    (default: the checkpoint's training schedule), ``smooth`` (each window's temporal smoothing:
+    None or :data:`~cospeech.config.MATCH_SMOOTH` = matched to the person where their enrollment
+    jitter is known, else the fixed :data:`~cospeech.config.DEFAULT_SMOOTH`; a number = that σ in
+    frames for every window, 0 = none), ``reference_jitter`` (the person's enrollment jitter share,
+    :func:`cospeech.enrollment.enrollment_jitter`; None = the Style's ``jitter``), ``jitter_factor`` (c of
+    the matched cap c x reference; None = :data:`~cospeech.config.JITTER_MATCH_FACTOR`).  A bad value is a
     one-line :class:`UserError`.
     """
     unknown = sorted(set(overrides) - set(OPTIONS))
@@ -201,11 +211,24 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     student = isinstance(net, (DistilledModel, GuidedStudent))
     opts["guidance_lowpass"] = (0.0 if student else diff.guidance_lowpass) if lp is None or (
         isinstance(lp, str) and lp == MODEL) else check_lowpass(lp, "guidance_lowpass")
-    opts["smooth"] = DEFAULT_SMOOTH if overrides.get("smooth") is None else check_smooth(overrides["smooth"])
-    opts["device"] = device
-
     if isinstance(style, (str, os.PathLike)):
         style = load_style(style)
+    smooth = MATCH_SMOOTH if overrides.get("smooth") is None else check_smoothing(overrides["smooth"])
+    reference = opts.pop("reference_jitter", None)
+    factor = opts.pop("jitter_factor", None)
+    factor = JITTER_MATCH_FACTOR if factor is None else factor
+    if isinstance(factor, bool) or not isinstance(factor, (int, float, np.floating)) or not 0 < float(factor) < 100:
+        raise UserError(f"jitter_factor must be a number between 0 and 100, got {factor!r}")
+    if reference is None and isinstance(style, Style) and opts["g_s"] != 0.0:  # g_s = 0: the style is dropped
+        reference = style.jitter
+    if reference is not None and (isinstance(reference, bool) or not isinstance(reference, (int, float, np.floating))
+                                  or not 0.0 <= float(reference) <= 1.0):
+        raise UserError(f"reference_jitter must be a jitter share between 0 and 1, got {reference!r}")
+    matched = smooth == MATCH_SMOOTH and reference is not None
+    opts["smooth"] = 0.0 if matched else DEFAULT_SMOOTH if smooth == MATCH_SMOOTH else smooth
+    opts["jitter_cap"] = min(1.0, float(factor) * float(reference)) if matched else None
+    opts["device"] = device
+
     if isinstance(net, (PersonalizedModel, PersonalizedDenoiser, GuidedStudent)):
         if isinstance(style, Style) and (info is not None or isinstance(net, PersonalizedModel)):
             check_compatible(style, info if info is not None else net)  # (a bare denoiser has no fingerprint)

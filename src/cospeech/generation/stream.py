@@ -47,13 +47,13 @@ class WindowStream:
                  g_s_max_t: int | None = None, guidance_lowpass: float = 0.0, seed: int = 0, prefix: Any = None,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
-                 compile: bool = False, smooth: float = 0.0,
+                 compile: bool = False, smooth: float = 0.0, jitter_cap: float | None = None,
                  callback: Callable[[WindowInfo], None] | None = None) -> None:
         self.generator = WindowGenerator(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
                                          g_s_max_t=g_s_max_t, guidance_lowpass=guidance_lowpass, seed=seed,
                                          device=device, schedule=schedule,
                                          sampler_options=sampler_options, precision=precision,
-                                         compile=compile, smooth=smooth)
+                                         compile=compile, smooth=smooth, jitter_cap=jitter_cap)
         self.callback = callback
         self._seed = self.generator.initial_seed(prefix)
         self._tail: np.ndarray | None = None  # last window's raw last 4 frames (model space)
@@ -109,6 +109,7 @@ class WindowStream:
             "compiled": g.compiled,
             "guidance": "composite" if g.styled else "audio", "g_a": g.g_a, "g_s": g.g_s,
             "g_s_max_t": g.g_s_max_t, "guidance_lowpass": g.guidance_lowpass, "smooth": g.smooth,
+            "jitter_cap": g.jitter_cap, "window_smooth": [w.smooth for w in self._log],
             "device": str(g.device), "n_windows": len(self._log), "window_seconds": secs,
             "forwards": [w.forwards for w in self._log], "total_forwards": sum(w.forwards for w in self._log),
             "total_seconds": float(sum(secs)), "frames": self.frames_out, "audio_seconds": audio_s,
@@ -157,7 +158,7 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
              schedule: NoiseSchedule | None = None,
              sampler_options: Mapping[str, Any] | None = None,
              precision: str = "fp32", compile: bool = False,
-             smooth: float = 0.0) -> np.ndarray | tuple[np.ndarray, dict]:
+             smooth: float = 0.0, jitter_cap: float | None = None) -> np.ndarray | tuple[np.ndarray, dict]:
     """Co-speech gestures for ``audio: (N,) @ 16 kHz`` -> ``(T, 126)`` unit dirvecs @ 15 Hz.
 
     ``T = floor(N · 15 / 16000)`` (audio shorter than one frame, 1/15 s, is a
@@ -185,7 +186,8 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
     see :class:`WindowGenerator`); ``compile``: ``torch.compile`` the
     forwards (first window slow).  ``smooth``: σ in frames of the Gaussian temporal
     smoothing of each sampled window before the cross-fade (0 = none; see
-    :class:`WindowGenerator`).  ``device``: the model
+    :class:`WindowGenerator`); ``jitter_cap``: matched smoothing instead, each window the smallest σ
+    whose jitter share is at most this (:mod:`cospeech.generation.smoothing`).  ``device``: the model
     is moved there and put in eval mode.  See :mod:`cospeech.generation` for
     windows, seeds and blending.
     """
@@ -205,7 +207,8 @@ def generate(model: Denoiser | PersonalizedDenoiser, audio: Any, *, style: Any =
         stream = WindowStream(model, style=style, sampler=sampler, steps=steps, g_a=g_a, g_s=g_s,
                               g_s_max_t=g_s_max_t, guidance_lowpass=guidance_lowpass, seed=seed,
                               prefix=prefix, device=device, schedule=schedule, sampler_options=sampler_options,
-                              precision=precision, compile=compile, smooth=smooth, callback=on_window)
+                              precision=precision, compile=compile, smooth=smooth, jitter_cap=jitter_cap,
+                              callback=on_window)
         motion = np.concatenate([stream.push(audio), stream.flush()])
     finally:
         bar.close()

@@ -14,7 +14,7 @@ import inspect
 import math
 import time
 import weakref
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DiffusionConfig, check_g_s_max_t, check_lowpass, check_smooth
+from ..config import MATCH_SMOOTH_GRID, DiffusionConfig, check_g_s_max_t, check_lowpass, check_smooth
 from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, as_eps_model, composite_guidance, sample, schedule_of
 from ..diffusion.schedule import EpsModel
 from ..errors import UserError
@@ -30,6 +30,7 @@ from ..models import Denoiser, PersonalizedDenoiser
 from ..models.student import GuidedStudent
 from ..skeleton import DIM, normalize, normalize_vectors
 from ..timebase import HOP, SEED_FRAMES, WINDOW
+from .smoothing import matched_smooth_window, smooth_window
 
 __all__ = ["HOP", "PRECISIONS", "WindowInfo", "WindowGenerator", "bf16_supported", "n_frames_for", "n_windows_for",
            "resolve_precision", "smooth_window"]
@@ -42,25 +43,18 @@ PRECISIONS = ("fp32", "bf16", "int8")
 
 
 
-def smooth_window(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Gaussian temporal smoothing of windows ``x: (B, T, D)`` along T with σ = ``sigma`` frames (15 Hz).
-
-    The kernel ``exp(−k²/2σ²)``, ``|k| <= ceil(3σ)``, normalised to sum 1,
-    with the edge frames repeated beyond the window (so a constant window is
-    unchanged, up to float rounding).  ``sigma = 0`` returns ``x`` itself.
-    Within one window only, so it adds no latency to streaming: the
-    window's frames are smoothed before the cross-fade with its neighbours.
-    """
-    if sigma == 0:
-        return x
-    r = int(math.ceil(3 * sigma))
-    k = torch.arange(-r, r + 1, dtype=torch.float64)
-    k = torch.exp(-0.5 * (k / sigma) ** 2)
-    k = (k / k.sum()).to(x.dtype)
-    b, n, d = x.shape
-    h = x.transpose(1, 2).reshape(b * d, 1, n)
-    h = torch.nn.functional.pad(h, (r, r), mode="replicate")
-    return torch.nn.functional.conv1d(h, k.view(1, 1, -1)).reshape(b, d, n).transpose(1, 2).contiguous()
+def _check_cap(cap: Any, grid: Sequence[float], smooth: float) -> tuple[float | None, tuple[float, ...]]:
+    """The matched smoothing's cap and grid, checked (one-line UserErrors)."""
+    grid = tuple(check_smooth(g, "smooth_grid") for g in grid)
+    if not grid or list(grid) != sorted(set(grid)):
+        raise UserError(f"smooth_grid must be ascending σ values without repeats, got {grid}")
+    if cap is None:
+        return None, grid
+    if isinstance(cap, bool) or not isinstance(cap, (int, float, np.floating)) or not 0.0 <= float(cap) <= 1.0:
+        raise UserError(f"jitter_cap must be a jitter share between 0 and 1 (or None), got {cap!r}")
+    if smooth:
+        raise UserError("give a fixed smoothing σ or a jitter_cap (matched smoothing), not both")
+    return float(cap), grid
 
 
 def n_frames_for(n_samples: int) -> int:
@@ -80,7 +74,8 @@ class WindowInfo:
     ``seed``: the (4, 126) model-space seed it was conditioned on;
     ``window``: its raw (34, 126) model-space sampler output, before
     blending; ``seconds``: wall time (audio encoding + sampling);
-    ``forwards``: batched denoiser calls (= the sampler's steps).
+    ``forwards``: batched denoiser calls (= the sampler's steps);
+    ``smooth``: the σ (frames) its temporal smoothing used (matched smoothing: this window's).
     """
 
     index: int
@@ -89,6 +84,7 @@ class WindowInfo:
     window: np.ndarray
     seconds: float
     forwards: int
+    smooth: float = 0.0
 
 
 #: CPU flags of native bfloat16 arithmetic (Linux ``/proc/cpuinfo`` names)
@@ -249,6 +245,14 @@ class WindowGenerator:
             windows carry more power above 2 Hz than real motion (on the
             validation people 2.2x the real jitter share with the shipped
             models); :data:`cospeech.config.DEFAULT_SMOOTH` is the σ chosen there.
+        jitter_cap: matched smoothing (:mod:`cospeech.generation.smoothing`):
+            each window gets the smallest σ of ``smooth_grid`` whose window
+            jitter share is at most this (0..1), instead of ``smooth``
+            (which must then be 0); None = the fixed σ ``smooth``.
+            :func:`~cospeech.generation.load_generator` sets it to
+            :data:`~cospeech.config.JITTER_MATCH_FACTOR` x the person's enrollment jitter share.
+        smooth_grid: the σ (frames, ascending) ``jitter_cap`` chooses from
+            (default :data:`~cospeech.config.MATCH_SMOOTH_GRID`).
         compile: run the forwards through ``torch.compile`` (Inductor, needs
             a C++ compiler).  The first window pays the compilation (tens of
             seconds for the paper size), so it suits long sessions (robot
@@ -262,8 +266,10 @@ class WindowGenerator:
                  g_s_max_t: int | None = None, guidance_lowpass: float = 0.0, seed: int = 0,
                  device: str | torch.device = "cpu", schedule: NoiseSchedule | None = None,
                  sampler_options: Mapping[str, Any] | None = None, precision: str = "fp32",
-                 compile: bool = False, smooth: float = 0.0) -> None:
+                 compile: bool = False, smooth: float = 0.0, jitter_cap: float | None = None,
+                 smooth_grid: Sequence[float] = MATCH_SMOOTH_GRID) -> None:
         self.smooth = check_smooth(smooth)
+        self.jitter_cap, self.smooth_grid = _check_cap(jitter_cap, smooth_grid, self.smooth)
         self.guidance_lowpass = check_lowpass(guidance_lowpass)
         if precision not in PRECISIONS:
             raise UserError(f"unknown precision {precision!r} (choose from {', '.join(PRECISIONS)})")
@@ -417,9 +423,13 @@ class WindowGenerator:
             gen = self.noise_generator(index)
             x_T = torch.randn((1, WINDOW, DIM), generator=gen, dtype=self.dtype).to(self.device)
             kw = dict(self.options, generator=gen) if self.takes_generator else dict(self.options)
-            x0 = smooth_window(sample(self.sampler, counted, self.schedule, x_T, steps=self.steps, **kw), self.smooth)
+            x0 = sample(self.sampler, counted, self.schedule, x_T, steps=self.steps, **kw)
+            if self.jitter_cap is None:
+                x0, sigma = smooth_window(x0, self.smooth), self.smooth
+            else:
+                x0, (sigma,) = matched_smooth_window(x0, self.jitter_cap, self.smooth_grid)
             out = x0.cpu().numpy()[0].astype(np.float32)
             seed_np = seed.cpu().numpy()[0].astype(np.float32)
         info = WindowInfo(index=index, start_frame=index * HOP, seed=seed_np, window=out,
-                          seconds=time.perf_counter() - t0, forwards=forwards)
+                          seconds=time.perf_counter() - t0, forwards=forwards, smooth=sigma)
         return x0, info
