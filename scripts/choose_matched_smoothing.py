@@ -14,7 +14,8 @@ fixed :data:`cospeech.config.DEFAULT_SMOOTH` measured alike.  The rule
 (:func:`cospeech.eval.operating_point.choose_jitter_factor`, set before the grid ran): the c with the
 largest smallest relative margin to issue #18's motion bars over every bar and world, if that beats the
 fixed σ's and its mean SRA is at most 1 point lower; then both are measured again at ``--confirm-seeds``
-seeds (the record keeps them; the choice must still beat the fixed σ there).  The test split is never
+seeds (the record keeps them; the choice must still beat the fixed σ there); the shipped student (the
+default generator, which smooths alike) is measured at the fixed σ and the chosen c.  The test split is never
 read.  ``cospeech.config.JITTER_MATCH_FACTOR`` is set to the result by hand.
 """
 import argparse
@@ -23,22 +24,24 @@ import sys
 from pathlib import Path
 
 from cospeech import pretrained
-from cospeech.benchmark.curves import ValidationBench, snapshot_row
+from choose_smoothing import worlds_and_out
+from cospeech.benchmark.curves import snapshot_row
 from cospeech.config import DEFAULT_SMOOTH, MATCH_SMOOTH, MATCH_SMOOTH_GRID
 from cospeech.eval.operating_point import MATCH_SRA_TOLERANCE, MOTION_BARS, bar_margin, choose_jitter_factor
 
 KEEP = ("arm_amplitude_ratio", "speed_ratio", "jitter_ratio", "jitter", "coupling_r_ratio", "fgd", "sra", "g_a", "g_s")
 
 
-def measure(benches: dict, seeds: int, factor: float | None, say) -> dict:
-    """One row: ours on every world, at matched smoothing with c = ``factor`` (None: the fixed σ)."""
+def measure(benches: dict, seeds: int, factor: float | None, say, model: str = "model") -> dict:
+    """One row: ours on every world, at matched smoothing with c = ``factor`` (None: the fixed σ); ``model``:
+    the shipped model's name (``student``: the distilled default generator, at its own sampler)."""
     row = {"jitter_factor": factor, "smooth": MATCH_SMOOTH if factor else DEFAULT_SMOOTH, "worlds": {}}
     for name, bench in benches.items():
-        r = snapshot_row(pretrained.path("model"), bench, seeds=seeds, smooth=row["smooth"],
+        r = snapshot_row(pretrained.path(model), bench, seeds=seeds, smooth=row["smooth"],
                          **({"jitter_factor": factor} if factor else {}))
         cell = {k: r[k] for k in KEEP}
         row["worlds"][name] = {**cell, "margin": bar_margin(cell)}
-        say(f"{'c ' + format(factor, 'g') if factor else 'fixed σ ' + format(DEFAULT_SMOOTH, 'g')} "
+        say(f"{model} {'c ' + format(factor, 'g') if factor else 'fixed σ ' + format(DEFAULT_SMOOTH, 'g')} "
             f"{Path(name).name} ({seeds} seeds): amp {cell['arm_amplitude_ratio']:.3f} speed {cell['speed_ratio']:.3f} "
             f"jitter {cell['jitter_ratio']:.2f}x r {cell['coupling_r_ratio']:.3f} FGD {cell['fgd']:.1f} "
             f"SRA {cell['sra']:.3f} margin {bar_margin(cell):+.3f}")
@@ -48,19 +51,10 @@ def measure(benches: dict, seeds: int, factor: float | None, say) -> dict:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("paths", type=Path, nargs="+", metavar="WORLD ... OUT.json")
     p.add_argument("--grid", default="1.5,1.75,2,2.25,2.5")
-    p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--confirm-seeds", type=int, default=5)
-    a = p.parse_args()
-    if len(a.paths) < 2:
-        p.error("give at least one WORLD and the OUT.json")
-    worlds, out_path = a.paths[:-1], a.paths[-1]
-    if out_path.suffix != ".json":
-        p.error(f"the last path is the output and must end in .json, got {out_path}")
+    a, benches, out_path = worlds_and_out(p)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
-    benches = {str(w): ValidationBench.build(w, seconds=12.0, fgd=pretrained.path("fgd"),
-                                             judge=pretrained.path("judge")) for w in worlds}
     fixed = measure(benches, a.seeds, None, say)
     rows = [measure(benches, a.seeds, float(c), say) for c in a.grid.split(",")]
     chosen = choose_jitter_factor(rows, fixed)
@@ -69,9 +63,14 @@ def main() -> int:
         confirm = {"seeds": a.confirm_seeds, "fixed": measure(benches, a.confirm_seeds, None, say),
                    "chosen": measure(benches, a.confirm_seeds, chosen, say)}
         confirm["holds"] = confirm["chosen"]["margin"] > confirm["fixed"]["margin"]
+    # the default generator, the distilled student, smooths alike: measured at the chosen c, not chosen from
+    student = None
+    if chosen is not None and "student" in pretrained.manifest()["models"]:
+        student = {"seeds": a.seeds, "fixed": measure(benches, a.seeds, None, say, "student"),
+                   "chosen": measure(benches, a.seeds, chosen, say, "student")}
     out = {"split": "val", "domain": "mocap", "seeds": a.seeds, "worlds": list(benches), "bars": MOTION_BARS,
            "grid": MATCH_SMOOTH_GRID, "fixed_smooth": DEFAULT_SMOOTH, "sra_tolerance": MATCH_SRA_TOLERANCE,
-           "fixed": fixed, "rows": rows, "chosen": chosen, "confirm": confirm,
+           "fixed": fixed, "rows": rows, "chosen": chosen, "confirm": confirm, "student": student,
            "rule": "largest smallest relative margin to the bars on ours over every bar and world, above the "
                    f"fixed σ's, mean SRA at most {MATCH_SRA_TOLERANCE:g} point below it; confirmed at more seeds"}
     out_path.write_text(json.dumps(out, indent=1))

@@ -34,10 +34,10 @@ KEEP = ("arm_amplitude_ratio", "speed_ratio", "jitter_ratio", "jitter", "couplin
         "g_a", "g_s")
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def worlds_and_out(p: argparse.ArgumentParser):
+    """``WORLD [WORLD ...] OUT.json [--seeds N]`` added to ``p`` and parsed: ``(args, {world: the validation bench
+    of its val people, with the shipped FGD autoencoder and judge}, OUT.json)``; a bad command line is p.error."""
     p.add_argument("paths", type=Path, nargs="+", metavar="WORLD ... OUT.json")
-    p.add_argument("--grid", default="0.55,0.6,0.65,0.7,0.85,1,1.2")
     p.add_argument("--seeds", type=int, default=2)
     a = p.parse_args()
     if len(a.paths) < 2:
@@ -45,9 +45,16 @@ def main() -> int:
     worlds, out_path = a.paths[:-1], a.paths[-1]
     if out_path.suffix != ".json":
         p.error(f"the last path is the output and must end in .json, got {out_path}")
-    grid = [float(g) for g in a.grid.split(",")]
     benches = {str(w): ValidationBench.build(w, seconds=12.0, fgd=pretrained.path("fgd"),
                                              judge=pretrained.path("judge")) for w in worlds}
+    return a, benches, out_path
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--grid", default="0.55,0.6,0.65,0.7,0.85,1,1.2")
+    a, benches, out_path = worlds_and_out(p)
+    grid = [float(g) for g in a.grid.split(",")]
     rows = []
     for sigma in grid:
         row = {"smooth": sigma, "worlds": {}}

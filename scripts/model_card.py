@@ -188,8 +188,8 @@ def smoothing_section(sm):
 
 def matched_smoothing_section(rec):
     """The choice of c of the matched smoothing on the validation people (scripts/choose_matched_smoothing.py)."""
-    def rows_of(r, seeds, mark=""):
-        label = f"c {r['jitter_factor']:g}" if r["jitter_factor"] else f"fixed σ {r['smooth']:g}"
+    def rows_of(r, seeds, mark="", who=""):
+        label = who + (f"c {r['jitter_factor']:g}" if r["jitter_factor"] else f"fixed σ {r['smooth']:g}")
         return [[f"{label}" if i == 0 else "", str(seeds) if i == 0 else "", f"`{Path(name).name}`",
                  num(c["arm_amplitude_ratio"], ".3f"), num(c["speed_ratio"], ".3f"), num(c["jitter_ratio"], ".2f"),
                  num(c["coupling_r_ratio"], ".3f"), num(c["fgd"]), pct(c["sra"]), f"{c['margin']:+.3f}",
@@ -198,10 +198,12 @@ def matched_smoothing_section(rec):
     rows = rows_of(rec["fixed"], rec["seeds"])
     for r in rec["rows"]:
         rows += rows_of(r, rec["seeds"], "**chosen**" if r["jitter_factor"] == rec["chosen"] else "")
-    conf = rec.get("confirm")
+    conf, st = rec.get("confirm"), rec.get("student")
     if conf:
         rows += rows_of(conf["fixed"], conf["seeds"]) + rows_of(conf["chosen"], conf["seeds"], "confirmed"
                                                                 if conf["holds"] else "not confirmed")
+    if st:
+        rows += rows_of(st["fixed"], st["seeds"], who="student, ") + rows_of(st["chosen"], st["seeds"], who="student, ")
     grid = ", ".join(f"{g:g}" for g in rec["grid"])
     chosen = (f"c = {rec['chosen']:g} (`cospeech.config.JITTER_MATCH_FACTOR`): smallest margin "
               f"{next(r for r in rec['rows'] if r['jitter_factor'] == rec['chosen'])['margin']:+.3f} against the "
@@ -216,7 +218,10 @@ def matched_smoothing_section(rec):
             f"`scripts/choose_matched_smoothing.py` on the `{rec['split']}` {rec['domain']} people of "
             f"{len(rec['worlds'])} worlds (the shipped model at its g_a and g_s): ratios to their real motion. "
             f"Rule, written down before this grid ran (the window estimate and the σ grid had been picked on a first "
-            f"scratch look at the same validation people): {rec['rule']}. Chosen: {chosen}.", "",
+            f"scratch look at the same validation people): {rec['rule']}. Chosen: {chosen}."
+            + (f" The shipped `student` (the default generator; 4 distilled steps) smooths alike; measured at the "
+               f"fixed σ and at the chosen c (not chosen from): smallest margin {st['fixed']['margin']:+.3f} and "
+               f"{st['chosen']['margin']:+.3f}." if st else ""), "",
             *table(["smoothing", "seeds", "world", "arm amp. ×", "speed ×", "jitter ×", "speech r ×", "FGD", "SRA %",
                     "margin", ""], rows), ""]
 
@@ -256,6 +261,27 @@ def bar_section(metrics_by_seed):
             *table(["check", *[f"world {seed}" for seed, _ in rows]],
                    [[lab, *[MARK[dict(ch)[lab]] for _, ch in rows]] for lab in labels]),
             "", "— : not a fresh-machine timing (other jobs shared the CPUs, or the conditions were not recorded).", ""]
+
+
+def bar_change_section(pairs):
+    """The bar of issue #18 before (the fixed σ, ``docs/shipped/fixed_smoothing/``) and after matched smoothing:
+    ``pairs``: [(label, old metrics by seed, new metrics by seed)], the same worlds."""
+    out = ["## The bar with the fixed smoothing, and with matched smoothing (test people)", "",
+           "The same shipped models, people, speech and seeds, measured before matched smoothing existed (every "
+           "window at the fixed σ; the records in `docs/shipped/fixed_smoothing/`) and with it (the tables above). "
+           "A mark is fixed σ → matched; only the lines that changed are listed. The choice of matched smoothing "
+           "and of its c was made on validation people before this run (section \"Matched smoothing\").", ""]
+    for label, old, new in pairs:
+        o, n = dict(bar_rows(old)), dict(bar_rows(new))
+        worlds = [seed for seed, _ in bar_rows(new)]
+        labels = [c[0] for c in bar_rows(new)[0][1] if c[0] != "demo ≤ 6 min"]
+        rows = [[lab, *[f"{MARK[dict(o[w])[lab]]} → {MARK[dict(n[w])[lab]]}" for w in worlds]] for lab in labels
+                if any(dict(o[w])[lab] != dict(n[w])[lab] for w in worlds)]
+        jit = [f"world {seed} {100 * mo['stats']['ours']['jitter']:.1f} → {100 * mn['stats']['ours']['jitter']:.1f} % "
+               f"(real {100 * mn['stats']['real']['jitter']:.1f})" for (seed, mo), (_, mn) in zip(old, new)]
+        out += [f"{label}: jitter share of ours " + "; ".join(jit) + ".", ""]
+        out += [*table(["check", *[f"world {w}" for w in worlds]], rows), ""] if rows else ["No line changed.", ""]
+    return out
 
 
 #: a check's mark: passed, failed, not measurable from that run
@@ -825,6 +851,13 @@ def main() -> int:
     students = sorted((int(f.parent.name.removeprefix("eval_student_seed")), json.loads(f.read_text()))
                       for f in d.glob("eval_student_seed*/metrics.json"))
     out += student_eval_section(students) if students else []
+    fixed = {kind: sorted((int(f.parent.name.removeprefix(f"{kind}_seed")), json.loads(f.read_text()))
+                          for f in (d / "fixed_smoothing").glob(f"{kind}_seed*/metrics.json"))
+             for kind in ("eval", "eval_student")}
+    pairs = [(lab, fixed[k], new) for lab, k, new in (("The model (teacher)", "eval", evals),
+                                                       ("The student", "eval_student", students))
+             if fixed[k] and new and [s for s, _ in fixed[k]] == [s for s, _ in new]]
+    out += bar_change_section(pairs) if pairs else []
     out += LIMITS
     (a.docs / "MODEL_CARD.md").write_text("\n".join(out))
     print(f"wrote {a.docs / 'MODEL_CARD.md'}")

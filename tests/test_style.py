@@ -198,9 +198,12 @@ def test_style_cli_mix_and_info(tmp_path, runs, capsys):
     assert cli(["style", "info", str(a), str(tmp_path / "ab.style.npz"), "--model", str(runs / "a")]) == 0
     out = capsys.readouterr().out
     assert "ann" in out and "interpolation" in out and "matches --model" in out and fp in out
+    assert "jitter       not recorded" in out  # these styles carry no enrolled jitter
     assert cli(["style", "info", str(a), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["speaker"] == "ann" and abs(d["norm"] - load_style(a).norm) < 1e-5
+    assert d["speaker"] == "ann" and abs(d["norm"] - load_style(a).norm) < 1e-5 and d["jitter"] is None
+    j = save_style(tmp_path / "j.style.npz", Style(load_style(a).embedding, fp, {}, jitter=0.0125))
+    assert cli(["style", "info", str(j)]) == 0 and "jitter       1.25 % of the enrolled motion" in capsys.readouterr().out
     # errors: one line, exit 2, nothing written
     assert cli(["style", "info", str(a), "--model", str(runs / "b")]) == 2
     assert cli(["style", "mix", str(a), str(b), str(c), "--weight", "0.5", "--out", str(tmp_path / "x.style.npz")]) == 2

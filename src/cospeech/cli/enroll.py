@@ -55,7 +55,8 @@ def run(args) -> int:
     a, b = p["frames"]
     spk = f", speaker {p['speaker']}" if p.get("speaker") else ""
     print(f"{out}: |s| = {style.norm:.4f} ({style.embedding.size}-D) from frames [{a}, {b}) = "
-          f"{p['seconds'][0]:g}-{p['seconds'][1]:g} s of {p['source']['path']} ({p['source']['kind']}{spk}); "
+          f"{p['seconds'][0]:g}-{p['seconds'][1]:g} s of {p['source']['path']} ({p['source']['kind']}{spk}), "
+          f"jitter {100 * style.jitter:.2f} %; "
           f"encoder pass {p['enroll_seconds'] * 1000:.1f} ms, {time.perf_counter() - t0:.2f} s in all")
     print(f"model {info.path} ({info.fingerprint})", file=sys.stderr)
     return 0

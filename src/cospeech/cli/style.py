@@ -75,7 +75,7 @@ def _summary(style) -> dict:
     p = style.provenance
     return {"path": str(style.path), "dim": int(style.embedding.size), "norm": round(style.norm, 6),
             "model_fingerprint": style.model_fingerprint, "kind": p.get("kind"), "speaker": p.get("speaker"),
-            "provenance": p}
+            "jitter": style.jitter, "provenance": p}
 
 
 def cmd_info(args) -> int:
@@ -94,6 +94,9 @@ def cmd_info(args) -> int:
         p = style.provenance
         print(f"{d['path']}: {d['kind']} style, {d['dim']}-D, |s| = {d['norm']:.4f}")
         print(f"  model        {d['model_fingerprint']}" + (" (matches --model)" if model else ""))
+        print("  jitter       " + (f"{100 * style.jitter:.2f} % of the enrolled motion's power above 2 Hz "
+                                   "(generation matches it)" if style.jitter is not None else
+                                   "not recorded (generation smooths with the fixed σ; enroll again to match)"))
         if p.get("kind") == "enrollment":
             src = p.get("source", {})
             print(f"  source       {src.get('path')} ({src.get('kind')}), frames [{p['frames'][0]}, "

@@ -33,10 +33,13 @@ so consecutive windows overlap by the ``SEED_FRAMES`` = 4 seed frames::
   the combination from :func:`~cospeech.diffusion.composite_guidance`.
   Audio features are computed once per window, the style modulation
   once per call.
-* **Smoothing.** Each sampled window is smoothed in time (a Gaussian of
-  σ = ``smooth`` frames, :func:`smooth_window`) before the cross-fade, so
-  streaming keeps its latency; :func:`load_generator` uses
-  :data:`cospeech.config.DEFAULT_SMOOTH`, the low-level API 0 (none).
+* **Smoothing** (:mod:`cospeech.generation.smoothing`). Each sampled window
+  is smoothed in time before the cross-fade, so streaming keeps its latency:
+  a Gaussian of σ = ``smooth`` frames (:func:`smooth_window`), or with
+  ``jitter_cap`` the smallest σ that brings the window's jitter share under
+  the cap.  :func:`load_generator` matches the cap to the person's enrolled
+  jitter (a :class:`~cospeech.style.Style`'s ``jitter``) and otherwise uses
+  :data:`cospeech.config.DEFAULT_SMOOTH`; the low-level API smooths nothing by default.
 * **Noise.** Window k's x_T (and any sampler noise) is drawn from its own
   CPU ``torch.Generator`` seeded from ``(seed, k)``, so results are
   bit-identical for identical inputs and do not depend on how the audio was
