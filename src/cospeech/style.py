@@ -53,6 +53,7 @@ from torch import nn
 
 from . import __version__
 from .checkpoint import CheckpointInfo, fingerprint
+from .config import check_share
 from .errors import UserError
 from .io import atomic_write
 
@@ -97,10 +98,10 @@ class Style:
             raise StyleError(f"model fingerprint must be 'sha256:<hex>', got {self.model_fingerprint!r}")
         object.__setattr__(self, "embedding", e.astype(np.float32))
         if self.jitter is not None:
-            j = self.jitter
-            if isinstance(j, bool) or not isinstance(j, (int, float, np.floating)) or not 0.0 <= float(j) <= 1.0:
-                raise StyleError(f"style jitter must be a jitter share between 0 and 1 (or None), got {j!r}")
-            object.__setattr__(self, "jitter", float(j))
+            try:
+                object.__setattr__(self, "jitter", check_share(self.jitter, "style jitter"))
+            except UserError as e:
+                raise StyleError(str(e)) from None
 
     @property
     def norm(self) -> float:

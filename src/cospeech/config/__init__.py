@@ -18,7 +18,8 @@ The package: :mod:`~cospeech.config.sections` (the dataclasses and presets),
 
 from .overrides import build_config, config_from_dict, load_config_file, parse_number_list, parse_override
 from .sampling import (DEFAULT_ETA, DEFAULT_SAMPLER, DEFAULT_SMOOTH, DEFAULT_STEPS, JITTER_MATCH_FACTOR,
-                       MATCH_SMOOTH, MATCH_SMOOTH_GRID, MODEL_SAMPLER, SAMPLERS, check_smoothing, ddim_eta_options,
+                       MATCH_SMOOTH, MATCH_SMOOTH_GRID, MODEL_SAMPLER, SAMPLERS, check_jitter_factor, check_share,
+                       check_smoothing, ddim_eta_options,
                        sampling_choice)
 from .sections import (MAX_SMOOTH, PRESETS, AdapterConfig, AudioEncoderConfig, Config, DenoiserConfig,
                        DiffusionConfig, DistillConfig, LoRAConfig, RefineConfig, StyleEncoderConfig, TrainConfig,
@@ -27,7 +28,8 @@ from .sections import (MAX_SMOOTH, PRESETS, AdapterConfig, AudioEncoderConfig, C
 __all__ = ["AdapterConfig", "AudioEncoderConfig", "Config", "DEFAULT_ETA", "DEFAULT_SAMPLER", "DEFAULT_SMOOTH",
            "DEFAULT_STEPS", "DenoiserConfig", "DiffusionConfig", "DistillConfig", "JITTER_MATCH_FACTOR", "LoRAConfig",
            "MATCH_SMOOTH", "MATCH_SMOOTH_GRID", "MAX_SMOOTH", "MODEL_SAMPLER", "PRESETS", "RefineConfig", "SAMPLERS", "StyleEncoderConfig", "TrainConfig",
-           "WarmupConfig", "build_config", "check_g_s_max_t", "check_lowpass", "check_smooth", "check_smoothing",
+           "WarmupConfig", "build_config", "check_g_s_max_t", "check_jitter_factor", "check_lowpass", "check_share",
+           "check_smooth", "check_smoothing",
            "config_from_dict",
            "ddim_eta_options", "load_config_file", "parse_number_list", "parse_override", "preset",
            "sampling_choice"]

@@ -7,6 +7,7 @@ One place for the defaults of every command that samples (``generate``, ``robot`
 from __future__ import annotations
 
 import math
+import numbers
 
 from ..errors import UserError
 from .sections import MAX_SMOOTH, DistillConfig, check_smooth
@@ -64,6 +65,20 @@ def check_smoothing(value, what: str = "smooth") -> float | str:
     except UserError:
         raise UserError(f"{what} must be {MATCH_SMOOTH!r} or a σ in frames between 0 and {MAX_SMOOTH:g}, "
                         f"got {value!r}") from None
+
+
+def check_share(value, what: str) -> float:
+    """``value`` as a jitter share, a real number in [0, 1]; anything else is a one-line UserError naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) <= 1.0:
+        raise UserError(f"{what} must be a jitter share between 0 and 1, got {value!r}")
+    return float(value)
+
+
+def check_jitter_factor(value, what: str = "jitter_factor") -> float:
+    """``value`` as c of the matched smoothing's cap, a number in (0, 100); else a one-line UserError."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 < float(value) < 100.0:
+        raise UserError(f"{what} must be a number between 0 and 100, got {value!r}")
+    return float(value)
 
 
 def sampling_choice(sampler: str, steps: int | None = None, eta: float | None = None,

@@ -46,7 +46,8 @@ from typing import Any
 import numpy as np
 
 from .. import FPS, SAMPLE_RATE
-from ..config import DEFAULT_SAMPLER, JITTER_MATCH_FACTOR, MATCH_SMOOTH, check_lowpass, check_smoothing, sampling_choice
+from ..config import (DEFAULT_SAMPLER, JITTER_MATCH_FACTOR, MATCH_SMOOTH, check_jitter_factor, check_lowpass,
+                      check_smoothing, sampling_choice)
 from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, STRIDE, WINDOW, audio_start, motion_windows
 from ..tts import DEFAULT_TTS_VOICES
@@ -126,9 +127,7 @@ class EvalConfig:
                 or (isinstance(self.g_s_max_t, int) and not isinstance(self.g_s_max_t, bool) and self.g_s_max_t >= 0)):
             raise UserError(f"g_s_max_t must be a timestep index, None or 'model', got {self.g_s_max_t!r}")
         object.__setattr__(self, "smooth", check_smoothing(self.smooth, "smooth"))
-        if isinstance(self.jitter_factor, bool) or not (isinstance(self.jitter_factor, (int, float))
-                                                       and 0 < self.jitter_factor < 100):
-            raise UserError(f"jitter_factor must be a number between 0 and 100, got {self.jitter_factor!r}")
+        object.__setattr__(self, "jitter_factor", check_jitter_factor(self.jitter_factor))
         if self.guidance_lowpass != "model":
             check_lowpass(self.guidance_lowpass, "guidance_lowpass")
         if self.primary not in self.domains:

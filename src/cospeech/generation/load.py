@@ -47,7 +47,7 @@ import torch
 
 from ..checkpoint import CheckpointInfo, load
 from ..config import (DEFAULT_SMOOTH, JITTER_MATCH_FACTOR, MATCH_SMOOTH, DiffusionConfig, check_g_s_max_t,
-                      check_lowpass, check_smoothing)
+                      check_jitter_factor, check_lowpass, check_share, check_smoothing)
 from ..diffusion import schedule_of
 from ..errors import UserError
 from ..models import Denoiser, PersonalizedDenoiser, PersonalizedModel
@@ -216,17 +216,13 @@ def load_generator(run: Any, style: Any = None, *, info: CheckpointInfo | None =
     smooth = MATCH_SMOOTH if overrides.get("smooth") is None else check_smoothing(overrides["smooth"])
     reference = opts.pop("reference_jitter", None)
     factor = opts.pop("jitter_factor", None)
-    factor = JITTER_MATCH_FACTOR if factor is None else factor
-    if isinstance(factor, bool) or not isinstance(factor, (int, float, np.floating)) or not 0 < float(factor) < 100:
-        raise UserError(f"jitter_factor must be a number between 0 and 100, got {factor!r}")
+    factor = JITTER_MATCH_FACTOR if factor is None else check_jitter_factor(factor)
     if reference is None and isinstance(style, Style) and opts["g_s"] != 0.0:  # g_s = 0: the style is dropped
         reference = style.jitter
-    if reference is not None and (isinstance(reference, bool) or not isinstance(reference, (int, float, np.floating))
-                                  or not 0.0 <= float(reference) <= 1.0):
-        raise UserError(f"reference_jitter must be a jitter share between 0 and 1, got {reference!r}")
+    reference = None if reference is None else check_share(reference, "reference_jitter")
     matched = smooth == MATCH_SMOOTH and reference is not None
     opts["smooth"] = 0.0 if matched else DEFAULT_SMOOTH if smooth == MATCH_SMOOTH else smooth
-    opts["jitter_cap"] = min(1.0, float(factor) * float(reference)) if matched else None
+    opts["jitter_cap"] = min(1.0, factor * reference) if matched else None
     opts["device"] = device
 
     if isinstance(net, (PersonalizedModel, PersonalizedDenoiser, GuidedStudent)):

@@ -74,7 +74,9 @@ def window_jitter_share(x: torch.Tensor, cutoff_hz: float = JITTER_CUTOFF_HZ) ->
 def matched_smooth_window(x: torch.Tensor, cap: float, grid: Sequence[float]) -> tuple[torch.Tensor, list[float]]:
     """Each window of ``x: (B, T, D)`` smoothed with the smallest σ of ``grid`` (ascending, frames) whose
     :func:`window_jitter_share` is at most ``cap``; the largest σ where none is.  Returns the windows and
-    the σ each got.  A window already under the cap at ``grid[0] = 0`` is returned unchanged."""
+    the σ each got.  A window already under the cap at ``grid[0] = 0`` is returned unchanged.  The σ are
+    tried in order and the first that passes is kept: 0.2 ms a (34, 126) window that passes at σ 0, about
+    3 ms one that needs the whole grid (one core), against the 2.27 s the window lasts."""
     out, sigmas = [], []
     for b in range(x.shape[0]):
         xb = x[b:b + 1]

@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from .. import FPS, SAMPLE_RATE
-from ..config import MATCH_SMOOTH_GRID, DiffusionConfig, check_g_s_max_t, check_lowpass, check_smooth
+from ..config import (MATCH_SMOOTH_GRID, DiffusionConfig, check_g_s_max_t, check_lowpass, check_share,
+                      check_smooth)
 from ..diffusion import SAMPLERS, BranchFn, NoiseSchedule, as_eps_model, composite_guidance, sample, schedule_of
 from ..diffusion.schedule import EpsModel
 from ..errors import UserError
@@ -50,11 +51,10 @@ def _check_cap(cap: Any, grid: Sequence[float], smooth: float) -> tuple[float | 
         raise UserError(f"smooth_grid must be ascending σ values without repeats, got {grid}")
     if cap is None:
         return None, grid
-    if isinstance(cap, bool) or not isinstance(cap, (int, float, np.floating)) or not 0.0 <= float(cap) <= 1.0:
-        raise UserError(f"jitter_cap must be a jitter share between 0 and 1 (or None), got {cap!r}")
+    cap = check_share(cap, "jitter_cap")
     if smooth:
         raise UserError("give a fixed smoothing σ or a jitter_cap (matched smoothing), not both")
-    return float(cap), grid
+    return cap, grid
 
 
 def n_frames_for(n_samples: int) -> int:
