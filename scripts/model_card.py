@@ -805,6 +805,10 @@ LIMITS = ["## Limits", "",
           "BEAT / TED-Expressive (`cospeech train ... --config paper`, see the README).",
           "* The `tiny` architecture (CPU-sized); latency figures for the paper size are in the benchmarks.",
           "* A person is described by 9.6 s of motion; styles outside the population's range are not represented.",
+          "* Matched smoothing reads the jitter of the enrollment motion, and so also its capture noise: a noisy "
+          "source (e.g. frame-wise monocular reconstruction) lets the windows keep more jitter (at most the "
+          "sampler's own, σ 0); `--smooth 0.6` fixes σ for such a source. A 9.6-s clip is itself a noisy sample "
+          "of a person's jitter.",
           ""]
 
 
