@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from compare_retrain import METRICS, measure
+from cospeech.config import DEFAULT_SMOOTH
 from cospeech.benchmark.curves import ValidationBench
 from cospeech.eval.conditions import Space
 from cospeech.eval.protocol import EvalModels
@@ -50,7 +51,10 @@ def main() -> int:
         human = Space(bench.judge, bench.test_set, stride=8)
         robot = Space(Judge(shipped.robot_judge, space="robot"), bench.test_set, stride=8)
         for m in a.models:
-            rows = measure(m, bench, robot, human, a.seeds, say, point=None if g_a is None else (g_a, g_s))
+            # the trials' records (refine_*, guidance_lowpass, prior_cooldown) were measured at the fixed σ, which
+            # compares models without each person's matched smoothing; their commands reproduce them
+            rows = measure(m, bench, robot, human, a.seeds, say, point=None if g_a is None else (g_a, g_s),
+                           smooth=DEFAULT_SMOOTH)
             res[m][w.name] = {k: [float(np.mean([r[k] for r in rows])), float(np.std([r[k] for r in rows], ddof=1))]
                               for k in METRICS}
     out = {"split": "val", "domain": "mocap", "seeds": a.seeds, "g_a": g_a, "g_s": g_s,

@@ -26,7 +26,8 @@ import numpy as np
 from cospeech import checkpoint as ckpt
 from cospeech import pretrained
 from cospeech.benchmark.curves import ValidationBench, _motion_stats
-from cospeech.eval.conditions import Space, enroll_styles, fgd_of, generate_for, load_net
+from cospeech.config import MATCH_SMOOTH
+from cospeech.eval.conditions import Space, enroll_jitters, enroll_styles, fgd_of, generate_for, load_net
 from cospeech.eval.protocol import EvalConfig, EvalModels, windows_of
 from cospeech.eval.scorers import Judge
 
@@ -35,25 +36,26 @@ METRICS = ("arm_amplitude_x", "speed_x", "jitter_x", "coupling_r_x", "fgd", "sra
 
 
 def measure(model: str, bench: ValidationBench, robot: Space, human: Space, seeds: int, say,
-            point: tuple[float, float] | None = None) -> list[dict]:
-    """Per-seed metrics of ``model`` at its own (g_a, g_s), or at ``point``."""
+            point: tuple[float, float] | None = None, smooth: float | str = MATCH_SMOOTH) -> list[dict]:
+    """Per-seed metrics of ``model`` at its own (g_a, g_s), or at ``point``; ``smooth``: the windows' smoothing
+    (``"match"``, the package default: each person's enrolled jitter; a number: that fixed σ)."""
     net = load_net(model, ("personalized",), model)
-    styles = enroll_styles(net, bench.test_set)
+    styles, jitters = enroll_styles(net, bench.test_set), enroll_jitters(bench.test_set)
     d = net.info.config.diffusion
     if point is not None:
         d = replace(d, g_a=float(point[0]), g_s=float(point[1]))
     rows = []
     for seed in range(seeds):
-        cfg = EvalConfig(seeds=(seed,), max_eval_seconds=12)
-        per_person = [generate_for(net, p.eval_audio, style=styles[i], g_a=d.g_a, g_s=d.g_s, cfg=cfg, seed=seed)[0]
-                      for i, p in enumerate(bench.test_set.people)]
+        cfg = EvalConfig(seeds=(seed,), max_eval_seconds=12, smooth=smooth)
+        per_person = [generate_for(net, p.eval_audio, style=styles[i], g_a=d.g_a, g_s=d.g_s, cfg=cfg, seed=seed,
+                                   jitter=float(jitters[i]))[0] for i, p in enumerate(bench.test_set.people)]
         seqs = [s for x in per_person for s in x]
         st = _motion_stats(seqs, bench.audios)
         row = {f"{k}_x": st[k] / bench.real[k] for k in ("arm_amplitude", "speed", "jitter", "coupling_r")}
         row["fgd"] = fgd_of(bench.fgd, bench.real_latents, [windows_of([s]) for s in seqs])
         row["sra"] = human.score(human.embed_sequences(per_person))["sra"]
         row["robot_sra"] = robot.score(robot.embed_sequences(per_person))["sra"]
-        row.update(g_a=d.g_a, g_s=d.g_s, guidance_lowpass=d.guidance_lowpass, seed=seed)
+        row.update(g_a=d.g_a, g_s=d.g_s, guidance_lowpass=d.guidance_lowpass, seed=seed, smooth=cfg.smooth)
         rows.append(row)
         say(f"{Path(model).parent.name} seed {seed}: " + ", ".join(f"{k} {row[k]:.3f}" for k in METRICS))
     return rows

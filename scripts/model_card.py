@@ -432,8 +432,8 @@ def retrain_section(rt):
     return ["## Reproduction: `cospeech demo --retrain` (validation people)", "",
             f"The shipped recipe trained again from scratch on the default world, then both model sets generate for "
             f"the {rt['domain']} people of split `{rt['split']}` ({rt['seeds']} seeds, each set at its own g_a and "
-            f"g_s), measured with the shipped FGD autoencoder and judges. Mean ± s.d. over seeds; "
-            f"{rt['rule']}." + _points_of(rt), "",
+            f"g_s; {smoothing_note([r for rows in rt['runs'].values() for r in rows])}), measured with the shipped "
+            f"FGD autoencoder and judges. Mean ± s.d. over seeds; {rt['rule']}." + _points_of(rt), "",
             *table(head, rows), "",
             *(["The last two columns: the retrained model at the shipped operating point, i.e. the training alone, "
                "without the operating point its own evaluators chose.", ""] if at else []),
