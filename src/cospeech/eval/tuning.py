@@ -87,6 +87,7 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
                 "g_a": g_a, "g_a_grid": None if g_a_grid is None else g_as, "scale_tolerance": scale_tolerance,
                 "coupling_floor": coupling_floor, "also_data": [str(d) for d in also_data],
                 "max_eval_seconds": max_eval_seconds, "guidance_lowpass": lowpass,
+                "smooth": cfg.smooth, "jitter_factor": cfg.jitter_factor,  # each person's windows: matched smoothing
                 "seconds": round(time.time() - t0, 1)}
     others = None if g_a_grid is None else {f"{a:g}": c for a, c in curves.items() if a != g_a}
     extra = {name: {"speakers": [p.name for p in sets[name].people],
