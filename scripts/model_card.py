@@ -548,6 +548,17 @@ def worlds_section(opw):
                 f"{spread(moved, 'speed')}×). The "
                 "shipped point was not re-chosen: which one wins depends on how a bound missed in some world "
                 "is counted, and that was not going to be decided after the test numbers had been read.", ""]
+    matched = next((v for k, v in opw.items() if k.startswith("shipped-matched-smoothing_")), None)
+    if matched and "shipped_3" in opw:
+        rec = opw["shipped_3"]["chosen"]
+        was, now = point(matched, rec["g_a"], rec["g_s"]), point(matched, matched["chosen"]["g_a"], matched["chosen"]["g_s"])
+        out += [f"Under matched smoothing (the package default since session 23; row \"shipped-matched-smoothing\"), "
+                f"the same `tune-guidance` on the same {len(matched['worlds'])} worlds chooses (g_a "
+                f"{matched['chosen']['g_a']:g}, g_s {matched['chosen']['g_s']:g}): score {pct(now['score'])} against "
+                f"{pct(was['score'])} for the shipped (g_a {rec['g_a']:g}, g_s {rec['g_s']:g}), both meeting every "
+                f"bound in every world (speech r {spread(now, 'speech_r')}× against {spread(was, 'speech_r')}×). The "
+                "shipped point was not moved: it is written in the shipped weights' header, and the student was "
+                "distilled and checked at it, so moving it means a new weight release (open in issue #18).", ""]
     return out
 
 
