@@ -247,12 +247,15 @@ def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
     n = sum(len(p.eval_windows()) for p in people)
     assert [p.name for p in people] == rec["speakers"] and rec["curve"]["chance"] == 1 / len(people)
     for row in (rec["curve"]["prior"], *rec["curve"]["points"].values()):
-        assert set(row) == {"sra", "robot_sra", "fgd", "arm_amplitude", "speed", "speech_r"}
+        assert set(row) == {"sra", "robot_sra", "fgd", "arm_amplitude", "speed", "jitter", "speech_r"}
         hits = np.array(row["sra"] + row["robot_sra"]) * n
         assert np.allclose(hits, np.round(hits), atol=1e-6) and hits.max() <= n, (row, n)
     real = speech_motion_coupling([m for p in people for m in p.eval_motion], [a for p in people for a in p.eval_audio],
                                   ARM_COLUMNS)["r"]
     assert rec["curve"]["real"]["speech_r"] == pytest.approx(real)  # the real motion's coupling, as measured
+    from cospeech.eval.metrics import jitter_share
+    assert rec["curve"]["real"]["jitter"] == pytest.approx(np.mean([jitter_share(m) for p in people
+                                                                    for m in p.eval_motion]))  # recorded, not a bound
     assert info.fingerprint == src.fingerprint and info.extra["operating_point"]["speakers"] == rec["speakers"]
     assert json.loads((out / "config.json").read_text())["diffusion"]["g_s"] == rec["g_s"]
     assert (out / "guidance.png").stat().st_size > 5000

@@ -70,7 +70,7 @@ from ..errors import UserError
 from ..timebase import ENROLL_FRAMES, WINDOW
 from ..skeleton import ARM_COLUMNS
 from .conditions import Net, Space, enroll_jitters, enroll_styles, fgd_of, generate_for
-from .metrics import gesture_amplitude, mean_speed, speech_motion_coupling
+from .metrics import gesture_amplitude, jitter_share, mean_speed, speech_motion_coupling
 from .protocol import EvalConfig, Span, TestSet, build_test_set, person_from_spans, windows_of
 from .scorers import FGDScorer, Judge
 
@@ -124,11 +124,12 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
                    tick: Callable[[str], None] | None = None) -> dict:
     """Per-seed SRA (human, robot) and FGD of the prior (g_s = 0) and of every g_s of ``grid``.
 
-    Returns ``{"prior": {"sra", "robot_sra", "fgd", "arm_amplitude", "speed", "speech_r"}, "points":
-    {"<g>": {...}}, "chance": 1/|C|, "real": {"arm_amplitude", "speed", "speech_r"}, "g_a": g_a}``, each
+    Returns ``{"prior": {"sra", "robot_sra", "fgd", "arm_amplitude", "speed", "jitter", "speech_r"}, "points":
+    {"<g>": {...}}, "chance": 1/|C|, "real": {"arm_amplitude", "speed", "jitter", "speech_r"}, "g_a": g_a}``, each
     row value a list over ``cfg.seeds`` (``robot_sra`` absent without a robot judge); ``arm_amplitude``
     (dirvec units, :func:`~.metrics.gesture_amplitude` of the arm coordinates) and ``speed`` (dirvec
-    units per frame, :func:`~.metrics.mean_speed`) are means over the generated sequences, ``speech_r``
+    units per frame, :func:`~.metrics.mean_speed`) and ``jitter`` (:func:`~.metrics.jitter_share`, recorded,
+    not a bound of the rule) are means over the generated sequences, ``speech_r``
     the pooled per-window speed-energy correlation of the arms (:func:`~.metrics.speech_motion_coupling`),
     ``real`` the same of the validation people's real evaluation motion.
     """
@@ -143,7 +144,7 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     out = {"chance": ts.chance, "g_a": float(g_a), "real": _motion_of(real_seqs, audios), "prior": None,
            "points": {}}
     for g in (0.0, *grid):
-        row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd", "arm_amplitude", "speed", "speech_r")}
+        row: dict[str, list[float]] = {k: [] for k in (*spaces, "fgd", "arm_amplitude", "speed", "jitter", "speech_r")}
         for seed in cfg.seeds:
             seqs = [generate_for(net, p.eval_audio, style=styles[i] if g else None, g_a=g_a, g_s=g, cfg=cfg,
                                  seed=seed, jitter=float(jitters[i]) if g else None)[0]
@@ -163,9 +164,11 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
 
 
 def _motion_of(seqs: list[np.ndarray], audios: list[np.ndarray]) -> dict[str, float]:
-    """Mean arm amplitude, mean speed and speech-motion r of (T, 126) dirvec sequences and their speech."""
+    """Mean arm amplitude, mean speed, mean jitter share and speech-motion r of (T, 126) dirvec sequences and
+    their speech (the jitter is recorded for the curves; the rule's bounds do not read it)."""
     return {"arm_amplitude": float(np.mean([gesture_amplitude(x, ARM_COLUMNS) for x in seqs])),
             "speed": float(np.mean([mean_speed(x) for x in seqs])),
+            "jitter": float(np.mean([jitter_share(x) for x in seqs])),
             "speech_r": float(speech_motion_coupling(seqs, audios, ARM_COLUMNS, intervals=False)["r"])}
 
 
