@@ -20,6 +20,7 @@ only, so streaming gains no latency:
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -42,14 +43,22 @@ def smooth_window(x: torch.Tensor, sigma: float) -> torch.Tensor:
     """
     if sigma == 0:
         return x
-    r = int(math.ceil(3 * sigma))
-    k = torch.arange(-r, r + 1, dtype=torch.float64)
-    k = torch.exp(-0.5 * (k / sigma) ** 2)
-    k = (k / k.sum()).to(x.dtype)
+    k = _kernel(float(sigma), x.dtype).to(x.device)
+    r = (len(k) - 1) // 2
     b, n, d = x.shape
     h = x.transpose(1, 2).reshape(b * d, 1, n)
     h = torch.nn.functional.pad(h, (r, r), mode="replicate")
     return torch.nn.functional.conv1d(h, k.view(1, 1, -1)).reshape(b, d, n).transpose(1, 2).contiguous()
+
+
+@functools.lru_cache(maxsize=64)
+def _kernel(sigma: float, dtype: torch.dtype) -> torch.Tensor:
+    """The normalised Gaussian of :func:`smooth_window`, built once per (σ, dtype): every window of a
+    stream, and every σ a matched window tries, reuses it."""
+    r = int(math.ceil(3 * sigma))
+    k = torch.arange(-r, r + 1, dtype=torch.float64)
+    k = torch.exp(-0.5 * (k / sigma) ** 2)
+    return (k / k.sum()).to(dtype)
 
 
 def window_jitter_share(x: torch.Tensor, cutoff_hz: float = JITTER_CUTOFF_HZ) -> torch.Tensor:
