@@ -519,21 +519,24 @@ def worlds_section(opw):
     rows = []
     for label, r in opw.items():
         n = len(r["worlds"])
-        everywhere = [p for p in r["points"] if p["fgd"] == n and p["scale"] == n and p["coupling"] == n]
+        bounds = ("fgd", "scale", "coupling", "jitter")
+        everywhere = [p for p in r["points"] if all(p[k] == n for k in bounds if k in p)]
         ch = point(r, r["chosen"]["g_a"], r["chosen"]["g_s"])
         rows.append([label.replace("_", ", ") + " worlds", str(r["people"]), str(r["seeds"]),
-                     f"g_a {ch['g_a']:g}, g_s {ch['g_s']:g}", f"{ch['scale']} / {ch['coupling']} of {n}",
+                     f"g_a {ch['g_a']:g}, g_s {ch['g_s']:g}",
+                     f"{ch['scale']} / {ch['coupling']}" + (f" / {ch['jitter']}" if "jitter" in ch else " / –") + f" of {n}",
                      pct(ch["score"]), spread(ch, "arm_amplitude"), spread(ch, "speed"), spread(ch, "speech_r"),
                      str(len(everywhere)), f"{max(p['scale'] for p in r['points'])} of {n}"])
     out = ["## How the operating point depends on the validation people", "",
            "`cospeech tune-guidance` with the shipped grid and bounds on the `val` people of the 3 tuning worlds "
            "(seeds 0, 1, 2: the shipped record) and of 5 (seeds 0-4), for the shipped models and for the "
            "`demo --retrain` models (each with its own evaluators). Per record: the chosen point; in how many "
-           "worlds it is at human scale / follows the speech; its mean score (human and robot SRA); the range "
+           "worlds it is at human scale / follows the speech / stays under the jitter ceiling (a record tuned "
+           "with one); its mean score (human and robot SRA); the range "
            "over the worlds of its arm amplitude, speed and speech r as ratios to the real motion's; how many "
            "points of the grid meet every bound in every world; and the most worlds any point is at human "
            "scale in.", "",
-           *table(["models, worlds", "people", "seeds", "chosen", "scale / coupling", "score", "arm amp ×",
+           *table(["models, worlds", "people", "seeds", "chosen", "scale / coupling / jitter", "score", "arm amp ×",
                    "speed ×", "speech r ×", "points passing everywhere", "best scale count"], rows), ""]
     ship = {int(k.split("_")[1]): v for k, v in opw.items() if k.startswith("shipped_")}
     if len(ship) >= 2:
@@ -559,6 +562,22 @@ def worlds_section(opw):
                 f"bound in every world (speech r {spread(now, 'speech_r')}× against {spread(was, 'speech_r')}×). The "
                 "shipped point was not moved: it is written in the shipped weights' header, and the student was "
                 "distilled and checked at it, so moving it means a new weight release (open in issue #18).", ""]
+    ceiling = next((v for k, v in opw.items() if k.startswith("shipped-jitter-ceiling_")), None)
+    if ceiling and matched:
+        ch, n = ceiling["chosen"], len(ceiling["worlds"])
+        m = matched["chosen"]
+        over = point(ceiling, m["g_a"], m["g_s"])
+        worst = max(range(n), key=lambda i: over["ratios"]["jitter"][i])
+        kept = point(ceiling, ch["g_a"], ch["g_s"])
+        out += [f"The rule's bounds had no jitter bar, and issue #18's has one. Since session 24 `tune-guidance` "
+                f"takes `--jitter-ceiling ν` (a point's mean jitter share at most ν × the real motion's), and the "
+                f"shipped options use ν = 2, the issue's own bar. The same run with it (row "
+                f"\"shipped-jitter-ceiling\", matched smoothing, the same {n} worlds, seeds and grid) chooses (g_a "
+                f"{ch['g_a']:g}, g_s {ch['g_s']:g}), score {pct(kept['score'])}, under the ceiling in "
+                f"{kept['jitter']} of {n} worlds (jitter {spread(kept, 'jitter')}× real): the shipped point. (g_a "
+                f"{m['g_a']:g}, g_s {m['g_s']:g}) is over it in "
+                f"{'the training world' if worst == 0 else '`' + ceiling['worlds'][worst] + '`'} "
+                f"({over['ratios']['jitter'][worst]:.2f}×).", ""]
     return out
 
 

@@ -4,9 +4,10 @@
 
 GUIDANCE.json: the ``guidance.json`` that ``cospeech tune-guidance`` writes beside a model (its curves on
 the ``val`` people of ``--data`` and of every ``--also-data`` world).  For each record and each (g_a, g_s)
-of its grid: in how many worlds the point keeps the FGD at or below the prior's, is at human scale and
-follows the speech (the bounds of ``cospeech.eval.operating_point``), its mean score over the worlds, its
-arm amplitude, speed and speech r per world as ratios to the real motion's, and the point the package's
+of its grid: in how many worlds the point keeps the FGD at or below the prior's, is at human scale,
+follows the speech and (a record tuned with a jitter ceiling) stays under it (the bounds of
+``cospeech.eval.operating_point``), its mean score over the worlds, its arm amplitude, speed and speech r
+(and jitter share, where the curves record it) per world as ratios to the real motion's, and the point the package's
 rule chooses from those curves.  Only validation people are read.
 """
 import json
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cospeech.eval.operating_point import at_human_scale, choose_across, follows_speech, score_of
+from cospeech.eval.operating_point import at_human_scale, choose_across, follows_speech, score_of, under_jitter_ceiling
 
 
 def worlds_of(rec: dict) -> tuple[list[str], list[dict]]:
@@ -36,14 +37,18 @@ def summary(rec: dict) -> dict:
     tests = {"fgd": lambda r, c: np.mean(r["fgd"]) <= np.mean(c["prior"]["fgd"]),
              "scale": lambda r, c: at_human_scale(r, c["real"], st["scale_tolerance"]),
              "coupling": lambda r, c: follows_speech(r, c["real"], st["coupling_floor"])}
+    if st.get("jitter_ceiling") is not None:
+        tests["jitter"] = lambda r, c: under_jitter_ceiling(r, c["real"], st["jitter_ceiling"])
+    keys = ("arm_amplitude", "speed", "speech_r") + (("jitter",) if "jitter" in worlds[0][min(worlds[0])]["real"] else ())
+
     def ratios(a: float, g: float) -> dict:  # per world: the point's motion as ratios to the real motion's
-        return {k: [float(np.mean(tb[(a, g)][0][k]) / tb[(a, g)][1]["real"][k]) for tb in tables]
-                for k in ("arm_amplitude", "speed", "speech_r")}
+        return {k: [float(np.mean(tb[(a, g)][0][k]) / tb[(a, g)][1]["real"][k]) for tb in tables] for k in keys}
 
     points = [{"g_a": a, "g_s": g, **{k: int(sum(bool(t(*tb[(a, g)])) for tb in tables)) for k, t in tests.items()},
                "score": float(np.mean([score_of(tb[(a, g)][0]) for tb in tables])), "ratios": ratios(a, g)}
               for a, g in sorted(tables[0])]
-    g_a, g_s = choose_across(worlds, scale_tolerance=st["scale_tolerance"], coupling_floor=st["coupling_floor"])
+    g_a, g_s = choose_across(worlds, scale_tolerance=st["scale_tolerance"], coupling_floor=st["coupling_floor"],
+                             jitter_ceiling=st.get("jitter_ceiling"))
     return {"worlds": names, "people": len(names) * len(rec["speakers"]), "seeds": st["seeds"],
             "chosen": {"g_a": g_a, "g_s": g_s}, "recorded": {"g_a": rec["g_a"], "g_s": rec["g_s"]},
             "source": rec.get("source"), "points": points}
@@ -57,7 +62,7 @@ def chosen_record(rec: dict) -> dict:
     return {"source": s["source"], "worlds": n, "chosen": ch,
             "at_chosen": next(q for q in s["points"] if (q["g_a"], q["g_s"]) == (ch["g_a"], ch["g_s"])),
             "points_passing_everywhere": [[q["g_a"], q["g_s"]] for q in s["points"]
-                                          if q["fgd"] == q["scale"] == q["coupling"] == n]}
+                                          if all(q[k] == n for k in ("fgd", "scale", "coupling", "jitter") if k in q)]}
 
 
 def report_args(doc: str, record: str):

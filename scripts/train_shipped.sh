@@ -85,7 +85,9 @@ run refined "$CS" train refine --prior "$PRIOR_RAW" --encoder "$RUNS/encoder" --
 if [ "$EVALUATORS" = keep ]; then EV=(--fgd fgd --judge judge --robot-judge judge_robot)
 else EV=(--fgd "$RUNS/fgd" --judge "$RUNS/judge" --robot-judge "$RUNS/judge_robot"); fi
 ALSO=(); for seed in $TUNE_WORLDS; do ALSO+=(--also-data "$RUNS/world$seed"); done
+# --jitter-ceiling 2 (issue #18's own jitter bar) joined the rule in session 24, under matched smoothing: the
+# shipped models' run chose g_a 3, g_s 3 with it, as it had without it (the shipped run was tuned in session 18)
 run model "$CS" tune-guidance --model "$RUNS/refined" --data "$W" "${ALSO[@]}" "${EV[@]}" --out "$RUNS/model" \
-    --grid 2,3,4,5,6 --g-a-grid 2.5,3,3.5 --scale-tolerance 0.25 --coupling-floor 0.7 --seeds 2 \
-    --max-eval-seconds 12 --quiet
+    --grid 2,3,4,5,6 --g-a-grid 2.5,3,3.5 --scale-tolerance 0.25 --coupling-floor 0.7 --jitter-ceiling 2 \
+    --seeds 2 --max-eval-seconds 12 --quiet
 echo "[all done $(date -u +%FT%TZ)]" >>"$LOG"

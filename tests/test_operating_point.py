@@ -12,7 +12,7 @@ from cospeech.data.holdout import validation_speakers
 from cospeech.errors import UserError
 from cospeech.eval.metrics import speech_motion_coupling
 from cospeech.eval.operating_point import (at_human_scale, choose, choose_across, choose_pair, follows_speech,
-                                          score_of, validation_people, validation_set)
+                                          score_of, under_jitter_ceiling, validation_people, validation_set)
 from cospeech.skeleton import ARM_COLUMNS
 
 TINY = ["denoiser.width=32", "denoiser.depth=1", "denoiser.heads=2", "denoiser.ff_mult=2", "audio.channels=8",
@@ -116,6 +116,35 @@ def test_the_coupling_floor_excludes_points_that_lose_the_speech():
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(UserError, match="coupling floor"):
             choose(c, coupling_floor=bad)
+
+
+def test_the_jitter_ceiling_excludes_points_that_add_jitter():
+    pts = {"3": (0.6, 0.4, 9.0), "4": (0.7, 0.5, 9.2)}
+    c = _scaled(_curve(pts), {"3": (1.0, 1.0), "4": (1.0, 1.0)})
+    c["real"]["speech_r"], c["real"]["jitter"] = 0.4, 0.02
+    c["points"]["3"]["speech_r"] = c["points"]["4"]["speech_r"] = [0.4, 0.4]
+    c["points"]["3"]["jitter"], c["points"]["4"]["jitter"] = [0.035, 0.037], [0.040, 0.043]  # 1.8x, 2.08x real
+    assert choose(c, scale_tolerance=0.25, coupling_floor=0.7) == 4.0  # g_s 4 wins on SRA, meets both bounds
+    assert choose(c, scale_tolerance=0.25, coupling_floor=0.7, jitter_ceiling=2.0) == 3.0  # ... at 2.08x jitter
+    assert choose(c, jitter_ceiling=2.2) == 4.0
+    assert under_jitter_ceiling({"jitter": [0.04]}, {"jitter": 0.02}, 2.0)  # at the ceiling is under it
+    assert not under_jitter_ceiling({"jitter": [0.04, 0.0402]}, {"jitter": 0.02}, 2.0)
+    # no point is under it: the rule without the ceiling
+    assert choose(c, jitter_ceiling=1.5) == 4.0
+    # the ceiling comes after the coupling floor: a smooth point that loses the speech is not chosen
+    c["points"]["3"]["speech_r"] = [0.1, 0.1]
+    assert choose(c, coupling_floor=0.7, jitter_ceiling=2.0) == 4.0
+    # across worlds: a point over the ceiling in one world of two loses to one under it in both
+    calm = {1.0: {**c, "points": {g: {**r, "jitter": [0.02, 0.02]} for g, r in c["points"].items()}}}
+    assert choose_across([calm, {1.0: c}], jitter_ceiling=2.0) == (1.0, 3.0)
+    assert choose_across([calm, calm], jitter_ceiling=2.0) == (1.0, 4.0)
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(UserError, match="jitter ceiling"):
+            choose(c, jitter_ceiling=bad)
+    old = {**c, "real": {k: v for k, v in c["real"].items() if k != "jitter"}}  # a curve recorded before session 23
+    with pytest.raises(UserError, match="record no jitter"):
+        choose(old, jitter_ceiling=2.0)
+    assert choose(old) == choose(c)  # ... is still chosen from without the ceiling
 
 
 def test_choose_pair_picks_audio_and_style_guidance_together():
@@ -272,12 +301,14 @@ def test_tune_guidance_writes_the_run_with_the_chosen_g_s(runs, capsys):
 def test_tune_guidance_chooses_g_a_with_g_s(runs, capsys):
     from cospeech.eval.operating_point import choose_pair
     out = runs["root"] / "tuned_ga"
-    assert _tune(runs, out, "--grid", "2", "--g-a-grid", "1,3", "--scale-tolerance", "0.5") == 0
+    assert _tune(runs, out, "--grid", "2", "--g-a-grid", "1,3", "--scale-tolerance", "0.5",
+                 "--jitter-ceiling", "2") == 0
     assert "g_a=3 g_s=2:" in capsys.readouterr().err  # progress per pair
     rec = json.loads((out / "guidance.json").read_text())
     curves = {rec["g_a"]: rec["curve"], **{float(a): c for a, c in rec["other_curves"].items()}}
     assert set(curves) == {1.0, 3.0} and rec["previous_g_a"] == 1.15
-    assert (rec["g_a"], rec["g_s"]) == choose_pair(curves, scale_tolerance=0.5)
+    assert rec["settings"]["jitter_ceiling"] == 2.0 and rec["settings"]["coupling_floor"] is None
+    assert (rec["g_a"], rec["g_s"]) == choose_pair(curves, scale_tolerance=0.5, jitter_ceiling=2.0)
     cfg = checkpoint.read_info(out).config.diffusion
     assert (cfg.g_a, cfg.g_s) == (rec["g_a"], rec["g_s"])
     # the prior point of each g_a is generated at that g_a: different audio guidance, different motion
@@ -308,6 +339,7 @@ def test_tune_guidance_chooses_under_a_low_pass_guidance_and_writes_it(runs, cap
     (["--grid", "x"], "--grid"),
     (["--seeds", "0"], ">= 1"),
     (["--coupling-floor", "0"], "--coupling-floor must be > 0"),
+    (["--jitter-ceiling", "-2"], "--jitter-ceiling must be > 0"),
     (["--sampler", "ddim", "--eta", "-1"], ">= 0"),
     (["--eta", "1"], "--eta goes with --sampler ddim"),
     (["--sampler", "ddpm", "--eta", "1"], "goes with the ddim sampler"),

@@ -36,7 +36,7 @@ def test_retrain_matches_the_manifest_script():
     nums = lambda v: tuple(float(x) for x in v.split(","))  # noqa: E731
     assert {"tune_grid": nums(opts["grid"]), "tune_g_a_grid": nums(opts["g-a-grid"]),
             "tune_scale_tolerance": float(opts["scale-tolerance"]), "tune_seeds": int(opts["seeds"]),
-            "tune_coupling_floor": float(opts["coupling-floor"]),
+            "tune_coupling_floor": float(opts["coupling-floor"]), "tune_jitter_ceiling": float(opts["jitter-ceiling"]),
             "tune_max_eval_seconds": float(opts["max-eval-seconds"]),
             "tune_worlds": tuple(int(k) - int(d["WORLD_SEED"]) for k in d["TUNE_WORLDS"].split())} == SHIPPED_TUNING
     assert '"${ALSO[@]}"' in tune and "--also-data" in text

@@ -14,8 +14,9 @@ becomes a copy of the run with that g_s as its default
 (:mod:`cospeech.eval.tuned_run`), plus ``guidance.json`` and ``guidance.png``.
 ``--g-a-grid`` chooses the audio guidance g_a with g_s (every pair is tried);
 ``--scale-tolerance τ`` admits only points whose arm amplitude and speed lie
-within ±τ of the validation people's real motion, and ``--coupling-floor κ``
-only points whose speech-motion correlation is at least κ × theirs.
+within ±τ of the validation people's real motion, ``--coupling-floor κ``
+only points whose speech-motion correlation is at least κ × theirs, and ``--jitter-ceiling ν`` only
+points whose jitter share is at most ν × theirs.
 ``--also-data`` adds the ``val`` people of other worlds: a point must then
 pass every bound in every world, and the rule scores the mean over worlds.
 """
@@ -54,6 +55,8 @@ def register(subparsers) -> None:
                    help="only points whose arm amplitude and speed are within +-TAU x real's (e.g. 0.25)")
     p.add_argument("--coupling-floor", type=float, default=None, metavar="KAPPA",
                    help="only points whose speech-motion correlation is >= KAPPA x real's (e.g. 0.7)")
+    p.add_argument("--jitter-ceiling", type=float, default=None, metavar="NU",
+                   help="only points whose jitter share is <= NU x real's (e.g. 2)")
     p.add_argument("--seeds", type=int, default=2, metavar="N", help="generation seeds 0..N-1 (default 2)")
     add_sampling_args(p)
     p.add_argument("--max-eval-seconds", type=float, default=None, metavar="S",
@@ -78,6 +81,8 @@ def run(args) -> int:
         raise UserError(f"--scale-tolerance must be > 0, got {args.scale_tolerance}")
     if args.coupling_floor is not None and not args.coupling_floor > 0:
         raise UserError(f"--coupling-floor must be > 0, got {args.coupling_floor}")
+    if args.jitter_ceiling is not None and not args.jitter_ceiling > 0:
+        raise UserError(f"--jitter-ceiling must be > 0, got {args.jitter_ceiling}")
     if args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     sampler, steps, eta = sampling_from_args(args)
@@ -97,7 +102,8 @@ def run(args) -> int:
                         grid=grid, seeds=args.seeds, sampler=sampler, steps=steps, eta=eta,
                         max_eval_seconds=args.max_eval_seconds, g_a_grid=g_a_grid,
                         scale_tolerance=args.scale_tolerance, coupling_floor=args.coupling_floor,
-                        also_data=args.also_data, say=say, **lowpass_from_args(args))
+                        jitter_ceiling=args.jitter_ceiling, also_data=args.also_data, say=say,
+                        **lowpass_from_args(args))
     if not args.quiet:
         chose_a = f"g_a = {res['g_a']:g} (previous {res['previous_g_a']:g}), " if g_a_grid is not None else ""
         print(f"{out}: {chose_a}g_s = {res['g_s']:g} (rule score {100 * score_of(res['row']):.1f} %; previous g_s "

@@ -40,6 +40,13 @@ the best-SRA point kept half its per-window speed-energy correlation).  With
 the people) is at least κ × the real motion's; applied after the human-scale
 bound, and again skipped if no point passes.
 
+**Jitter** (``jitter_ceiling`` ν, optional): matched smoothing
+(:mod:`cospeech.generation.smoothing`) caps each window's jitter, but more style guidance still adds
+frame-to-frame detail -- on the shipped models' validation people, g_s 4 took world 0 to 2.07x the real
+jitter share where g_s 3 stayed at 1.85x.  With ν, a point is eligible only if its mean jitter share
+(:func:`~.metrics.jitter_share`) is at most ν × the real motion's; applied after the coupling bound, and
+again skipped if no point passes.
+
 **Audio guidance** (:func:`choose_pair`): g_a can be chosen with g_s, over a
 grid of both (one :func:`guidance_curve` per g_a, each with its own prior
 point at that g_a): the same rule over every (g_a, g_s) pair, ties to the
@@ -128,8 +135,8 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
     {"<g>": {...}}, "chance": 1/|C|, "real": {"arm_amplitude", "speed", "jitter", "speech_r"}, "g_a": g_a}``, each
     row value a list over ``cfg.seeds`` (``robot_sra`` absent without a robot judge); ``arm_amplitude``
     (dirvec units, :func:`~.metrics.gesture_amplitude` of the arm coordinates) and ``speed`` (dirvec
-    units per frame, :func:`~.metrics.mean_speed`) and ``jitter`` (:func:`~.metrics.jitter_share`, recorded,
-    not a bound of the rule) are means over the generated sequences, ``speech_r``
+    units per frame, :func:`~.metrics.mean_speed`) and ``jitter`` (:func:`~.metrics.jitter_share`, the
+    rule's optional ceiling) are means over the generated sequences, ``speech_r``
     the pooled per-window speed-energy correlation of the arms (:func:`~.metrics.speech_motion_coupling`),
     ``real`` the same of the validation people's real evaluation motion.
     """
@@ -165,7 +172,7 @@ def guidance_curve(net: Net, ts: TestSet, *, fgd: FGDScorer, judge: Judge, robot
 
 def _motion_of(seqs: list[np.ndarray], audios: list[np.ndarray]) -> dict[str, float]:
     """Mean arm amplitude, mean speed, mean jitter share and speech-motion r of (T, 126) dirvec sequences and
-    their speech (the jitter is recorded for the curves; the rule's bounds do not read it)."""
+    their speech."""
     return {"arm_amplitude": float(np.mean([gesture_amplitude(x, ARM_COLUMNS) for x in seqs])),
             "speed": float(np.mean([mean_speed(x) for x in seqs])),
             "jitter": float(np.mean([jitter_share(x) for x in seqs])),
@@ -188,33 +195,45 @@ def follows_speech(row: dict, real: dict, floor: float) -> bool:
     return float(np.mean(row["speech_r"])) >= floor * real["speech_r"]
 
 
-def choose(curve: dict, *, scale_tolerance: float | None = None, coupling_floor: float | None = None) -> float:
+def under_jitter_ceiling(row: dict, real: dict, ceiling: float) -> bool:
+    """Whether a point's mean jitter share is at most ν × real's."""
+    if "jitter" not in row or "jitter" not in real:
+        raise UserError("these guidance curves record no jitter share (tune-guidance before session 23): "
+                        "score them again to use a jitter ceiling")
+    return float(np.mean(row["jitter"])) <= ceiling * real["jitter"]
+
+
+def choose(curve: dict, *, scale_tolerance: float | None = None, coupling_floor: float | None = None,
+           jitter_ceiling: float | None = None) -> float:
     """The operating point g_s of a :func:`guidance_curve` result (see the module doc's rule)."""
     return choose_pair({curve.get("g_a", 0.0): curve}, scale_tolerance=scale_tolerance,
-                       coupling_floor=coupling_floor)[1]
+                       coupling_floor=coupling_floor, jitter_ceiling=jitter_ceiling)[1]
 
 
-def choose_pair(curves: dict, *, scale_tolerance: float | None = None,
-                coupling_floor: float | None = None) -> tuple[float, float]:
+def choose_pair(curves: dict, *, scale_tolerance: float | None = None, coupling_floor: float | None = None,
+                jitter_ceiling: float | None = None) -> tuple[float, float]:
     """The operating point (g_a, g_s) of ``{g_a: guidance_curve(..., g_a=g_a)}`` (module doc's rule)."""
-    return choose_across([curves], scale_tolerance=scale_tolerance, coupling_floor=coupling_floor)
+    return choose_across([curves], scale_tolerance=scale_tolerance, coupling_floor=coupling_floor,
+                         jitter_ceiling=jitter_ceiling)
 
 
 def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = None,
-                  coupling_floor: float | None = None) -> tuple[float, float]:
+                  coupling_floor: float | None = None, jitter_ceiling: float | None = None) -> tuple[float, float]:
     """The operating point (g_a, g_s) over the validation people of several corpora (module doc's rule).
 
     ``worlds``: one ``{g_a: guidance_curve(...)}`` per corpus, each with the same (g_a, g_s) grid.  A
     point is eligible only where its FGD is at or below that corpus's prior at its g_a in **every**
     corpus; then the human-scale and the coupling bound each keep the points that meet them in the most
     corpora (every corpus when some point meets them everywhere; a bound no point meets anywhere is
-    moot); the score is the mean over corpora of :func:`score_of`.  No point keeps the FGD everywhere: the one
+    moot), then the jitter ceiling the same way; the score is the mean over corpora of :func:`score_of`.  No point keeps the FGD everywhere: the one
     with the lowest mean FGD.  With one corpus this is :func:`choose_pair`.
     """
     if scale_tolerance is not None and not (math.isfinite(scale_tolerance) and scale_tolerance > 0):
         raise UserError(f"scale tolerance must be a number > 0, got {scale_tolerance}")
     if coupling_floor is not None and not (math.isfinite(coupling_floor) and coupling_floor > 0):
         raise UserError(f"coupling floor must be a number > 0, got {coupling_floor}")
+    if jitter_ceiling is not None and not (math.isfinite(jitter_ceiling) and jitter_ceiling > 0):
+        raise UserError(f"jitter ceiling must be a number > 0, got {jitter_ceiling}")
     if not worlds:
         raise UserError("no validation corpus to choose g_s on")
     tables = [{(float(a), float(g)): (row, c) for a, c in curves.items() for g, row in c["points"].items()}
@@ -240,6 +259,8 @@ def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = Non
         keep = in_most_worlds(lambda r, c: at_human_scale(r, c["real"], scale_tolerance), keep)
     if coupling_floor is not None:
         keep = in_most_worlds(lambda r, c: follows_speech(r, c["real"], coupling_floor), keep)
+    if jitter_ceiling is not None:
+        keep = in_most_worlds(lambda r, c: under_jitter_ceiling(r, c["real"], jitter_ceiling), keep)
     if not keep:
         return min(points, key=lambda k: (np.mean([np.mean(t[k][0]["fgd"]) for t in tables]), k[1], k[0]))
     return min(keep, key=lambda k: (-float(np.mean([score_of(t[k][0]) for t in tables])), k[1], k[0]))

@@ -6,7 +6,8 @@ grid and at g_s = 0, picks g_s with the paper's rule
 (:mod:`cospeech.eval.operating_point`) and writes a copy of the run with
 that g_s as its default (:mod:`cospeech.eval.tuned_run`).  With a ``g_a_grid``
 the audio guidance g_a is chosen with it (:func:`~.operating_point.choose_pair`),
-and a ``scale_tolerance`` keeps the choice at human-scale motion.  ``also_data``
+a ``scale_tolerance`` keeps the choice at human-scale motion, a ``coupling_floor`` keeps it
+following the speech and a ``jitter_ceiling`` keeps its jitter near the real motion's.  ``also_data``
 adds the ``val`` people of other corpora (other worlds) to the choice
 (:func:`~.operating_point.choose_across`).  The ``test`` split is never read.
 Called by the CLI and by the demo pipeline.
@@ -24,7 +25,7 @@ from ..errors import UserError
 def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds: int = 2,
                   sampler: str, steps: int | None, eta: float, max_eval_seconds: float | None = None,
                   g_a_grid=None, scale_tolerance: float | None = None, coupling_floor: float | None = None,
-                  also_data=(), guidance_lowpass: float | None = None,
+                  jitter_ceiling: float | None = None, also_data=(), guidance_lowpass: float | None = None,
                   say: Callable[[str], None] = lambda m: None) -> dict:
     """Tune g_s of the personalized run ``model`` on the corpus ``data``; write the tuned run to ``out``.
 
@@ -34,7 +35,7 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
     ``max_eval_seconds``: cap on each person's speech (None: the whole last
     clip).  ``g_a_grid``: g_a values to choose from with g_s (None: keep
     the run's); ``scale_tolerance``: the human-scale bound τ of the rule; ``coupling_floor``: its
-    speech-coupling bound κ.  ``also_data``: more corpora whose ``val`` people join the choice (each
+    speech-coupling bound κ; ``jitter_ceiling``: its jitter bound ν.  ``also_data``: more corpora whose ``val`` people join the choice (each
     needs >= 2 of them; their curves are recorded under ``"worlds"``).  ``guidance_lowpass``: σ in
     frames of the low-pass guidance to choose (g_a, g_s) under, written into the tuned run's config
     (None: the run's own).
@@ -81,11 +82,13 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
             tag = (f"{Path(name).name} " if len(sets) > 1 else "") + (f"g_a={a:g} " if g_a_grid is not None else "")
             curves[a] = guidance_curve(net, ts, fgd=scorer, judge=human, robot_judge=robot, grid=grid, cfg=cfg,
                                        g_a=a, tick=lambda m, tag=tag: say(tag + m))
-    g_a, g_s = choose_across(list(worlds.values()), scale_tolerance=scale_tolerance, coupling_floor=coupling_floor)
+    g_a, g_s = choose_across(list(worlds.values()), scale_tolerance=scale_tolerance, coupling_floor=coupling_floor,
+                             jitter_ceiling=jitter_ceiling)
     curves = worlds[str(data)]
     settings = {"grid": list(grid), "seeds": seeds, "sampler": sampler, "steps": steps, "eta": eta,
                 "g_a": g_a, "g_a_grid": None if g_a_grid is None else g_as, "scale_tolerance": scale_tolerance,
-                "coupling_floor": coupling_floor, "also_data": [str(d) for d in also_data],
+                "coupling_floor": coupling_floor, "jitter_ceiling": jitter_ceiling,
+                "also_data": [str(d) for d in also_data],
                 "max_eval_seconds": max_eval_seconds, "guidance_lowpass": lowpass,
                 "smooth": cfg.smooth, "jitter_factor": cfg.jitter_factor,  # each person's windows: matched smoothing
                 "seconds": round(time.time() - t0, 1)}

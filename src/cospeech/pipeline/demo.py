@@ -206,6 +206,8 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
         tune_args += ["--scale-tolerance", f"{s.tune_scale_tolerance:g}"]
     if s.tune_coupling_floor is not None:
         tune_args += ["--coupling-floor", f"{s.tune_coupling_floor:g}"]
+    if s.tune_jitter_ceiling is not None:
+        tune_args += ["--jitter-ceiling", f"{s.tune_jitter_ceiling:g}"]
     if s.tune_max_eval_seconds is not None:
         tune_args += ["--max-eval-seconds", f"{s.tune_max_eval_seconds:g}"]
     also = val_worlds(out, s, seed, quiet=quiet)
@@ -220,8 +222,8 @@ def train_models(out: Path, world: Path, wkey: str, s: DemoSettings, *, quiet: b
                             robot_judge=str(runs["judge_robot"]), grid=s.tune_grid, seeds=s.tune_seeds,
                             sampler=s.sampler, steps=steps, eta=eta, g_a_grid=s.tune_g_a_grid,
                             scale_tolerance=s.tune_scale_tolerance, coupling_floor=s.tune_coupling_floor,
-                            max_eval_seconds=s.tune_max_eval_seconds, also_data=[str(w) for w, _ in also],
-                            say=tick)
+                            jitter_ceiling=s.tune_jitter_ceiling, max_eval_seconds=s.tune_max_eval_seconds,
+                            also_data=[str(w) for w, _ in also], say=tick)
         tick(f"{run}: g_a = {res['g_a']:g}, g_s = {res['g_s']:g} (previous {res['previous_g_a']:g}, "
              f"{res['previous_g_s']:g})")
 

@@ -52,6 +52,8 @@ class DemoSettings:
     tune_scale_tolerance: float | None = None
     #: the speech-coupling bound of the choice (``--coupling-floor``; None: none)
     tune_coupling_floor: float | None = None
+    #: the jitter bound of the choice (``--jitter-ceiling``; None: none)
+    tune_jitter_ceiling: float | None = None
     #: the ``val`` people of the worlds ``seed + k`` (k in this) join the choice (``--also-data``)
     tune_worlds: tuple[int, ...] = ()
     #: cap on each validation person's speech in the choice (``--max-eval-seconds``; None: the whole clip)
@@ -87,10 +89,11 @@ SHIPPED_REFINE_OVERRIDES = ("train.ema=0.995",)
 
 #: The shipped models' ``cospeech tune-guidance`` options: g_a chosen with g_s on the ``val`` people of
 #: three worlds (the training world's and those of seeds +1 and +2), at human-scale motion (arm amplitude
-#: and speed within +-25 % of theirs) that keeps >= 0.7 x their speech-motion correlation, 12 s of speech
-#: each (as the evaluation).
+#: and speed within +-25 % of theirs) that keeps >= 0.7 x their speech-motion correlation and at most 2 x
+#: their jitter share, 12 s of speech each (as the evaluation).
 SHIPPED_TUNING = {"tune_grid": (2.0, 3.0, 4.0, 5.0, 6.0), "tune_g_a_grid": (2.5, 3.0, 3.5),
-                  "tune_scale_tolerance": 0.25, "tune_coupling_floor": 0.7, "tune_seeds": 2,
+                  "tune_scale_tolerance": 0.25, "tune_coupling_floor": 0.7, "tune_jitter_ceiling": 2.0,
+                  "tune_seeds": 2,
                   "tune_max_eval_seconds": 12.0, "tune_worlds": (1, 2)}
 
 #: ``cospeech demo``: the shipped models on a world's unseen people.
