@@ -408,6 +408,22 @@ def _points_of(rt) -> str:
             + ", ".join(f"{n} g_a {a:g}, g_s {g:g}" for n, (a, g) in pts.items()) + ".") if pts else ""
 
 
+def _before_ceiling(rt) -> list[str]:
+    """The session-18 reproduction, whose tune-guidance had no jitter ceiling (docs/shipped/
+    retrain_without_jitter_ceiling.json), where it differs from ``rt``'s: what it chose and missed."""
+    path = Path(DOCS, "shipped", "retrain_without_jitter_ceiling.json")
+    if not path.is_file():
+        return []
+    old = json.loads(path.read_text())
+    pt = old["runs"]["retrained"][0]
+    missed = [RETRAIN_LABELS[k] + f" {v['retrained'][0]:.3f} against {v['shipped'][0]:.3f} ± {v['shipped'][1]:.3f}"
+              for k, v in old["metrics"].items() if not v["reproduced"]]
+    return [f"Without the jitter ceiling (the tuning options of sessions 18–23, `{path.name}`), the retrained "
+            f"models' `tune-guidance` chose g_a {pt['g_a']:g}, g_s {pt['g_s']:g}, and at that point "
+            + ("; ".join(missed) + " was not reproduced" if missed else "every metric was reproduced")
+            + ". The retrained runs are the same; only the choice of their operating point changed.", ""]
+
+
 def retrain_section(rt):
     """`demo --retrain` against the shipped models on the validation people (scripts/compare_retrain.py)."""
     def cell(k, m):
@@ -415,6 +431,11 @@ def retrain_section(rt):
         return f"{f(m[0])} ± {f(m[1])}"
 
     at = (rt.get("at_shipped_point") or {}).get("metrics") or {}
+    own = (rt.get("runs") or {}).get("retrained") or [{}]
+    same_point = bool(at) and (own[0].get("g_a"), own[0].get("g_s")) == (rt["at_shipped_point"]["g_a"],
+                                                                         rt["at_shipped_point"]["g_s"])
+    if same_point:  # its own point is the shipped one: the extra columns would repeat the first
+        at = {}
     mark = lambda v: "✓" if v["reproduced"] else "✗"  # noqa: E731
     rows = [[RETRAIN_LABELS[k], cell(k, v["shipped"]), cell(k, v["retrained"]), mark(v)]
             + ([cell(k, at[k]["retrained"]), mark(at[k])] if at else []) for k, v in rt["metrics"].items()]
@@ -437,6 +458,9 @@ def retrain_section(rt):
             *table(head, rows), "",
             *(["The last two columns: the retrained model at the shipped operating point, i.e. the training alone, "
                "without the operating point its own evaluators chose.", ""] if at else []),
+            *(["The retrained models' own `tune-guidance` chose the shipped operating point, so the retrained "
+               "column is both the whole recipe and the training alone.", ""] if same_point else []),
+            *_before_ceiling(rt),
             f"Training time of the retrained runs ({rt.get('conditions') or 'conditions not recorded'}): {est:.2f} h at their median step rate ({runs}); "
             f"{wall:.2f} h of wall time, which includes pauses and other jobs on the same cores. The guidance "
             "choice (tune-guidance) comes on top" + (f": {rt['tune_guidance_s'] / 60:.0f} min." if rt.get("tune_guidance_s")
