@@ -323,8 +323,8 @@ def eval_rows(metrics_by_seed):
                      num(st["ours"]["arm_amplitude"] / real["arm_amplitude"], ".2f"),
                      num(st["ours"]["speed"] / real["speed"], ".2f"),
                      f"{pct(st['ours']['jitter'])} / {pct(real['jitter'])}",
-                     f"{num(st['ours'].get('speech_r'), '.2f')} / {num(real.get('speech_r'), '.2f')}"
-                     + r_interval(real)])
+                     f"{num(st['ours'].get('speech_r'), '.2f')}{r_interval(st['ours'])} / "
+                     f"{num(real.get('speech_r'), '.2f')}{r_interval(real)}"])
     return rows
 
 
@@ -367,7 +367,8 @@ def eval_section(metrics_by_seed):
             "`cospeech demo --seed N`: the 7 unseen mocap people of world N (12 s of speech each, 5 seeds, the "
             f"default sampler, the model's tuned g_a and g_s; {eval_smoothing(metrics_by_seed)}). SRA in %, mean ± "
             "s.d. over seeds; FGD ours / prior; robot: NAO-space SRA ours / prior; motion ratios to the same "
-            "people's real motion.", "",
+            "people's real motion; speech r with its 95 % interval in brackets (a bootstrap that resamples whole "
+            "sequences: 7 people with 12 one-second windows each leave r uncertain by about ±0.2).", "",
             *table(EVAL_HEADER, eval_rows(metrics_by_seed)), "",
             "Wall time of each `cospeech demo --seed N` (world, enrollment, videos, 5-seed evaluation): "
             + "; ".join(f"world {seed} {m['demo']['seconds']:.0f} s ({timing_note(m['demo'].get('timing'))})"
