@@ -577,6 +577,7 @@ def worlds_section(opw):
                 "shipped point was not re-chosen: which one wins depends on how a bound missed in some world "
                 "is counted, and that was not going to be decided after the test numbers had been read.", ""]
     matched = next((v for k, v in opw.items() if k.startswith("shipped-matched-smoothing_")), None)
+    ceiling = next((v for k, v in opw.items() if k.startswith("shipped-jitter-ceiling_")), None)
     if matched and "shipped_3" in opw:
         rec = opw["shipped_3"]["chosen"]
         was, now = point(matched, rec["g_a"], rec["g_s"]), point(matched, matched["chosen"]["g_a"], matched["chosen"]["g_s"])
@@ -586,8 +587,8 @@ def worlds_section(opw):
                 f"{pct(was['score'])} for the shipped (g_a {rec['g_a']:g}, g_s {rec['g_s']:g}), both meeting every "
                 f"bound in every world (speech r {spread(now, 'speech_r')}× against {spread(was, 'speech_r')}×). The "
                 "shipped point was not moved: it is written in the shipped weights' header, and the student was "
-                "distilled and checked at it, so moving it means a new weight release (open in issue #18).", ""]
-    ceiling = next((v for k, v in opw.items() if k.startswith("shipped-jitter-ceiling_")), None)
+                "distilled and checked at it, so moving it means a new weight release"
+                + (". The jitter ceiling below settles it." if ceiling else " (open in issue #18)."), ""]
     if ceiling and matched:
         ch, n = ceiling["chosen"], len(ceiling["worlds"])
         m = matched["chosen"]
