@@ -43,7 +43,7 @@ bound, and again skipped if no point passes.
 **Jitter** (``jitter_ceiling`` ν, optional): matched smoothing
 (:mod:`cospeech.generation.smoothing`) caps each window's jitter, but more style guidance still adds
 frame-to-frame detail -- on the shipped models' validation people, g_s 4 took world 0 to 2.07x the real
-jitter share where g_s 3 stayed at 1.85x.  With ν, a point is eligible only if its mean jitter share
+jitter share where g_s 3 stayed at 1.86x.  With ν, a point is eligible only if its mean jitter share
 (:func:`~.metrics.jitter_share`) is at most ν × the real motion's; applied after the coupling bound, and
 again skipped if no point passes.
 
