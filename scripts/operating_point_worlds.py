@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cospeech.eval.operating_point import at_human_scale, choose_across, follows_speech, score_of, under_jitter_ceiling
+from cospeech.eval.operating_point import bounds, choose_across, score_of
 
 
 def worlds_of(rec: dict) -> tuple[list[str], list[dict]]:
@@ -34,11 +34,8 @@ def summary(rec: dict) -> dict:
     st = rec["settings"]
     names, worlds = worlds_of(rec)
     tables = [{(a, float(g)): (row, c) for a, c in cv.items() for g, row in c["points"].items()} for cv in worlds]
-    tests = {"fgd": lambda r, c: np.mean(r["fgd"]) <= np.mean(c["prior"]["fgd"]),
-             "scale": lambda r, c: at_human_scale(r, c["real"], st["scale_tolerance"]),
-             "coupling": lambda r, c: follows_speech(r, c["real"], st["coupling_floor"])}
-    if st.get("jitter_ceiling") is not None:
-        tests["jitter"] = lambda r, c: under_jitter_ceiling(r, c["real"], st["jitter_ceiling"])
+    tests = bounds(scale_tolerance=st["scale_tolerance"], coupling_floor=st["coupling_floor"],
+                   jitter_ceiling=st.get("jitter_ceiling"))
     keys = ("arm_amplitude", "speed", "speech_r") + (("jitter",) if "jitter" in worlds[0][min(worlds[0])]["real"] else ())
 
     def ratios(a: float, g: float) -> dict:  # per world: the point's motion as ratios to the real motion's

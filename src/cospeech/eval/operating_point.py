@@ -203,6 +203,24 @@ def under_jitter_ceiling(row: dict, real: dict, ceiling: float) -> bool:
     return float(np.mean(row["jitter"])) <= ceiling * real["jitter"]
 
 
+def bounds(*, scale_tolerance: float | None = None, coupling_floor: float | None = None,
+           jitter_ceiling: float | None = None) -> dict[str, Callable[[dict, dict], bool]]:
+    """The rule's bounds in the order it applies them: ``{"fgd", then "scale", "coupling", "jitter" where
+    given: test(row, curve) -> bool}`` for a point's ``row`` of a :func:`guidance_curve` ``curve``."""
+    for name, v in (("scale tolerance", scale_tolerance), ("coupling floor", coupling_floor),
+                    ("jitter ceiling", jitter_ceiling)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise UserError(f"{name} must be a number > 0, got {v}")
+    tests = {"fgd": lambda r, c: np.mean(r["fgd"]) <= float(np.mean(c["prior"]["fgd"]))}
+    if scale_tolerance is not None:
+        tests["scale"] = lambda r, c: at_human_scale(r, c["real"], scale_tolerance)
+    if coupling_floor is not None:
+        tests["coupling"] = lambda r, c: follows_speech(r, c["real"], coupling_floor)
+    if jitter_ceiling is not None:
+        tests["jitter"] = lambda r, c: under_jitter_ceiling(r, c["real"], jitter_ceiling)
+    return tests
+
+
 def choose(curve: dict, *, scale_tolerance: float | None = None, coupling_floor: float | None = None,
            jitter_ceiling: float | None = None) -> float:
     """The operating point g_s of a :func:`guidance_curve` result (see the module doc's rule)."""
@@ -225,15 +243,11 @@ def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = Non
     point is eligible only where its FGD is at or below that corpus's prior at its g_a in **every**
     corpus; then the human-scale and the coupling bound each keep the points that meet them in the most
     corpora (every corpus when some point meets them everywhere; a bound no point meets anywhere is
-    moot), then the jitter ceiling the same way; the score is the mean over corpora of :func:`score_of`.  No point keeps the FGD everywhere: the one
-    with the lowest mean FGD.  With one corpus this is :func:`choose_pair`.
+    moot), then the jitter ceiling the same way (the tests: :func:`bounds`); the score is the mean over
+    corpora of :func:`score_of`.  No point keeps the FGD everywhere: the one with the lowest mean FGD.  With
+    one corpus this is :func:`choose_pair`.
     """
-    if scale_tolerance is not None and not (math.isfinite(scale_tolerance) and scale_tolerance > 0):
-        raise UserError(f"scale tolerance must be a number > 0, got {scale_tolerance}")
-    if coupling_floor is not None and not (math.isfinite(coupling_floor) and coupling_floor > 0):
-        raise UserError(f"coupling floor must be a number > 0, got {coupling_floor}")
-    if jitter_ceiling is not None and not (math.isfinite(jitter_ceiling) and jitter_ceiling > 0):
-        raise UserError(f"jitter ceiling must be a number > 0, got {jitter_ceiling}")
+    tests = bounds(scale_tolerance=scale_tolerance, coupling_floor=coupling_floor, jitter_ceiling=jitter_ceiling)
     if not worlds:
         raise UserError("no validation corpus to choose g_s on")
     tables = [{(float(a), float(g)): (row, c) for a, c in curves.items() for g, row in c["points"].items()}
@@ -254,13 +268,10 @@ def choose_across(worlds: Sequence[dict], *, scale_tolerance: float | None = Non
         best = max(counts.values(), default=0)
         return [k for k in keep if counts[k] == best] if best else keep
 
-    keep = [k for k in points if everywhere(lambda r, c: np.mean(r["fgd"]) <= float(np.mean(c["prior"]["fgd"])))(k)]
-    if scale_tolerance is not None:
-        keep = in_most_worlds(lambda r, c: at_human_scale(r, c["real"], scale_tolerance), keep)
-    if coupling_floor is not None:
-        keep = in_most_worlds(lambda r, c: follows_speech(r, c["real"], coupling_floor), keep)
-    if jitter_ceiling is not None:
-        keep = in_most_worlds(lambda r, c: under_jitter_ceiling(r, c["real"], jitter_ceiling), keep)
+    keeps_fgd = everywhere(tests.pop("fgd"))
+    keep = [k for k in points if keeps_fgd(k)]
+    for test in tests.values():  # the optional bounds, in the rule's order
+        keep = in_most_worlds(test, keep)
     if not keep:
         return min(points, key=lambda k: (np.mean([np.mean(t[k][0]["fgd"]) for t in tables]), k[1], k[0]))
     return min(keep, key=lambda k: (-float(np.mean([score_of(t[k][0]) for t in tables])), k[1], k[0]))

@@ -35,8 +35,8 @@ def tune_guidance(model, data, out, *, fgd, judge, robot_judge=None, grid, seeds
     ``max_eval_seconds``: cap on each person's speech (None: the whole last
     clip).  ``g_a_grid``: g_a values to choose from with g_s (None: keep
     the run's); ``scale_tolerance``: the human-scale bound τ of the rule; ``coupling_floor``: its
-    speech-coupling bound κ; ``jitter_ceiling``: its jitter bound ν.  ``also_data``: more corpora whose ``val`` people join the choice (each
-    needs >= 2 of them; their curves are recorded under ``"worlds"``).  ``guidance_lowpass``: σ in
+    speech-coupling bound κ; ``jitter_ceiling``: its jitter bound ν.  ``also_data``: more corpora whose
+    ``val`` people join the choice (each needs >= 2 of them; their curves are recorded under ``"worlds"``).  ``guidance_lowpass``: σ in
     frames of the low-pass guidance to choose (g_a, g_s) under, written into the tuned run's config
     (None: the run's own).
     ``say``: progress lines.  Returns ``{"g_a", "g_s", "row" (the chosen
